@@ -1,0 +1,36 @@
+"""Myosolid: deformable muscle models built from B-spline solids.
+
+The reference implementation of the Myosolid format. Public names by topic:
+
+Engine
+    :class:`BSplineSolid` (evaluate, jacobian, evaluate_grid, volume,
+    jacobian_certificate, boundary_mesh, isocurve, isosurface, insert_knots,
+    elevate_degree, subvolume, transformed), :class:`BSplineBasis`,
+    :class:`BSplineCurve`, :class:`BSplineSurface`, :class:`JacobianCertificate`,
+    :func:`uniform_knots`, :func:`transfer_matrix`.
+Canonical shapes
+    :func:`box`, :func:`cylinder`, :func:`tube`.
+Display
+    :class:`BasisTable`, :class:`BoundaryTessellation`.
+Numbers and errors
+    :class:`Tolerances`, :data:`DEFAULT_TOLERANCES`, :class:`MyosolidError` and
+    its subclasses.
+
+Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
+"""
+
+from ._basis import BSplineBasis, transfer_matrix, uniform_knots
+from ._errors import KnotError, MyosolidError, ParameterError, ShapeError, TopologyError
+from ._shapes import box, cylinder, ring_radius_factor, tube
+from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
+from ._surfaces import BSplineCurve, BSplineSurface
+from ._tessellate import BasisTable, BoundaryTessellation
+from ._tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._version import __version__
+
+__all__ = [
+    "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",
+    "BoundaryTessellation", "DEFAULT_TOLERANCES", "JacobianCertificate", "KnotError", "MyosolidError",
+    "ParameterError", "ShapeError", "Tolerances", "TopologyError", "__version__", "box", "cylinder",
+    "ring_radius_factor", "transfer_matrix", "tube", "uniform_knots",
+]

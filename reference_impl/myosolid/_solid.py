@@ -1,0 +1,585 @@
+"""The trivariate tensor-product B-spline solid.
+
+``V(u, v, w) = sum_ijk B_i(u) B_j(v) B_k(w) C_ijk`` with parameters in [0, 1]^3.
+Evaluation has two paths: scattered points through a compiled per-point kernel,
+and grids through dense 1-D basis tables contracted one direction at a time
+(sum factorisation). Volume is exact Gauss-Legendre quadrature of det J; the
+positivity certificate bounds det J from below on every knot span through its
+Bernstein coefficients.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg
+
+from . import _kernels
+from ._basis import BSplineBasis, transfer_matrix
+from ._errors import ParameterError, ShapeError, TopologyError
+from ._surfaces import BSplineCurve, BSplineSurface
+from ._tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._typing import ArrayLike, FloatArray
+
+__all__ = ["BSplineSolid", "JacobianCertificate", "TOPOLOGIES", "AXES", "grid_contract"]
+
+AXES = ("u", "v", "w")
+TOPOLOGIES = ("box", "cylinder", "tube")
+
+
+def _axis_index(axis) -> int:
+    if isinstance(axis, str):
+        if axis not in AXES:
+            raise ParameterError(f"axis: got {axis!r}; need one of 'u', 'v', 'w'")
+        return AXES.index(axis)
+    a = operator.index(axis)
+    if a not in (0, 1, 2):
+        raise ParameterError(f"axis: got {a}; need 0, 1 or 2")
+    return a
+
+
+def _triple(value, name: str) -> tuple:
+    if isinstance(value, (list, tuple)):
+        if len(value) != 3:
+            raise ParameterError(f"{name}: got {len(value)} entries; need 3 (one per direction u, v, w)")
+        return tuple(value)
+    return (value, value, value)
+
+
+def grid_contract(bu: FloatArray, bv: FloatArray, bw: FloatArray, cp: FloatArray) -> FloatArray:
+    """Contract a lattice with dense 1-D basis tables: ``out[a,b,c] = sum B_u[a,i] B_v[b,j] B_w[c,k] C[i,j,k]``.
+
+    ``cp`` may carry leading batch axes: shape (..., n_u, n_v, n_w, d). Every
+    step is one (batched) matrix product writing C-ordered output.
+    """
+    *batch, nu, nv, nw, d = cp.shape
+    ru, rv, rw = bu.shape[0], bv.shape[0], bw.shape[0]
+    t1 = np.matmul(bw, cp.reshape(-1, nw, d))                       # (B*nu*nv, rw, d)
+    t2 = np.matmul(bv, t1.reshape(-1, nv, rw * d))                  # (B*nu, rv, rw*d)
+    out = np.matmul(bu, t2.reshape(-1, nu, rv * rw * d))            # (B, ru, rv*rw*d)
+    return out.reshape(*batch, ru, rv, rw, d)
+
+
+@dataclass(frozen=True)
+class JacobianCertificate:
+    """Result of :meth:`BSplineSolid.jacobian_certificate`.
+
+    Attributes
+    ----------
+    status : str
+        ``"positive"``: det J > 0 proven on the whole open solid (on a collapsed
+        axis, where det J vanishes by construction, det J / u > 0 is proven);
+        ``"folded"``: a point with det J <= 0 was found (see ``where``);
+        ``"undecided"``: neither, after the allowed refinements.
+    lower_bound : float
+        Smallest Bernstein coefficient of det J over all knot spans, divided by
+        the mean of det J (the volume): a scale-free lower bound; > 0 proves positivity.
+    min_sampled : float
+        Smallest sampled det J divided by the mean of det J.
+    where : tuple of float
+        Parameters (u, v, w) of the smallest sample.
+    refinements : int
+        Number of uniform knot-span subdivisions used.
+    """
+
+    status: str
+    lower_bound: float
+    min_sampled: float
+    where: tuple[float, float, float]
+    refinements: int
+
+    @property
+    def positive(self) -> bool:
+        return self.status == "positive"
+
+
+class BSplineSolid:
+    """A trivariate tensor-product B-spline solid.
+
+    Parameters
+    ----------
+    degree : int or sequence of 3 int
+        Degree in (u, v, w), each >= 1.
+    knots : sequence of 3 array_like
+        Knot vector per direction; see :mod:`myosolid._basis` for the open and
+        the periodic conventions (a periodic direction holds one period).
+    control_points : array_like, shape (n_u, n_v, n_w, 3)
+        C order: ``control_points[i, j, k]`` multiplies ``B_i(u) B_j(v) B_k(w)``.
+    periodic : bool or sequence of 3 bool, default False
+    topology : {"box", "cylinder", "tube"}, optional
+        Inferred when omitted: "cylinder" if v is periodic and the u = 0 layer
+        collapses to one point per w index, "tube" if v is periodic otherwise,
+        "box" if nothing is periodic.
+
+    Examples
+    --------
+    >>> import myosolid as ms
+    >>> s = ms.box((2.0, 3.0, 4.0), shape=(3, 3, 3), degree=2)
+    >>> round(s.volume(), 12)
+    24.0
+    >>> s.evaluate([[0.5, 0.5, 0.5]])
+    array([[1. , 1.5, 2. ]])
+    >>> ms.BSplineSolid(degree=0, knots=([0, 1],) * 3, control_points=np.zeros((1, 1, 1, 3)))
+    Traceback (most recent call last):
+    ...
+    myosolid._errors.ParameterError: degree in u: got 0; need an integer >= 1
+    """
+
+    def __init__(self, degree, knots, control_points: ArrayLike, periodic=False, *, topology: str | None = None,
+                 tolerances: Tolerances = DEFAULT_TOLERANCES) -> None:
+        degree = _triple(degree, "degree")
+        periodic = tuple(bool(p) for p in _triple(periodic, "periodic"))
+        if not isinstance(knots, (list, tuple)) or len(knots) != 3:
+            raise ParameterError("knots: need a sequence of 3 knot vectors (u, v, w)")
+        bases = tuple(BSplineBasis(degree[a], knots[a], periodic[a], axis=AXES[a], tolerances=tolerances)
+                      for a in range(3))
+        cp = self._check_control_points(control_points, bases)
+        self._init(bases, cp, topology, tolerances, check=True)
+
+    # ---------------------------------------------------------------- creation
+    @staticmethod
+    def _check_control_points(control_points, bases) -> FloatArray:
+        try:
+            cp = np.array(control_points, dtype=np.float64, order="C", copy=True)
+        except (TypeError, ValueError):
+            raise ShapeError("control points: could not be read as an array of numbers") from None
+        if cp.ndim != 4 or cp.shape[3] != 3:
+            raise ShapeError(f"control points: got shape {cp.shape}; need (n_u, n_v, n_w, 3)")
+        for a, b in enumerate(bases):
+            if cp.shape[a] != b.n:
+                if b.periodic:
+                    need = f"need {b.n} (one period of {b.knots.size} knots holds n + 1)"
+                else:
+                    need = f"need {b.n} (= knots - degree - 1)"
+                raise ShapeError(
+                    f"control points in {AXES[a]}: got {cp.shape[a]} for {b.knots.size} knots of degree "
+                    f"{b.degree}; {need}", code="LATTICE_SHAPE")
+        if not np.all(np.isfinite(cp)):
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(cp))[0][:3])
+            raise ShapeError(f"control points: point {bad} is not finite; need finite coordinates",
+                             code="CONTROL_POINT_NOT_FINITE")
+        return cp
+
+    def _init(self, bases, cp, topology, tolerances, check: bool) -> None:
+        self.bases = bases
+        self._cp = cp
+        self._cp.flags.writeable = False
+        self.tolerances = tolerances
+        if check:
+            topology = self._resolve_topology(topology)
+        self.topology = topology
+
+    @classmethod
+    def _from_bases(cls, bases, cp, topology, tolerances=DEFAULT_TOLERANCES, check=False) -> "BSplineSolid":
+        """Fast path for data already checked (no copy, no validation unless asked)."""
+        obj = cls.__new__(cls)
+        obj._init(tuple(bases), np.ascontiguousarray(cp, dtype=np.float64), topology, tolerances, check)
+        return obj
+
+    def _axis_collapsed(self) -> bool:
+        cp = self._cp
+        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
+        spread = np.abs(cp[0] - cp[0, :1]).max()
+        return bool(spread <= self.tolerances.collapse * scale) and self.bases[0].clamped
+
+    def _resolve_topology(self, topology: str | None) -> str:
+        per = self.periodic
+        if topology is None:
+            if per[1] and not per[0] and not per[2]:
+                return "cylinder" if self._axis_collapsed() else "tube"
+            if not any(per):
+                return "box"
+            raise TopologyError(f"periodic flags {per}: only v may be periodic (cylinder or tube)",
+                                code="TOPOLOGY_PERIODIC")
+        if topology not in TOPOLOGIES:
+            raise ParameterError(f"topology: got {topology!r}; need one of {', '.join(TOPOLOGIES)}")
+        if topology == "box" and any(per):
+            raise TopologyError(f"topology box: got periodic flags {per}; need none periodic",
+                                code="TOPOLOGY_PERIODIC")
+        if topology in ("cylinder", "tube") and per != (False, True, False):
+            raise TopologyError(f"topology {topology}: got periodic flags {per}; need (False, True, False)",
+                                code="TOPOLOGY_PERIODIC")
+        if topology == "cylinder" and not self._axis_collapsed():
+            cp = self._cp
+            k = int(np.argmax(np.abs(cp[0] - cp[0, :1]).max(axis=(0, 2))))
+            raise TopologyError(
+                "topology cylinder: the u = 0 layer must collapse to one point per w index (the axis), "
+                f"with u clamped; w index {k} is spread by {np.ptp(cp[0, :, k], axis=0).max():.3g}",
+                code="AXIS_NOT_COLLAPSED")
+        return topology
+
+    def with_control_points(self, control_points: ArrayLike) -> "BSplineSolid":
+        """A solid with the same bases and topology and new control points (shape checked)."""
+        cp = self._check_control_points(control_points, self.bases)
+        return BSplineSolid._from_bases(self.bases, cp, self.topology, self.tolerances)
+
+    # ---------------------------------------------------------------- accessors
+    @property
+    def control_points(self) -> FloatArray:
+        """Control lattice, shape (n_u, n_v, n_w, 3), read-only."""
+        return self._cp
+
+    @property
+    def degree(self) -> tuple[int, int, int]:
+        return tuple(b.degree for b in self.bases)
+
+    @property
+    def knots(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return tuple(b.knots for b in self.bases)
+
+    @property
+    def periodic(self) -> tuple[bool, bool, bool]:
+        return tuple(b.periodic for b in self.bases)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Lattice shape (n_u, n_v, n_w)."""
+        return tuple(b.n for b in self.bases)
+
+    @property
+    def n_control_points(self) -> int:
+        return int(np.prod(self.shape))
+
+    def __repr__(self) -> str:
+        return (f"BSplineSolid(topology={self.topology!r}, shape={self.shape}, degree={self.degree}, "
+                f"periodic={self.periodic})")
+
+    def bounding_box(self) -> FloatArray:
+        """Bounding box of the control lattice (encloses the solid), shape (2, 3)."""
+        pts = self._cp.reshape(-1, 3)
+        return np.stack([pts.min(axis=0), pts.max(axis=0)])
+
+    # --------------------------------------------------------------- evaluation
+    def _prepare(self, params: ArrayLike) -> tuple[FloatArray, tuple]:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim == 0 or x.shape[-1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (..., 3) parameters (u, v, w)")
+        lead = x.shape[:-1]
+        x = x.reshape(-1, 3)
+        out = np.empty_like(x)
+        for a, b in enumerate(self.bases):
+            out[:, a] = b.prepare(x[:, a])
+        return out, lead
+
+    def _kernel_args(self):
+        args = []
+        for b in self.bases:
+            args += [b._t, b.degree, b._fmap]
+        return args
+
+    def evaluate(self, params: ArrayLike) -> FloatArray:
+        """Points of the solid at parameters.
+
+        Parameters
+        ----------
+        params : array_like, shape (..., 3)
+            (u, v, w) in [0, 1]; a periodic v wraps.
+
+        Returns
+        -------
+        points : ndarray, shape (..., 3)
+        """
+        x, lead = self._prepare(params)
+        out = np.empty_like(x)
+        _kernels.eval_points(*self._kernel_args(), self._cp, x, out)
+        return out.reshape(*lead, 3)
+
+    def derivatives(self, params: ArrayLike, orders) -> FloatArray:
+        """Partial derivatives at parameters.
+
+        Parameters
+        ----------
+        params : array_like, shape (..., 3)
+        orders : array_like of int, shape (M, 3)
+            Derivative order per direction for each requested partial.
+
+        Returns
+        -------
+        ders : ndarray, shape (..., M, 3)
+        """
+        x, lead = self._prepare(params)
+        orders = np.ascontiguousarray(np.atleast_2d(orders), dtype=np.int64)
+        if orders.ndim != 2 or orders.shape[1] != 3 or np.any(orders < 0):
+            raise ParameterError(f"orders: got {orders.tolist()}; need rows of 3 non-negative integers")
+        out = np.empty((x.shape[0], orders.shape[0], 3))
+        _kernels.eval_points_ders(*self._kernel_args(), self._cp, x, orders, out)
+        return out.reshape(*lead, orders.shape[0], 3)
+
+    def jacobian(self, params: ArrayLike) -> FloatArray:
+        """Jacobian matrices ``J[n, a, b] = d x_a / d param_b``, shape (..., 3, 3)."""
+        d = self.derivatives(params, [[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        return np.swapaxes(d, -1, -2)
+
+    def det_jacobian(self, params: ArrayLike) -> FloatArray:
+        """det J at parameters, shape (...)."""
+        return np.linalg.det(self.jacobian(params))
+
+    def evaluate_grid(self, u: ArrayLike, v: ArrayLike, w: ArrayLike, nderiv=(0, 0, 0)) -> FloatArray:
+        """Points (or one partial derivative) on the tensor grid u x v x w.
+
+        Parameters
+        ----------
+        u, v, w : array_like, 1-D
+        nderiv : sequence of 3 int
+            Derivative order per direction.
+
+        Returns
+        -------
+        points : ndarray, shape (len(u), len(v), len(w), 3)
+        """
+        tables = [b.dense(np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel(), operator.index(d))
+                  for b, x, d in zip(self.bases, (u, v, w), nderiv)]
+        return grid_contract(*tables, self._cp)
+
+    def jacobian_grid(self, u: ArrayLike, v: ArrayLike, w: ArrayLike) -> FloatArray:
+        """Jacobians on the grid u x v x w, shape (len(u), len(v), len(w), 3, 3)."""
+        g = [np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel() for x in (u, v, w)]
+        t = [[b.dense(x, 0), b.dense(x, 1)] for b, x in zip(self.bases, g)]
+        cols = [grid_contract(t[0][1], t[1][0], t[2][0], self._cp),
+                grid_contract(t[0][0], t[1][1], t[2][0], self._cp),
+                grid_contract(t[0][0], t[1][0], t[2][1], self._cp)]
+        return np.stack(cols, axis=-1)
+
+    # -------------------------------------------------------------- quadrature
+    def _gauss_rule(self, axis: int, order_per_span: int) -> tuple[FloatArray, FloatArray]:
+        x, wts = np.polynomial.legendre.leggauss(order_per_span)
+        br = self.bases[axis].breakpoints
+        a, b = br[:-1, None], br[1:, None]
+        return (0.5 * (b - a) * x + 0.5 * (b + a)).ravel(), (0.5 * (b - a) * wts).ravel()
+
+    @cached_property
+    def _volume_rule(self):
+        # det J has degree 3p - 1 in each direction: m Gauss points integrate 2m - 1 exactly.
+        return [self._gauss_rule(a, math.ceil(3 * p / 2)) for a, p in enumerate(self.degree)]
+
+    def signed_volume(self) -> float:
+        """Integral of det J over [0, 1]^3: the volume, negative for a left-handed parameterisation."""
+        (u, wu), (v, wv), (w, ww) = self._volume_rule
+        det = np.linalg.det(self.jacobian_grid(u, v, w))
+        return float(np.einsum("abc,a,b,c->", det, wu, wv, ww))
+
+    def volume(self) -> float:
+        """Exact enclosed volume (mm^3 for documents in mm).
+
+        Gauss-Legendre quadrature of det J with ceil(3p/2) points per knot span
+        and direction integrates the polynomial det J exactly (up to rounding).
+        Meaningful when the certificate says det J > 0.
+        """
+        return abs(self.signed_volume())
+
+    def volume_gradient(self) -> FloatArray:
+        """Exact gradient of :meth:`signed_volume` with respect to the control points, shape (n_u, n_v, n_w, 3).
+
+        Notes
+        -----
+        With x_u, x_v, x_w the columns of J, ``d det J / d C_ijk`` is
+        ``B_i' B_j B_k (x_v x x_w) + B_i B_j' B_k (x_w x x_u) + B_i B_j B_k' (x_u x x_v)``,
+        integrated with the same exact rule as the volume.
+        """
+        rules = self._volume_rule
+        tabs = [[b.dense(x, 0), b.dense(x, 1)] for b, (x, _) in zip(self.bases, rules)]
+        J = self.jacobian_grid(*(x for x, _ in rules))
+        wgt = np.einsum("a,b,c->abc", *(w for _, w in rules))
+        xu, xv, xw = J[..., 0], J[..., 1], J[..., 2]
+        terms = [(np.cross(xv, xw), (1, 0, 0)), (np.cross(xw, xu), (0, 1, 0)), (np.cross(xu, xv), (0, 0, 1))]
+        grad = np.zeros(self._cp.shape)
+        for vec, (du, dv, dw) in terms:
+            f = vec * wgt[..., None]
+            # grad[i,j,k,:] += sum_abc Bu[a,i] Bv[b,j] Bw[c,k] f[a,b,c,:]  (transposed contraction)
+            grad += grid_contract(tabs[0][du].T, tabs[1][dv].T, tabs[2][dw].T, f)
+        return grad
+
+    # ------------------------------------------------------------- certificate
+    def jacobian_certificate(self, *, max_refinements: int = 2) -> JacobianCertificate:
+        """Prove det J > 0 over the whole solid, or find where it fails.
+
+        On every knot span, det J is a polynomial of degree 3p - 1 per direction.
+        It is sampled at Chebyshev-Lobatto nodes and converted exactly to its
+        Bernstein coefficients, whose minimum bounds det J from below on the span.
+        Where the bound is not positive but no sample is either, every span is
+        split in two (exact knot insertion) and the test repeated.
+
+        On a collapsed axis (cylinder), det J vanishes at u = 0 by construction;
+        the span's coefficients at u = 0 are skipped, which proves det J / u > 0.
+        """
+        solid = self
+        for level in range(max_refinements + 1):
+            cert = solid._certify_once(level)
+            if cert.status != "undecided" or level == max_refinements:
+                return cert
+            solid = solid.refined(2)
+        return cert  # pragma: no cover
+
+    def _certify_once(self, level: int) -> JacobianCertificate:
+        q = [3 * p for p in self.degree]  # coefficients per direction
+        nodes, inv = [], []
+        for a, (b, qa) in enumerate(zip(self.bases, q)):
+            br = b.breakpoints
+            s = 0.5 - 0.5 * np.cos(np.pi * np.arange(qa) / (qa - 1))  # Chebyshev-Lobatto on [0, 1]
+            nodes.append((br[:-1, None] + (br[1:] - br[:-1])[:, None] * s).ravel())
+            m = qa - 1
+            bern = np.array([[math.comb(m, i) * si ** i * (1 - si) ** (m - i) for i in range(qa)] for si in s])
+            inv.append(np.linalg.inv(bern))
+        J = self.jacobian_grid(*nodes)
+        det = np.linalg.det(J)
+        mean = self.signed_volume()
+        sign = 1.0 if mean >= 0 else -1.0
+        scale = abs(mean) or 1.0
+        det = det * sign
+        nsp = [b.n_spans for b in self.bases]
+        cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2])
+        coef = np.einsum("ia,uavbwc->uivbwc", inv[0], cells, optimize=True)
+        coef = np.einsum("jb,uivbwc->uivjwc", inv[1], coef, optimize=True)
+        coef = np.einsum("kc,uivjwc->uivjwk", inv[2], coef, optimize=True)
+        sample_mask = np.ones(det.shape, dtype=bool)
+        if self.topology == "cylinder":
+            # The layer at u = 0 of the first u span is det J on the axis, zero by construction.
+            if np.all(np.abs(coef[0, 0]) <= 1e-9 * scale):
+                coef = coef.copy()
+                coef[0, 0] = np.inf
+            sample_mask[0] = False
+        lower = float(coef.min()) / scale
+        masked = np.where(sample_mask, det, np.inf)
+        idx = np.unravel_index(int(np.argmin(masked)), det.shape)
+        where = (float(nodes[0][idx[0]]), float(nodes[1][idx[1]]), float(nodes[2][idx[2]]))
+        min_sampled = float(masked[idx]) / scale
+        if min_sampled <= 0.0:
+            status = "folded"
+        elif lower > 0.0:
+            status = "positive"
+        else:
+            status = "undecided"
+        return JacobianCertificate(status, lower, min_sampled, where, level)
+
+    # ------------------------------------------------------ curves and surfaces
+    def isocurve(self, axis, at: tuple[float, float]) -> BSplineCurve:
+        """The exact iso-parametric curve along ``axis`` with the other two parameters fixed.
+
+        ``at`` gives the two fixed parameters in (u, v, w) order without ``axis``.
+        A fibre is ``isocurve("w", (u, v))``.
+        """
+        a = _axis_index(axis)
+        others = [o for o in range(3) if o != a]
+        weights = [self.bases[o].dense(np.atleast_1d(float(x)))[0] for o, x in zip(others, at)]
+        cp = np.moveaxis(self._cp, a, 0)  # (n_a, n_o1, n_o2, 3)
+        ccp = np.einsum("aijd,i,j->ad", cp, weights[0], weights[1])
+        return BSplineCurve(self.bases[a], ccp)
+
+    def fibre(self, u: float, v: float) -> BSplineCurve:
+        """The fibre through (u, v): the exact curve along w."""
+        return self.isocurve("w", (u, v))
+
+    def isosurface(self, axis, value: float) -> BSplineSurface:
+        """The exact iso-parametric surface ``axis = value``; its parameters are the other two in order."""
+        a = _axis_index(axis)
+        wts = self.bases[a].dense(np.atleast_1d(float(value)))[0]
+        cp = np.tensordot(wts, np.moveaxis(self._cp, a, 0), axes=(0, 0))
+        others = tuple(self.bases[o] for o in range(3) if o != a)
+        return BSplineSurface(others, cp)
+
+    def boundary_faces(self) -> tuple[str, ...]:
+        """Names of the faces that bound the solid: "u0", "u1", "v0", "v1", "w0", "w1".
+
+        A box has all six; a cylinder u1, w0, w1 (u0 is the axis, v is closed); a
+        tube u0, u1, w0, w1.
+        """
+        return {"box": ("u0", "u1", "v0", "v1", "w0", "w1"),
+                "cylinder": ("u1", "w0", "w1"),
+                "tube": ("u0", "u1", "w0", "w1")}[self.topology]
+
+    def boundary_surface(self, face: str) -> BSplineSurface:
+        """The exact boundary surface of a face (see :meth:`boundary_faces`)."""
+        if face not in ("u0", "u1", "v0", "v1", "w0", "w1"):
+            raise ParameterError(f"face: got {face!r}; need one of u0, u1, v0, v1, w0, w1")
+        return self.isosurface(face[0], float(face[1]))
+
+    def boundary_normals(self, face: str, st: ArrayLike) -> FloatArray:
+        """Exact outward unit normals of a boundary face at its parameters (s, t), shape (N, 3)."""
+        n = self.boundary_surface(face).normals(st)
+        # The surface parameters are the other two in cyclic order for u and w, reversed for v.
+        outward = {"u1": 1, "u0": -1, "v1": -1, "v0": 1, "w1": 1, "w0": -1}[face]
+        return n * outward * (1.0 if self.signed_volume() >= 0 else -1.0)
+
+    def boundary_mesh(self, resolution=32):
+        """Closed, watertight triangle mesh of the boundary (a ``trimesh.Trimesh``).
+
+        Parameters
+        ----------
+        resolution : int or sequence of 3 int
+            Segments along u, v and w. The periodic seam and the collapsed axis
+            carry no duplicate vertices; triangles wind outward.
+        """
+        from ._tessellate import BoundaryTessellation
+        return BoundaryTessellation(self, resolution).mesh()
+
+    # ------------------------------------------------------------- refinement
+    def _transformed_axis(self, axis: int, new_basis: BSplineBasis, lo: float = 0.0, hi: float = 1.0,
+                          topology: str | None = None) -> "BSplineSolid":
+        a = transfer_matrix(self.bases[axis], new_basis, lo=lo, hi=hi, tolerances=self.tolerances)
+        cp = np.moveaxis(np.tensordot(a, np.moveaxis(self._cp, axis, 0), axes=(1, 0)), 0, axis)
+        bases = list(self.bases)
+        bases[axis] = new_basis
+        return BSplineSolid._from_bases(bases, np.ascontiguousarray(cp), topology or self.topology,
+                                        self.tolerances)
+
+    def insert_knots(self, axis, values: ArrayLike) -> "BSplineSolid":
+        """Exact knot insertion: the same solid with more control points along ``axis``.
+
+        ``values`` are normalised parameters in [0, 1].
+        """
+        a = _axis_index(axis)
+        return self._transformed_axis(a, self.bases[a].with_knots_inserted(values))
+
+    def elevate_degree(self, axis, times: int = 1) -> "BSplineSolid":
+        """Exact degree elevation along ``axis``: the same solid at degree + times."""
+        a = _axis_index(axis)
+        return self._transformed_axis(a, self.bases[a].elevated(times))
+
+    def refined(self, splits: int = 2) -> "BSplineSolid":
+        """Split every knot span into ``splits`` equal parts in every direction (exact)."""
+        solid = self
+        for a in range(3):
+            br = solid.bases[a].breakpoints
+            new = (br[:-1, None] + (br[1:] - br[:-1])[:, None] * (np.arange(1, splits) / splits)).ravel()
+            solid = solid.insert_knots(a, new)
+        return solid
+
+    def subvolume(self, u=(0.0, 1.0), v=(0.0, 1.0), w=(0.0, 1.0)) -> "BSplineSolid":
+        """The part of the solid over a parameter box, re-parameterised to [0, 1]^3 (exact).
+
+        A direction restricted to less than its whole range becomes clamped and
+        open; a periodic direction asked for (0, 1) stays periodic.
+        """
+        solid = self
+        ranges = (u, v, w)
+        topo = self.topology
+        for a in range(3):
+            lo, hi = (float(x) for x in ranges[a])
+            if (lo, hi) == (0.0, 1.0):
+                continue
+            b = solid.bases[a]
+            if a == 0 and lo > 0.0 and topo == "cylinder":
+                topo = "tube"
+            if a == 1 and b.periodic:
+                topo = "box"
+            solid = solid._transformed_axis(a, b.restricted(lo, hi), lo, hi, topology=topo)
+        return solid
+
+    # ------------------------------------------------------------------ affine
+    def transformed(self, matrix: ArrayLike | None = None, offset: ArrayLike | None = None) -> "BSplineSolid":
+        """The affine image ``x -> matrix @ x + offset`` (exact: applied to the control points)."""
+        a = np.eye(3) if matrix is None else np.asarray(matrix, dtype=np.float64)
+        b = np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64)
+        if a.shape == (4, 4):
+            a, b = a[:3, :3], a[:3, 3] + b
+        if a.shape != (3, 3) or b.shape != (3,):
+            raise ShapeError(f"affine transform: got matrix {a.shape} and offset {b.shape}; need (3, 3) or (4, 4) "
+                             "and (3,)")
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ShapeError("affine transform: need finite numbers")
+        cp = self._cp @ a.T + b
+        return BSplineSolid._from_bases(self.bases, cp, self.topology, self.tolerances)

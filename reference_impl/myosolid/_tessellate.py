@@ -1,0 +1,229 @@
+"""Display through precomputed basis tables: boundary tessellation and incremental update.
+
+A :class:`BasisTable` holds, for a fixed set of parameter points, every non-zero
+product ``B_i(u) B_j(v) B_k(w)`` as a sparse matrix, so the positions are one
+sparse product with the control points, and moving one control point changes
+only the rows of its column (the incremental update of the original method).
+
+A :class:`BoundaryTessellation` is the watertight triangle mesh of a solid's
+boundary at a fixed resolution: vertices are the nodes of the (u, v, w) grid on
+the boundary faces, shared along edges, one per seam node and one per axis node.
+Its full update contracts the lattice with dense 1-D tables face by face (and
+can do so for a batch of lattices at once); its incremental update goes through
+the basis table.
+"""
+
+from __future__ import annotations
+
+import operator
+
+import numpy as np
+import scipy.sparse
+
+from ._errors import ParameterError, ShapeError
+from ._solid import BSplineSolid, grid_contract
+from ._typing import ArrayLike, FloatArray, IntArray
+
+__all__ = ["BasisTable", "BoundaryTessellation"]
+
+
+class BasisTable:
+    """Pre-evaluated basis products of a solid's bases at fixed parameters.
+
+    Parameters
+    ----------
+    solid : BSplineSolid
+        Supplies the bases (its control points are not stored).
+    params : array_like, shape (N, 3)
+
+    Attributes
+    ----------
+    matrix : scipy.sparse.csr_array, shape (N, n_u * n_v * n_w)
+        ``positions = matrix @ control_points.reshape(-1, 3)``.
+    """
+
+    def __init__(self, solid: BSplineSolid, params: ArrayLike) -> None:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        self.shape = solid.shape
+        nu, nv, nw = self.shape
+        (vu, iu), (vv, iv), (vw, iw) = (b.evaluate(x[:, a]) for a, b in enumerate(solid.bases))
+        vu, vv, vw = vu[0], vv[0], vw[0]
+        n = x.shape[0]
+        weights = (vu[:, :, None, None] * vv[:, None, :, None] * vw[:, None, None, :]).reshape(n, -1)
+        flat = ((iu[:, :, None, None] * nv + iv[:, None, :, None]) * nw + iw[:, None, None, :]).reshape(n, -1)
+        k = weights.shape[1]
+        self.matrix = scipy.sparse.csr_array((weights.ravel(), flat.ravel(), np.arange(0, n * k + 1, k)),
+                                             shape=(n, nu * nv * nw))
+        self.matrix.sum_duplicates()
+        csc = self.matrix.tocsc()
+        self._col_ptr, self._col_rows, self._col_vals = csc.indptr, csc.indices, csc.data
+
+    @property
+    def n_points(self) -> int:
+        return self.matrix.shape[0]
+
+    def evaluate(self, control_points: ArrayLike) -> FloatArray:
+        """Positions for a control lattice of the table's shape, (N, 3)."""
+        cp = np.asarray(control_points, dtype=np.float64)
+        if cp.shape != (*self.shape, 3):
+            raise ShapeError(f"control points: got shape {cp.shape}; need {(*self.shape, 3)}")
+        return self.matrix @ cp.reshape(-1, 3)
+
+    def column(self, index) -> tuple[IntArray, FloatArray]:
+        """Rows touched by control point ``index`` (i, j, k) and their weights."""
+        q = int(np.ravel_multi_index(tuple(operator.index(i) for i in index), self.shape))
+        lo, hi = self._col_ptr[q], self._col_ptr[q + 1]
+        return self._col_rows[lo:hi], self._col_vals[lo:hi]
+
+    def update(self, positions: FloatArray, index, delta: ArrayLike) -> IntArray:
+        """Add the effect of moving control point ``index`` by ``delta`` to ``positions`` in place.
+
+        Returns the indices of the rows that changed.
+        """
+        rows, vals = self.column(index)
+        positions[rows] += vals[:, None] * np.asarray(delta, dtype=np.float64)
+        return rows
+
+
+_FACE_AXES = {"u": 0, "v": 1, "w": 2}
+
+
+class BoundaryTessellation:
+    """Watertight, outward-wound triangle mesh of a solid's boundary, kept up to date.
+
+    Parameters
+    ----------
+    solid : BSplineSolid
+    resolution : int or sequence of 3 int
+        Segments along u, v and w.
+
+    Attributes
+    ----------
+    params : ndarray, shape (n_vertices, 3)
+        Parameters of every vertex.
+    faces : ndarray of int, shape (n_triangles, 3)
+    positions : ndarray, shape (n_vertices, 3)
+    """
+
+    def __init__(self, solid: BSplineSolid, resolution=32) -> None:
+        res = resolution if isinstance(resolution, (list, tuple)) else (resolution,) * 3
+        if len(res) != 3:
+            raise ParameterError(f"resolution: got {len(res)} entries; need 1 or 3")
+        res = tuple(operator.index(r) for r in res)
+        if min(res) < 1:
+            raise ParameterError(f"resolution: got {res}; need at least 1 segment per direction")
+        self.solid = solid
+        self.resolution = res
+        per = solid.periodic
+        if per[1] and res[1] < 3:
+            raise ParameterError(f"resolution in v (periodic): got {res[1]}; need at least 3")
+        counts = [r if p else r + 1 for r, p in zip(res, per)]
+        grids = [np.arange(c) / r for c, r in zip(counts, res)]
+        self._grids = grids
+        node = np.full(counts, -1, dtype=np.int64)
+        faces = solid.boundary_faces()
+        on = np.zeros(counts, dtype=bool)
+        for f in faces:
+            sl = [slice(None)] * 3
+            sl[_FACE_AXES[f[0]]] = 0 if f[1] == "0" else counts[_FACE_AXES[f[0]]] - 1
+            on[tuple(sl)] = True
+        node[on] = np.arange(int(on.sum()))
+        if solid.topology == "cylinder":
+            node[0] = np.where(on[0], node[0, :1], -1)  # one vertex per axis node
+        tris = []
+        self._face_nodes = {}
+        for f in faces:
+            a = _FACE_AXES[f[0]]
+            e1, e2 = (a + 1) % 3, (a + 2) % 3
+            side = 0 if f[1] == "0" else counts[a] - 1
+            ids = np.moveaxis(node, (a, e1, e2), (0, 1, 2))[side]  # (c_e1, c_e2)
+            self._face_nodes[f] = (a, side, ids)
+            n1, n2 = ids.shape
+            i1 = np.arange(n1 if per[e1] else n1 - 1)
+            i2 = np.arange(n2 if per[e2] else n2 - 1)
+            j1, j2 = np.meshgrid(i1, i2, indexing="ij")
+            k1, k2 = (j1 + 1) % n1, (j2 + 1) % n2
+            va, vb, vc, vd = ids[j1, j2], ids[k1, j2], ids[k1, k2], ids[j1, k2]
+            t = np.concatenate([np.stack([va, vb, vc], -1).reshape(-1, 3), np.stack([va, vc, vd], -1).reshape(-1, 3)])
+            if f[1] == "0":
+                t = t[:, ::-1]
+            tris.append(t)
+        tri = np.concatenate(tris)
+        keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
+        tri = tri[keep]
+        # Compact: ids in use, in order of first appearance in the node grid.
+        used = np.unique(tri)
+        remap = np.full(int(on.sum()), -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        orient = 1.0 if solid.signed_volume() >= 0 else -1.0
+        self.faces = remap[tri] if orient > 0 else remap[tri][:, ::-1]
+        flat_nodes = node.ravel()
+        first = np.full(int(on.sum()), -1, dtype=np.int64)
+        order = np.flatnonzero(flat_nodes >= 0)[::-1]
+        first[flat_nodes[order]] = order
+        gi = np.unravel_index(first[used], counts)
+        self.params = np.stack([grids[0][gi[0]], grids[1][gi[1]], grids[2][gi[2]]], axis=-1)
+        for f, (a, side, ids) in self._face_nodes.items():
+            self._face_nodes[f] = (a, side, np.where(ids >= 0, remap[np.maximum(ids, 0)], -1))
+        self._tables = {f: [b.dense(g) for b, g in zip(solid.bases, grids)] for f in faces}
+        for f, (a, side, ids) in self._face_nodes.items():
+            tabs = self._tables[f]
+            tabs[a] = tabs[a][side:side + 1]
+        self._control_points = np.array(solid.control_points)
+        self.positions = self.full_positions(self._control_points)
+        self._table: BasisTable | None = None
+
+    @property
+    def basis_table(self) -> BasisTable:
+        """The sparse basis table of the vertices (built on first use)."""
+        if self._table is None:
+            self._table = BasisTable(self.solid, self.params)
+        return self._table
+
+    @property
+    def control_points(self) -> FloatArray:
+        return self._control_points
+
+    def full_positions(self, control_points: ArrayLike) -> FloatArray:
+        """Vertex positions for a lattice, or a batch of lattices (..., n_u, n_v, n_w, 3) -> (..., n_vertices, 3).
+
+        Every face is contracted with its dense 1-D tables (sum factorisation).
+        """
+        cp = np.asarray(control_points, dtype=np.float64)
+        batch = cp.shape[:-4]
+        out = np.empty((*batch, self.params.shape[0], 3))
+        for f, (a, side, ids) in self._face_nodes.items():
+            g = grid_contract(*self._tables[f], cp)             # (..., c_u, c_v, c_w, 3), one layer along a
+            g = np.moveaxis(g, (-4 + a, -4 + (a + 1) % 3, -4 + (a + 2) % 3), (-4, -3, -2))[..., 0, :, :, :]
+            mask = ids >= 0
+            out[..., ids[mask], :] = g[..., mask, :]
+        return out
+
+    def retessellate(self, control_points: ArrayLike | None = None) -> FloatArray:
+        """Recompute every vertex from (new) control points."""
+        if control_points is not None:
+            cp = np.asarray(control_points, dtype=np.float64)
+            if cp.shape != self._control_points.shape:
+                raise ShapeError(f"control points: got shape {cp.shape}; need {self._control_points.shape}")
+            self._control_points = np.array(cp)
+        self.positions = self.full_positions(self._control_points)
+        return self.positions
+
+    def move_control_point(self, index, new_position: ArrayLike) -> IntArray:
+        """Move one control point and update only the vertices it influences; returns their indices."""
+        index = tuple(operator.index(i) for i in index)
+        new = np.asarray(new_position, dtype=np.float64)
+        delta = new - self._control_points[index]
+        self._control_points[index] = new
+        return self.basis_table.update(self.positions, index, delta)
+
+    def current_solid(self) -> BSplineSolid:
+        """The solid with the tessellation's current control points."""
+        return self.solid.with_control_points(self._control_points)
+
+    def mesh(self):
+        """The current mesh as a ``trimesh.Trimesh`` (no vertex merging or reordering)."""
+        import trimesh
+        return trimesh.Trimesh(vertices=self.positions.copy(), faces=self.faces.copy(), process=False)

@@ -1,0 +1,38 @@
+"""Numerical tolerances, in one documented, immutable place.
+
+Functions that need a tolerance take a :class:`Tolerances` argument (keyword-only,
+defaulting to :data:`DEFAULT_TOLERANCES`); there is no module-level mutable state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["Tolerances", "DEFAULT_TOLERANCES"]
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Tolerances used by the engine.
+
+    Attributes
+    ----------
+    knot : float
+        Two normalised knots closer than this are the same knot (multiplicity).
+    collapse : float
+        Relative size (of the lattice's bounding-box diagonal) under which the
+        control points of one axis ring count as one point (collapsed axis).
+    transfer : float
+        Largest residual accepted when expressing one spline space exactly in a
+        refined one (knot insertion, degree elevation, sub-volume extraction).
+    newton : float
+        Parameter-space step under which an inversion iteration has converged.
+    """
+
+    knot: float = 1e-12
+    collapse: float = 1e-9
+    transfer: float = 1e-9
+    newton: float = 1e-13
+
+
+DEFAULT_TOLERANCES = Tolerances()

@@ -1,0 +1,108 @@
+"""Independent oracles for the engine tests.
+
+Nothing here calls the engine's evaluation code: the naive Cox-de Boor recursion
+follows the textbook definition, and the scipy conversion rebuilds the
+unrolled periodic knot vector from the documented convention itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import NdBSpline
+
+
+def cox_de_boor(t, p, i, x):
+    """B_{i,p}(x) on knots t by the recursive definition (0/0 := 0), right-continuous, closed at the end."""
+    t = np.asarray(t, dtype=float)
+    if p == 0:
+        last = t[-1]
+        inside = (t[i] <= x < t[i + 1]) or (x == last and t[i] < t[i + 1] == last)
+        return 1.0 if inside else 0.0
+    out = 0.0
+    d1 = t[i + p] - t[i]
+    if d1 > 0:
+        out += (x - t[i]) / d1 * cox_de_boor(t, p - 1, i, x)
+    d2 = t[i + p + 1] - t[i + 1]
+    if d2 > 0:
+        out += (t[i + p + 1] - x) / d2 * cox_de_boor(t, p - 1, i + 1, x)
+    return out
+
+
+def periodic_unrolled(knots, p):
+    """Documented convention: one period t_0..t_n continued by t_{i+n} = t_i + T; returns (ext, fmap, n).
+
+    ext has knots t_{-p} .. t_{n+p}; extended function m starts at t_{m-p} and is periodic function (m - p) mod n.
+    """
+    t = np.asarray(knots, dtype=float)
+    n = t.size - 1
+    period = t[-1] - t[0]
+    idx = np.arange(-p, n + p + 1)
+    ext = t[idx % n] + period * (idx // n)
+    fmap = (np.arange(n + p) - p) % n
+    return ext, fmap, n
+
+
+def normalise(ext, a, b):
+    return (np.asarray(ext, dtype=float) - a) / (b - a)
+
+
+def naive_basis_row(knots, p, periodic, x):
+    """All n basis functions at normalised x (a float), straight from the definition."""
+    t = np.asarray(knots, dtype=float)
+    if periodic:
+        ext, fmap, n = periodic_unrolled(t, p)
+        ext = normalise(ext, t[0], t[-1])
+        xw = x - np.floor(x)
+        row = np.zeros(n)
+        for m in range(n + p):
+            row[fmap[m]] += cox_de_boor(ext, p, m, xw)
+        return row
+    n = t.size - p - 1
+    tn = normalise(t, t[p], t[n])
+    if x >= 1.0:
+        # closed at the right end of the domain: evaluate as the limit from the left
+        x = np.nextafter(1.0, 0.0)
+    return np.array([cox_de_boor(tn, p, i, x) for i in range(n)])
+
+
+def to_scipy(solid):
+    """The solid as a scipy NdBSpline on normalised, unrolled knots (periodic v wrapped by hand)."""
+    ts, maps = [], []
+    for b in solid.bases:
+        t = np.asarray(b.knots, dtype=float)
+        p = b.degree
+        if b.periodic:
+            ext, fmap, n = periodic_unrolled(t, p)
+            ts.append(normalise(ext, t[0], t[-1]))
+            maps.append(fmap)
+        else:
+            n = t.size - p - 1
+            ts.append(normalise(t, t[p], t[n]))
+            maps.append(np.arange(n))
+    c = solid.control_points[np.ix_(*maps)]
+    return NdBSpline(tuple(ts), c, tuple(b.degree for b in solid.bases))
+
+
+def random_solid(rng, shape=(5, 6, 7), degree=(3, 2, 3), periodic=(False, False, False), clamped=True,
+                 uniform=False):
+    """A solid with random non-uniform knots and random control points near a box."""
+    import myosolid as ms
+
+    knots = []
+    for n, p, per in zip(shape, degree, periodic):
+        if per:
+            inner = np.sort(rng.random(n - 1)) if not uniform else np.linspace(0, 1, n + 1)[1:-1]
+            knots.append(np.concatenate([[0.0], inner, [1.0]]) * 3.0 - 1.0)
+        else:
+            m = n - p + 1
+            inner = np.sort(rng.random(m - 2)) if not uniform else np.linspace(0, 1, m)[1:-1]
+            core = np.concatenate([[0.0], inner, [1.0]])
+            if clamped:
+                knots.append(np.concatenate([[0.0] * p, core, [1.0] * p]) * 2.0 + 0.5)
+            else:
+                lo = -np.sort(rng.random(p))[::-1] * 0.5
+                hi = 1.0 + np.sort(rng.random(p)) * 0.5
+                knots.append(np.concatenate([lo, core, hi]))
+    g = np.meshgrid(*[np.linspace(0, 1, n) for n in shape], indexing="ij")
+    cp = np.stack(g, -1) * [10.0, 12.0, 14.0] + rng.normal(scale=0.3, size=(*shape, 3))
+    return ms.BSplineSolid(degree, knots, cp, periodic, topology="box" if not any(periodic) else "tube")

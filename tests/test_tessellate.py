@@ -1,0 +1,84 @@
+"""Boundary meshes and incremental display through basis tables."""
+
+import numpy as np
+import pytest
+import trimesh
+
+import myosolid as ms
+from oracles import random_solid
+
+
+def _solids():
+    rng = np.random.default_rng(0)
+    yield "box", ms.box((2.0, 3.0, 4.0), shape=(4, 5, 4))
+    yield "cylinder", ms.cylinder(2.0, 6.0, shape=(4, 10, 6))
+    yield "tube", ms.tube(1.0, 2.5, 6.0, shape=(4, 9, 5))
+    yield "random box", random_solid(rng, shape=(5, 6, 7), degree=(3, 2, 3))
+    yield "mirrored cylinder", ms.cylinder(2.0, 6.0).transformed(np.diag([1.0, -1.0, 1.0]))
+
+
+class TestBoundaryMesh:
+    @pytest.mark.parametrize("name,solid", list(_solids()))
+    def test_closed_watertight_outward(self, name, solid):
+        mesh = solid.boundary_mesh((6, 12, 10))
+        assert mesh.is_watertight and mesh.is_winding_consistent
+        assert mesh.volume > 0  # outward winding
+        assert mesh.area_faces.min() > 0  # no degenerate triangles
+        merged = mesh.copy()
+        merged.merge_vertices(digits_vertex=9)
+        assert len(merged.vertices) == len(mesh.vertices)  # no duplicate seam or axis vertices
+        assert mesh.euler_number == (0 if name == "tube" else 2)  # a tube is a solid torus
+
+    @pytest.mark.parametrize("name,solid", list(_solids())[:3])
+    def test_mesh_volume_converges_to_exact_volume(self, name, solid):
+        exact = solid.volume()
+        errs = [abs(solid.boundary_mesh(r).volume - exact) / exact for r in (8, 16, 32, 64)]
+        assert errs[-1] < 2e-3
+        assert all(b < a * 0.5 or b < 1e-13 for a, b in zip(errs, errs[1:]))  # second order
+
+    def test_vertices_lie_on_the_solid(self):
+        s = ms.cylinder(2.0, 6.0, shape=(4, 10, 6))
+        t = ms.BoundaryTessellation(s, 8)
+        assert np.abs(t.positions - s.evaluate(t.params)).max() < 1e-12
+        assert np.abs(t.basis_table.evaluate(s.control_points) - t.positions).max() < 1e-12
+
+    def test_face_normals_agree_with_exact_normals(self):
+        s = ms.cylinder(2.0, 6.0, shape=(4, 10, 6))
+        mesh = s.boundary_mesh((4, 64, 32))
+        tris = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+        c = tris.triangles_center
+        side = np.abs(c[:, 2] - 3.0) < 2.5
+        radial = c[side, :2] / np.linalg.norm(c[side, :2], axis=1, keepdims=True)
+        assert np.all(np.einsum("nd,nd->n", tris.face_normals[side, :2], radial) > 0.95)
+
+    def test_bad_resolution(self):
+        with pytest.raises(ms.ParameterError, match="resolution"):
+            ms.cylinder().boundary_mesh(0)
+        with pytest.raises(ms.ParameterError, match="periodic"):
+            ms.cylinder().boundary_mesh((4, 2, 4))
+
+
+class TestIncrementalUpdate:
+    def test_moving_a_control_point_updates_only_what_it_touches(self):
+        s = ms.cylinder(20.0, 100.0, shape=(4, 12, 10))
+        t = ms.BoundaryTessellation(s, (8, 64, 64))
+        rng = np.random.default_rng(1)
+        for _ in range(20):
+            idx = (int(rng.integers(1, 4)), int(rng.integers(12)), int(rng.integers(10)))
+            before = t.positions.copy()
+            rows = t.move_control_point(idx, t.control_points[idx] + rng.normal(size=3))
+            full = t.full_positions(t.control_points)
+            assert np.abs(t.positions - full).max() < 1e-10
+            changed = np.flatnonzero(np.any(before != t.positions, axis=1))
+            assert set(changed) <= set(rows.tolist())
+            assert len(rows) < 0.25 * len(t.positions)
+
+    def test_batch_retessellation(self):
+        s = ms.cylinder(20.0, 100.0, shape=(4, 12, 10))
+        t = ms.BoundaryTessellation(s, 16)
+        rng = np.random.default_rng(2)
+        stack = s.control_points + rng.normal(size=(5, *s.control_points.shape))
+        stack[:, 0] = stack[:, 0, :1]  # keep the axis collapsed
+        batch = t.full_positions(stack)
+        for b in range(5):
+            assert np.abs(batch[b] - s.with_control_points(stack[b]).evaluate(t.params)).max() < 1e-10
