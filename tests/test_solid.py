@@ -180,6 +180,15 @@ class TestVolume:
         assert abs(s.volume() - 7.0 * area) < 1e-12 * s.volume()
         assert abs(s.volume() / (np.pi * 4 * 7) - 1) < 0.01  # close to a true circle
 
+    @pytest.mark.parametrize("case", CASES)
+    def test_boundary_flux_equals_det_j_integral(self, case):
+        rng = np.random.default_rng(15)
+        s = random_solid(rng, **case)
+        a, b = s.signed_volume(method="boundary"), s.signed_volume(method="jacobian")
+        assert abs(a - b) < 1e-12 * abs(b)
+        with pytest.raises(ms.ParameterError, match="method: got 'x'"):
+            s.signed_volume(method="x")
+
     def test_volume_gradient_matches_finite_differences(self):
         rng = np.random.default_rng(10)
         s = random_solid(rng, **CASES[4])

@@ -73,6 +73,16 @@ class TestIncrementalUpdate:
             assert set(changed) <= set(rows.tolist())
             assert len(rows) < 0.25 * len(t.positions)
 
+    def test_reused_buffer(self):
+        s = ms.cylinder(20.0, 100.0, shape=(4, 12, 10))
+        t = ms.BoundaryTessellation(s, 8)
+        stack = np.repeat(s.control_points[None], 3, axis=0)
+        buf = t.batch_buffer(3)
+        got = t.full_positions(stack, out=buf)
+        assert np.shares_memory(got, buf) and np.abs(got[2] - t.positions).max() < 1e-12
+        with pytest.raises(ms.ShapeError, match="see batch_buffer"):
+            t.full_positions(stack, out=t.batch_buffer(2))
+
     def test_batch_retessellation(self):
         s = ms.cylinder(20.0, 100.0, shape=(4, 12, 10))
         t = ms.BoundaryTessellation(s, 16)

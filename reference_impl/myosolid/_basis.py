@@ -150,6 +150,7 @@ class BSplineBasis:
         self.axis = axis
         self.knots = t
         self.tolerances = tolerances
+        self._cache: dict = {}
         if self.periodic:
             n = t.size - 1
             if n < p + 1:
@@ -179,6 +180,8 @@ class BSplineBasis:
         else:
             self._t = np.ascontiguousarray(tn)
             self._fmap = np.arange(n, dtype=np.int64)
+        # Span lookup table and reciprocal knot differences for the compiled point kernels.
+        self._lut, self._inv = _kernels.knot_tables(self._t, p, self._fmap.size, 4 * self._fmap.size)
 
     # ------------------------------------------------------------------ checks
     def _check_multiplicities(self, tn: FloatArray) -> None:
@@ -385,6 +388,32 @@ class BSplineBasis:
                 best = xn
             out[j] = best
         return out - np.floor(out) if self.periodic else out
+
+    def gauss_table(self, points_per_span: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Gauss-Legendre rule on every knot span with dense basis tables (cached per basis).
+
+        Returns ``(x, weights, B, dB)`` with ``B[q, i] = B_i(x_q)`` and ``dB`` its derivative.
+        """
+        key = ("gauss", int(points_per_span))
+        hit = self._cache.get(key)
+        if hit is None:
+            g, gw = np.polynomial.legendre.leggauss(points_per_span)
+            br = self.breakpoints
+            h = (br[1:] - br[:-1])[:, None]
+            x = (br[:-1, None] + 0.5 * h * (g + 1.0)).ravel()
+            wts = (0.5 * h * gw).ravel()
+            hit = (x, wts, self.dense(x, 0), self.dense(x, 1))
+            self._cache[key] = hit
+        return hit
+
+    def row(self, x: float, nderiv: int = 0) -> FloatArray:
+        """Dense row of all basis functions (or a derivative) at one parameter, shape (1, n) (cached)."""
+        key = ("row", float(x), int(nderiv))
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self.dense(np.array([float(x)]), nderiv)
+            self._cache[key] = hit
+        return hit
 
     # -------------------------------------------------------------- refinement
     def with_knots_inserted(self, new_knots: ArrayLike) -> "BSplineBasis":

@@ -13,14 +13,19 @@ knot vector of ``n + 2p + 1`` knots whose ``n + p`` functions map back onto the
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
 __all__ = [
     "find_span",
+    "find_span_lut",
+    "knot_tables",
     "basis_ders",
     "basis_table",
-    "eval_points",
+    "point_kernels",
+    "scatter_add",
     "eval_points_ders",
 ]
 
@@ -47,6 +52,78 @@ def find_span(t, p, nfun, x):
         else:
             lo = mid
     return lo
+
+
+@njit(cache=True, nogil=True, inline="always")
+def find_span_lut(t, p, nfun, lut, x):
+    """Span of x through a uniform lookup table over [0, 1], then a short forward walk."""
+    m = lut.shape[0] - 1
+    b = int(x * m)
+    if b < 0:
+        b = 0
+    elif b > m:
+        b = m
+    k = lut[b]
+    while k < nfun - 1 and t[k + 1] <= x:
+        k += 1
+    while k > p and t[k] > x:
+        k -= 1  # rounding of x * m may land one bin too far
+    return k
+
+
+@njit(cache=True, nogil=True, inline="always")
+def basis_vals(p, k, x, t, inv, out, left, right):
+    """Non-zero basis values of span k (The NURBS Book A2.2) with precomputed reciprocal knot differences."""
+    out[0] = 1.0
+    for j in range(1, p + 1):
+        left[j] = x - t[k + 1 - j]
+        right[j] = t[k + j] - x
+        saved = 0.0
+        for r in range(j):
+            temp = out[r] * inv[k, j, r]
+            out[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        out[j] = saved
+
+
+@njit(cache=True, nogil=True, inline="always")
+def basis_vals_d1(p, k, x, t, inv, out, dout, left, right):
+    """Basis values and first derivatives of span k: the derivative from the degree p - 1 values."""
+    out[0] = 1.0
+    for j in range(1, p + 1):
+        left[j] = x - t[k + 1 - j]
+        right[j] = t[k + j] - x
+        if j == p:
+            # dN_{i,p} = p (N_{i,p-1} / (t_{i+p} - t_i) - N_{i+1,p-1} / (t_{i+p+1} - t_{i+1}))
+            prev = 0.0
+            for r in range(p):
+                q = p * out[r] * inv[k, p, r]
+                dout[r] = prev - q
+                prev = q
+            dout[p] = prev
+        saved = 0.0
+        for r in range(j):
+            temp = out[r] * inv[k, j, r]
+            out[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        out[j] = saved
+
+
+@njit(cache=True, nogil=True)
+def knot_tables(t, p, nfun, m):
+    """Lookup table of spans (m + 1 entries over [0, 1]) and reciprocal knot differences per span."""
+    lut = np.empty(m + 1, dtype=np.int64)
+    for b in range(m + 1):
+        lut[b] = find_span(t, p, nfun, b / m)
+    inv = np.zeros((nfun, p + 1, p + 1))
+    for k in range(p, nfun):
+        if t[k + 1] <= t[k]:
+            continue
+        for j in range(1, p + 1):
+            for r in range(j):
+                d = t[k + r + 1] - t[k + 1 - j + r]
+                inv[k, j, r] = 1.0 / d
+    return lut, inv
 
 
 @njit(cache=True, nogil=True)
@@ -118,57 +195,155 @@ def basis_table(t, p, nfun, x, nd, values, first):
                 values[r, i, j] = ders[r, j]
 
 
+@functools.lru_cache(maxsize=None)
+def point_kernels(pu: int, pv: int, pw: int):
+    """Evaluation kernels specialised to one degree triple (compiled once per machine, cached on disk).
+
+    With the degrees as compile-time constants every loop over a span's
+    functions is unrolled. The kernels read the *extended* lattice ``cpx`` of
+    shape (n_u + e_u, n_v + e_v, n_w + e_w, 3), where a periodic direction is
+    padded with its first ``degree`` layers, so that the functions of span k are
+    the consecutive layers ``k - p .. k``.
+
+    Returns ``(evaluate, jacobian)``:
+    ``evaluate(tu, lu, iu, tv, lv, iv, tw, lw, iw, cpx, x, out)`` writes positions (N, 3);
+    ``jacobian(...)`` writes (N, 4, 3): the position, then dV/du, dV/dv, dV/dw.
+    """
+    PU, PV, PW = pu, pv, pw
+    PM = max(PU, PV, PW)
+
+    @njit(cache=True, nogil=True)
+    def evaluate(tu, lu, iu_, tv, lv, iv_, tw, lw, iw_, cpx, x, out):
+        nfu = cpx.shape[0]
+        nfv = cpx.shape[1]
+        nfw = cpx.shape[2]
+        flat = cpx.reshape(-1)
+        su = nfv * nfw * 3
+        sv = nfw * 3
+        bu = np.empty(PU + 1)
+        bv = np.empty(PV + 1)
+        bw = np.empty(PW + 1)
+        left = np.empty(PM + 1)
+        right = np.empty(PM + 1)
+        for n in range(x.shape[0]):
+            xu = x[n, 0]
+            xv = x[n, 1]
+            xw = x[n, 2]
+            ku = find_span_lut(tu, PU, nfu, lu, xu)
+            kv = find_span_lut(tv, PV, nfv, lv, xv)
+            kw = find_span_lut(tw, PW, nfw, lw, xw)
+            basis_vals(PU, ku, xu, tu, iu_, bu, left, right)
+            basis_vals(PV, kv, xv, tv, iv_, bv, left, right)
+            basis_vals(PW, kw, xw, tw, iw_, bw, left, right)
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            ou = (ku - PU) * su + (kv - PV) * sv + (kw - PW) * 3
+            for ia in range(PU + 1):
+                t0 = 0.0
+                t1 = 0.0
+                t2 = 0.0
+                for ib in range(PV + 1):
+                    o = ou + ia * su + ib * sv
+                    r0 = 0.0
+                    r1 = 0.0
+                    r2 = 0.0
+                    for ic in range(PW + 1):
+                        b = bw[ic]
+                        r0 += b * flat[o]
+                        r1 += b * flat[o + 1]
+                        r2 += b * flat[o + 2]
+                        o += 3
+                    b = bv[ib]
+                    t0 += b * r0
+                    t1 += b * r1
+                    t2 += b * r2
+                b = bu[ia]
+                s0 += b * t0
+                s1 += b * t1
+                s2 += b * t2
+            out[n, 0] = s0
+            out[n, 1] = s1
+            out[n, 2] = s2
+
+    @njit(cache=True, nogil=True)
+    def jacobian(tu, lu, iu_, tv, lv, iv_, tw, lw, iw_, cpx, x, out):
+        nfu = cpx.shape[0]
+        nfv = cpx.shape[1]
+        nfw = cpx.shape[2]
+        flat = cpx.reshape(-1)
+        su = nfv * nfw * 3
+        sv = nfw * 3
+        bu = np.empty(PU + 1)
+        bv = np.empty(PV + 1)
+        bw = np.empty(PW + 1)
+        du = np.empty(PU + 1)
+        dv = np.empty(PV + 1)
+        dw = np.empty(PW + 1)
+        left = np.empty(PM + 1)
+        right = np.empty(PM + 1)
+        acc = np.empty((4, 3))
+        tv_ = np.empty((3, 3))
+        rw = np.empty((2, 3))
+        for n in range(x.shape[0]):
+            xu = x[n, 0]
+            xv = x[n, 1]
+            xw = x[n, 2]
+            ku = find_span_lut(tu, PU, nfu, lu, xu)
+            kv = find_span_lut(tv, PV, nfv, lv, xv)
+            kw = find_span_lut(tw, PW, nfw, lw, xw)
+            basis_vals_d1(PU, ku, xu, tu, iu_, bu, du, left, right)
+            basis_vals_d1(PV, kv, xv, tv, iv_, bv, dv, left, right)
+            basis_vals_d1(PW, kw, xw, tw, iw_, bw, dw, left, right)
+            acc[:] = 0.0
+            ou = (ku - PU) * su + (kv - PV) * sv + (kw - PW) * 3
+            for ia in range(PU + 1):
+                tv_[:] = 0.0  # rows: (Bv Bw), (Bv' Bw), (Bv Bw')
+                for ib in range(PV + 1):
+                    o = ou + ia * su + ib * sv
+                    rw[:] = 0.0
+                    for ic in range(PW + 1):
+                        c0 = flat[o]
+                        c1 = flat[o + 1]
+                        c2 = flat[o + 2]
+                        o += 3
+                        b = bw[ic]
+                        d = dw[ic]
+                        rw[0, 0] += b * c0
+                        rw[0, 1] += b * c1
+                        rw[0, 2] += b * c2
+                        rw[1, 0] += d * c0
+                        rw[1, 1] += d * c1
+                        rw[1, 2] += d * c2
+                    b = bv[ib]
+                    d = dv[ib]
+                    for e in range(3):
+                        tv_[0, e] += b * rw[0, e]
+                        tv_[1, e] += d * rw[0, e]
+                        tv_[2, e] += b * rw[1, e]
+                b = bu[ia]
+                d = du[ia]
+                for e in range(3):
+                    acc[0, e] += b * tv_[0, e]
+                    acc[1, e] += d * tv_[0, e]
+                    acc[2, e] += b * tv_[1, e]
+                    acc[3, e] += b * tv_[2, e]
+            for m in range(4):
+                for e in range(3):
+                    out[n, m, e] = acc[m, e]
+
+    return evaluate, jacobian
+
+
 @njit(cache=True, nogil=True)
-def eval_points(tu, pu, fu, tv, pv, fv, tw, pw, fw, cp, x, out):
-    """Positions of scattered points: out[n] = V(x[n]); x already wrapped/clipped to the domain."""
-    nfu = fu.shape[0]
-    nfv = fv.shape[0]
-    nfw = fw.shape[0]
-    bu = np.empty((1, pu + 1))
-    bv = np.empty((1, pv + 1))
-    bw = np.empty((1, pw + 1))
-    pm = max(pu, max(pv, pw))
-    ndu = np.empty((pm + 1, pm + 1))
-    a = np.empty((2, pm + 1))
-    left = np.empty(pm + 1)
-    right = np.empty(pm + 1)
-    for n in range(x.shape[0]):
-        ku = find_span(tu, pu, nfu, x[n, 0])
-        kv = find_span(tv, pv, nfv, x[n, 1])
-        kw = find_span(tw, pw, nfw, x[n, 2])
-        basis_ders(tu, pu, ku, x[n, 0], 0, bu, ndu, a, left, right)
-        basis_ders(tv, pv, kv, x[n, 1], 0, bv, ndu, a, left, right)
-        basis_ders(tw, pw, kw, x[n, 2], 0, bw, ndu, a, left, right)
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for ia in range(pu + 1):
-            iu = fu[ku - pu + ia]
-            t0 = 0.0
-            t1 = 0.0
-            t2 = 0.0
-            for ib in range(pv + 1):
-                iv = fv[kv - pv + ib]
-                r0 = 0.0
-                r1 = 0.0
-                r2 = 0.0
-                for ic in range(pw + 1):
-                    iw = fw[kw - pw + ic]
-                    b = bw[0, ic]
-                    r0 += b * cp[iu, iv, iw, 0]
-                    r1 += b * cp[iu, iv, iw, 1]
-                    r2 += b * cp[iu, iv, iw, 2]
-                b = bv[0, ib]
-                t0 += b * r0
-                t1 += b * r1
-                t2 += b * r2
-            b = bu[0, ia]
-            s0 += b * t0
-            s1 += b * t1
-            s2 += b * t2
-        out[n, 0] = s0
-        out[n, 1] = s1
-        out[n, 2] = s2
+def scatter_add(positions, rows, weights, delta):
+    """positions[rows] += weights[:, None] * delta, in place (the incremental display update)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        w = weights[i]
+        positions[r, 0] += w * delta[0]
+        positions[r, 1] += w * delta[1]
+        positions[r, 2] += w * delta[2]
 
 
 @njit(cache=True, nogil=True)

@@ -10,6 +10,8 @@ Bernstein coefficients.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 import operator
 from dataclasses import dataclass
@@ -50,18 +52,52 @@ def _triple(value, name: str) -> tuple:
     return (value, value, value)
 
 
+def _contract_axis(x: FloatArray, table: FloatArray, axis: int) -> FloatArray:
+    """Contract axis ``axis`` of x (m0, m1, m2, d) with table (R, m_axis), keeping C order, no transposes."""
+    m0, m1, m2, d = x.shape
+    r = table.shape[0]
+    if axis == 0:
+        return (table @ x.reshape(m0, -1)).reshape(r, m1, m2, d)
+    if axis == 1:
+        return np.matmul(table, x.reshape(m0, m1, m2 * d)).reshape(m0, r, m2, d)
+    return np.matmul(table, x.reshape(m0 * m1, m2, d)).reshape(m0, m1, r, d)
+
+
+@functools.lru_cache(maxsize=4096)
+def _contraction_order(shape: tuple, rows: tuple) -> tuple:
+    """Cheapest order of the three contractions under a flops + per-product-call cost model."""
+    best, best_cost = (0, 1, 2), float("inf")
+    d = shape[3]
+    for order in itertools.permutations(range(3)):
+        dims = list(shape[:3])
+        cost = 0.0
+        for a in order:
+            others = 1
+            for b in range(3):
+                if b != a:
+                    others *= dims[b]
+            calls = 1 if a == 0 else (dims[0] if a == 1 else dims[0] * dims[1])
+            cost += 2.0 * rows[a] * dims[a] * others * d + 2000.0 * calls
+            dims[a] = rows[a]
+        if cost < best_cost:
+            best, best_cost = order, cost
+    return best
+
+
 def grid_contract(bu: FloatArray, bv: FloatArray, bw: FloatArray, cp: FloatArray) -> FloatArray:
     """Contract a lattice with dense 1-D basis tables: ``out[a,b,c] = sum B_u[a,i] B_v[b,j] B_w[c,k] C[i,j,k]``.
 
-    ``cp`` may carry leading batch axes: shape (..., n_u, n_v, n_w, d). Every
-    step is one (batched) matrix product writing C-ordered output.
+    ``cp`` has shape (n_u, n_v, n_w, d) for any number of columns d (a batch of
+    lattices can be laid side by side as columns). Each step is one (batched)
+    matrix product writing C-ordered output; the order of the three steps is
+    chosen by a cost model (a direction that shrinks goes first).
     """
-    *batch, nu, nv, nw, d = cp.shape
-    ru, rv, rw = bu.shape[0], bv.shape[0], bw.shape[0]
-    t1 = np.matmul(bw, cp.reshape(-1, nw, d))                       # (B*nu*nv, rw, d)
-    t2 = np.matmul(bv, t1.reshape(-1, nv, rw * d))                  # (B*nu, rv, rw*d)
-    out = np.matmul(bu, t2.reshape(-1, nu, rv * rw * d))            # (B, ru, rv*rw*d)
-    return out.reshape(*batch, ru, rv, rw, d)
+    tables = (bu, bv, bw)
+    order = _contraction_order(cp.shape, tuple(t.shape[0] for t in tables))
+    x = cp
+    for a in order:
+        x = _contract_axis(x, tables[a], a)
+    return x
 
 
 @dataclass(frozen=True)
@@ -268,8 +304,13 @@ class BSplineSolid:
     def _kernel_args(self):
         args = []
         for b in self.bases:
-            args += [b._t, b.degree, b._fmap]
+            args += [b._t, b._lut, b._inv]
         return args
+
+    @cached_property
+    def _cp_ext(self) -> FloatArray:
+        """Control lattice padded along periodic directions (for the compiled point kernels)."""
+        return np.ascontiguousarray(self._cp[np.ix_(*(b._fmap for b in self.bases))])
 
     def evaluate(self, params: ArrayLike) -> FloatArray:
         """Points of the solid at parameters.
@@ -285,7 +326,7 @@ class BSplineSolid:
         """
         x, lead = self._prepare(params)
         out = np.empty_like(x)
-        _kernels.eval_points(*self._kernel_args(), self._cp, x, out)
+        _kernels.point_kernels(*self.degree)[0](*self._kernel_args(), self._cp_ext, x, out)
         return out.reshape(*lead, 3)
 
     def derivatives(self, params: ArrayLike, orders) -> FloatArray:
@@ -306,13 +347,22 @@ class BSplineSolid:
         if orders.ndim != 2 or orders.shape[1] != 3 or np.any(orders < 0):
             raise ParameterError(f"orders: got {orders.tolist()}; need rows of 3 non-negative integers")
         out = np.empty((x.shape[0], orders.shape[0], 3))
-        _kernels.eval_points_ders(*self._kernel_args(), self._cp, x, orders, out)
+        args = []
+        for b in self.bases:
+            args += [b._t, b.degree, b._fmap]
+        _kernels.eval_points_ders(*args, self._cp, x, orders, out)
         return out.reshape(*lead, orders.shape[0], 3)
 
     def jacobian(self, params: ArrayLike) -> FloatArray:
         """Jacobian matrices ``J[n, a, b] = d x_a / d param_b``, shape (..., 3, 3)."""
-        d = self.derivatives(params, [[1, 0, 0], [0, 1, 0], [0, 0, 1]])
-        return np.swapaxes(d, -1, -2)
+        return self.position_and_jacobian(params)[1]
+
+    def position_and_jacobian(self, params: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Points and Jacobians in one pass: shapes (..., 3) and (..., 3, 3)."""
+        x, lead = self._prepare(params)
+        out = np.empty((x.shape[0], 4, 3))
+        _kernels.point_kernels(*self.degree)[1](*self._kernel_args(), self._cp_ext, x, out)
+        return out[:, 0].reshape(*lead, 3), np.swapaxes(out[:, 1:], -1, -2).reshape(*lead, 3, 3)
 
     def det_jacobian(self, params: ArrayLike) -> FloatArray:
         """det J at parameters, shape (...)."""
@@ -346,28 +396,74 @@ class BSplineSolid:
 
     # -------------------------------------------------------------- quadrature
     def _gauss_rule(self, axis: int, order_per_span: int) -> tuple[FloatArray, FloatArray]:
-        x, wts = np.polynomial.legendre.leggauss(order_per_span)
-        br = self.bases[axis].breakpoints
-        a, b = br[:-1, None], br[1:, None]
-        return (0.5 * (b - a) * x + 0.5 * (b + a)).ravel(), (0.5 * (b - a) * wts).ravel()
+        x, wts, _, _ = self.bases[axis].gauss_table(order_per_span)
+        return x, wts
 
-    @cached_property
-    def _volume_rule(self):
-        # det J has degree 3p - 1 in each direction: m Gauss points integrate 2m - 1 exactly.
-        return [self._gauss_rule(a, math.ceil(3 * p / 2)) for a, p in enumerate(self.degree)]
+    def _flux_faces(self):
+        """Faces whose flux makes up the volume: both ends of every non-periodic direction.
 
-    def signed_volume(self) -> float:
-        """Integral of det J over [0, 1]^3: the volume, negative for a left-handed parameterisation."""
-        (u, wu), (v, wv), (w, ww) = self._volume_rule
-        det = np.linalg.det(self.jacobian_grid(u, v, w))
-        return float(np.einsum("abc,a,b,c->", det, wu, wv, ww))
+        A collapsed face (the axis of a cylinder) has zero area and adds nothing, so
+        it is included without harm; a periodic direction has no faces.
+        """
+        for a in range(3):
+            if not self.bases[a].periodic:
+                yield a, 0
+                yield a, 1
+
+    def _face_terms(self, a: int, side: int):
+        """Tables and exact rule of face (a, side): yields position and tangent grids and the weights."""
+        e1, e2 = (a + 1) % 3, (a + 2) % 3
+        m1, m2 = (math.ceil(3 * self.degree[e] / 2) for e in (e1, e2))
+        x1, w1, b1, d1 = self.bases[e1].gauss_table(m1)
+        x2, w2, b2, d2 = self.bases[e2].gauss_table(m2)
+        row = self.bases[a].row(float(side))
+        # Face lattice S[j, k] = sum_i B_i(side) C_i.. in (e1, e2) order.
+        lat = np.moveaxis(self._cp, (a, e1, e2), (0, 1, 2))
+        face = np.tensordot(row[0], lat, axes=(0, 0))                 # (n_e1, n_e2, 3)
+        return (b1, d1, w1), (b2, d2, w2), face, row[0]
+
+    def signed_volume(self, *, method: str = "boundary") -> float:
+        """The integral of det J over [0, 1]^3: the volume, negative for a left-handed parameterisation.
+
+        Parameters
+        ----------
+        method : {"boundary", "jacobian"}
+            ``"boundary"`` (default) integrates the flux ``x . n / 3`` over the
+            faces (divergence theorem); ``"jacobian"`` integrates det J over the
+            volume. Both use ceil(3p/2) Gauss-Legendre points per knot span and
+            direction, which integrates their polynomials (degree 3p - 1 per
+            direction) exactly; they agree to rounding for any solid.
+        """
+        if method == "jacobian":
+            rules = [self.bases[a].gauss_table(math.ceil(3 * p / 2)) for a, p in enumerate(self.degree)]
+            det = self._det_grid(rules)
+            return float(np.einsum("abc,a,b,c->", det, rules[0][1], rules[1][1], rules[2][1]))
+        if method != "boundary":
+            raise ParameterError(f"method: got {method!r}; need 'boundary' or 'jacobian'")
+        total = 0.0
+        for a, side in self._flux_faces():
+            (b1, d1, w1), (b2, d2, w2), face, _ = self._face_terms(a, side)
+            p = np.einsum("aj,bk,jkd->abd", b1, b2, face, optimize=True)
+            t1 = np.einsum("aj,bk,jkd->abd", d1, b2, face, optimize=True)
+            t2 = np.einsum("aj,bk,jkd->abd", b1, d2, face, optimize=True)
+            flux = np.einsum("abd,abd->ab", p, np.cross(t1, t2))
+            total += (1.0 if side else -1.0) * float(w1 @ flux @ w2)
+        return total / 3.0
+
+    def _det_grid(self, rules) -> FloatArray:
+        tabs = [(r[2], r[3]) for r in rules]
+        xu = grid_contract(tabs[0][1], tabs[1][0], tabs[2][0], self._cp)
+        xv = grid_contract(tabs[0][0], tabs[1][1], tabs[2][0], self._cp)
+        xw = grid_contract(tabs[0][0], tabs[1][0], tabs[2][1], self._cp)
+        return np.einsum("...d,...d->...", xu, np.cross(xv, xw))
 
     def volume(self) -> float:
         """Exact enclosed volume (mm^3 for documents in mm).
 
-        Gauss-Legendre quadrature of det J with ceil(3p/2) points per knot span
-        and direction integrates the polynomial det J exactly (up to rounding).
-        Meaningful when the certificate says det J > 0.
+        The flux of ``x / 3`` through the boundary faces equals the integral of
+        det J (divergence theorem); Gauss-Legendre quadrature with ceil(3p/2)
+        points per knot span integrates it exactly (up to rounding). The volume
+        is meaningful where the certificate says det J > 0.
         """
         return abs(self.signed_volume())
 
@@ -376,21 +472,22 @@ class BSplineSolid:
 
         Notes
         -----
-        With x_u, x_v, x_w the columns of J, ``d det J / d C_ijk`` is
-        ``B_i' B_j B_k (x_v x x_w) + B_i B_j' B_k (x_w x x_u) + B_i B_j B_k' (x_u x x_v)``,
-        integrated with the same exact rule as the volume.
+        A change of the boundary by ``dx`` changes the volume by the flux of ``dx``
+        through it, ``dV = sum_faces  int dx . (x_s x x_t) ds dt``, so
+        ``dV / dC_ijk`` is the face integral of ``B_i B_j B_k (x_s x x_t)``;
+        interior control points do not change the volume. Integrated with the
+        same exact rule as the volume.
         """
-        rules = self._volume_rule
-        tabs = [[b.dense(x, 0), b.dense(x, 1)] for b, (x, _) in zip(self.bases, rules)]
-        J = self.jacobian_grid(*(x for x, _ in rules))
-        wgt = np.einsum("a,b,c->abc", *(w for _, w in rules))
-        xu, xv, xw = J[..., 0], J[..., 1], J[..., 2]
-        terms = [(np.cross(xv, xw), (1, 0, 0)), (np.cross(xw, xu), (0, 1, 0)), (np.cross(xu, xv), (0, 0, 1))]
         grad = np.zeros(self._cp.shape)
-        for vec, (du, dv, dw) in terms:
-            f = vec * wgt[..., None]
-            # grad[i,j,k,:] += sum_abc Bu[a,i] Bv[b,j] Bw[c,k] f[a,b,c,:]  (transposed contraction)
-            grad += grid_contract(tabs[0][du].T, tabs[1][dv].T, tabs[2][dw].T, f)
+        for a, side in self._flux_faces():
+            e1, e2 = (a + 1) % 3, (a + 2) % 3
+            (b1, d1, w1), (b2, d2, w2), face, row = self._face_terms(a, side)
+            t1 = np.einsum("aj,bk,jkd->abd", d1, b2, face, optimize=True)
+            t2 = np.einsum("aj,bk,jkd->abd", b1, d2, face, optimize=True)
+            f = np.cross(t1, t2) * np.outer(w1, w2)[..., None] * (1.0 if side else -1.0)
+            g_face = np.einsum("aj,bk,abd->jkd", b1, b2, f, optimize=True)   # (n_e1, n_e2, 3)
+            contrib = np.einsum("i,jkd->ijkd", row, g_face)                   # (n_a, n_e1, n_e2, 3)
+            grad += np.moveaxis(contrib, (0, 1, 2), (a, e1, e2))
         return grad
 
     # ------------------------------------------------------------- certificate

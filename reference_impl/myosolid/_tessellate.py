@@ -21,7 +21,8 @@ import numpy as np
 import scipy.sparse
 
 from ._errors import ParameterError, ShapeError
-from ._solid import BSplineSolid, grid_contract
+from ._kernels import scatter_add
+from ._solid import BSplineSolid
 from ._typing import ArrayLike, FloatArray, IntArray
 
 __all__ = ["BasisTable", "BoundaryTessellation"]
@@ -73,7 +74,8 @@ class BasisTable:
 
     def column(self, index) -> tuple[IntArray, FloatArray]:
         """Rows touched by control point ``index`` (i, j, k) and their weights."""
-        q = int(np.ravel_multi_index(tuple(operator.index(i) for i in index), self.shape))
+        i, j, k = index
+        q = (i * self.shape[1] + j) * self.shape[2] + k
         lo, hi = self._col_ptr[q], self._col_ptr[q + 1]
         return self._col_rows[lo:hi], self._col_vals[lo:hi]
 
@@ -83,7 +85,7 @@ class BasisTable:
         Returns the indices of the rows that changed.
         """
         rows, vals = self.column(index)
-        positions[rows] += vals[:, None] * np.asarray(delta, dtype=np.float64)
+        scatter_add(positions, rows, vals, np.asarray(delta, dtype=np.float64))
         return rows
 
 
@@ -153,24 +155,36 @@ class BoundaryTessellation:
         tri = np.concatenate(tris)
         keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
         tri = tri[keep]
-        # Compact: ids in use, in order of first appearance in the node grid.
-        used = np.unique(tri)
+        # Number the vertices face by face: each belongs to the first face that holds it,
+        # so a face's own vertices are one contiguous block (written in one pass).
         remap = np.full(int(on.sum()), -1, dtype=np.int64)
-        remap[used] = np.arange(used.size)
+        params, self._face_blocks = [], {}
+        start = 0
+        for f in faces:
+            a, side, ids = self._face_nodes[f]
+            flat = ids.ravel()
+            pos = np.flatnonzero(flat >= 0)
+            uniq, first = np.unique(flat[pos], return_index=True)
+            new = remap[uniq] < 0
+            owned = np.sort(pos[first[new]])
+            remap[flat[owned]] = start + np.arange(owned.size)
+            e1, e2 = (a + 1) % 3, (a + 2) % 3
+            g1, g2 = np.unravel_index(owned, ids.shape)
+            p = np.empty((owned.size, 3))
+            p[:, a] = grids[a][side]
+            p[:, e1] = grids[e1][g1]
+            p[:, e2] = grids[e2][g2]
+            params.append(p)
+            self._face_blocks[f] = (a, side, slice(start, start + owned.size), owned)
+            start += owned.size
+        self.params = np.concatenate(params)
         orient = 1.0 if solid.signed_volume() >= 0 else -1.0
         self.faces = remap[tri] if orient > 0 else remap[tri][:, ::-1]
-        flat_nodes = node.ravel()
-        first = np.full(int(on.sum()), -1, dtype=np.int64)
-        order = np.flatnonzero(flat_nodes >= 0)[::-1]
-        first[flat_nodes[order]] = order
-        gi = np.unravel_index(first[used], counts)
-        self.params = np.stack([grids[0][gi[0]], grids[1][gi[1]], grids[2][gi[2]]], axis=-1)
-        for f, (a, side, ids) in self._face_nodes.items():
-            self._face_nodes[f] = (a, side, np.where(ids >= 0, remap[np.maximum(ids, 0)], -1))
-        self._tables = {f: [b.dense(g) for b, g in zip(solid.bases, grids)] for f in faces}
-        for f, (a, side, ids) in self._face_nodes.items():
-            tabs = self._tables[f]
-            tabs[a] = tabs[a][side:side + 1]
+        self._tables = {}
+        for f, (a, side, _, _) in self._face_blocks.items():
+            e1, e2 = (a + 1) % 3, (a + 2) % 3
+            self._tables[f] = (solid.bases[a].dense(grids[a][side:side + 1])[0],
+                               solid.bases[e1].dense(grids[e1]), solid.bases[e2].dense(grids[e2]))
         self._control_points = np.array(solid.control_points)
         self.positions = self.full_positions(self._control_points)
         self._table: BasisTable | None = None
@@ -186,20 +200,44 @@ class BoundaryTessellation:
     def control_points(self) -> FloatArray:
         return self._control_points
 
-    def full_positions(self, control_points: ArrayLike) -> FloatArray:
+    _FACE_SUBSCRIPTS = {0: "i,bijkd->jkbd", 1: "j,bijkd->kibd", 2: "k,bijkd->ijbd"}
+
+    def batch_buffer(self, n_lattices: int = 1) -> FloatArray:
+        """A reusable vertex-major buffer for :meth:`full_positions` (shape (n_vertices, 3 * n_lattices))."""
+        return np.empty((self.params.shape[0], 3 * operator.index(n_lattices)))
+
+    def full_positions(self, control_points: ArrayLike, *, out: FloatArray | None = None) -> FloatArray:
         """Vertex positions for a lattice, or a batch of lattices (..., n_u, n_v, n_w, 3) -> (..., n_vertices, 3).
 
-        Every face is contracted with its dense 1-D tables (sum factorisation).
+        Face by face: the lattice is reduced to the face's control net (one pass
+        over the data), then contracted with the two dense 1-D tables of the face
+        (sum factorisation), with a batch laid side by side as extra columns so
+        each step is one large matrix product. The batched result is a view of a
+        (n_vertices, batch, 3) array.
+
+        ``out``, from :meth:`batch_buffer`, is reused instead of allocating (an
+        animation loop should pass the same buffer every frame).
         """
         cp = np.asarray(control_points, dtype=np.float64)
         batch = cp.shape[:-4]
-        out = np.empty((*batch, self.params.shape[0], 3))
-        for f, (a, side, ids) in self._face_nodes.items():
-            g = grid_contract(*self._tables[f], cp)             # (..., c_u, c_v, c_w, 3), one layer along a
-            g = np.moveaxis(g, (-4 + a, -4 + (a + 1) % 3, -4 + (a + 2) % 3), (-4, -3, -2))[..., 0, :, :, :]
-            mask = ids >= 0
-            out[..., ids[mask], :] = g[..., mask, :]
-        return out
+        lat = cp.reshape(-1, *cp.shape[-4:])
+        nb = lat.shape[0]
+        if out is None:
+            out = self.batch_buffer(nb)
+        elif out.shape != (self.params.shape[0], nb * 3) or out.dtype != np.float64:
+            raise ShapeError(f"out: got {out.shape}; need {(self.params.shape[0], nb * 3)} float64 "
+                             "(see batch_buffer)")
+        for f, (a, side, block, owned) in self._face_blocks.items():
+            row, b1, b2 = self._tables[f]
+            net = np.einsum(self._FACE_SUBSCRIPTS[a], row, lat)          # (n_e1, n_e2, batch, 3)
+            n1, n2 = net.shape[:2]
+            x = (b1 @ net.reshape(n1, -1)).reshape(b1.shape[0], n2, nb * 3)
+            y = np.matmul(b2, x)                                          # (R1, R2, batch*3)
+            np.take(y.reshape(-1, nb * 3), owned, axis=0, out=out[block])
+        if not batch:
+            return out
+        per_solid = np.moveaxis(out.reshape(-1, nb, 3), 1, 0)
+        return per_solid if len(batch) == 1 else per_solid.reshape(*batch, -1, 3)
 
     def retessellate(self, control_points: ArrayLike | None = None) -> FloatArray:
         """Recompute every vertex from (new) control points."""
@@ -213,11 +251,12 @@ class BoundaryTessellation:
 
     def move_control_point(self, index, new_position: ArrayLike) -> IntArray:
         """Move one control point and update only the vertices it influences; returns their indices."""
-        index = tuple(operator.index(i) for i in index)
+        i, j, k = (operator.index(x) for x in index)
         new = np.asarray(new_position, dtype=np.float64)
-        delta = new - self._control_points[index]
-        self._control_points[index] = new
-        return self.basis_table.update(self.positions, index, delta)
+        old = self._control_points[i, j, k]
+        delta = new - old
+        old[...] = new
+        return self.basis_table.update(self.positions, (i, j, k), delta)
 
     def current_solid(self) -> BSplineSolid:
         """The solid with the tessellation's current control points."""
