@@ -12,6 +12,11 @@ Canonical shapes
     :func:`box`, :func:`cylinder`, :func:`tube`.
 Display
     :class:`BasisTable`, :class:`BoundaryTessellation`.
+Format 1.0
+    :func:`load`, :func:`save`, :class:`Muscle`, :class:`SolidRecord`,
+    :class:`NestingLink`, :class:`DocumentError`, :func:`validate_file`,
+    :func:`validate_bytes`, :func:`validate_document`, :class:`Report`,
+    :class:`Issue`, :data:`CODES`, :data:`FORMAT_VERSION`.
 Numbers and errors
     :class:`Tolerances`, :data:`DEFAULT_TOLERANCES`, :class:`MyosolidError` and
     its subclasses.
@@ -20,15 +25,20 @@ Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 """
 
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
+from ._codes import CODES
+from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, SolidRecord, load, save
 from ._errors import KnotError, MyosolidError, ParameterError, ShapeError, TopologyError
 from ._shapes import box, cylinder, ring_radius_factor, tube
 from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
 from ._surfaces import BSplineCurve, BSplineSurface
 from ._tessellate import BasisTable, BoundaryTessellation
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._validate import Issue, Report, validate_bytes, validate_document, validate_file
 from ._version import __version__
 
 __all__ = [
+    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "load",
+    "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",
     "BoundaryTessellation", "DEFAULT_TOLERANCES", "JacobianCertificate", "KnotError", "MyosolidError",
     "ParameterError", "ShapeError", "Tolerances", "TopologyError", "__version__", "box", "cylinder",

@@ -67,6 +67,116 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _document_paths(paths: list[str]) -> list[Path]:
+    """Files named, and every *.myosolid.json under folders named (recursively, sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out.extend(sorted(p.rglob("*.myosolid.json")))
+        else:
+            out.append(p)
+    return out
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    """Validate muscle documents: exit 0 if clean, 1 if errors (or warnings under --strict), 2 on usage errors."""
+    from ._report_formats import render
+    from ._validate import validate_file
+
+    paths = _document_paths(args.paths)
+    if not paths:
+        print("myosolid validate: no documents found (looked for *.myosolid.json)", file=sys.stderr)
+        return 2
+    reports = []
+    for n, p in enumerate(paths, 1):
+        if len(paths) > 3 and args.format == "text" and sys.stderr.isatty():
+            print(f"\r[{n}/{len(paths)}] {p}", end="", file=sys.stderr, flush=True)
+        reports.append(validate_file(p, strict=args.strict, certify=args.certify, max_issues=args.max_issues))
+    if len(paths) > 3 and args.format == "text" and sys.stderr.isatty():
+        print(file=sys.stderr)
+    text = render(reports, args.format, strict=args.strict)
+    if args.output:
+        from ._atomic import atomic_write_text
+        atomic_write_text(args.output, text)
+        if args.format != "text":
+            print(render(reports, "text", strict=args.strict), end="")
+    else:
+        print(text, end="")
+    return 0 if all(r.valid for r in reports) else 1
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    """Summarise a muscle document: solids, lattice shapes, volumes, bounding box, fibre groups."""
+    import json
+
+    from ._document import load
+
+    muscle = load(args.file)
+    solids = []
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for rec in muscle.solids.values():
+        s = rec.solid
+        mesh_box = s.evaluate_grid(*(np.linspace(0, 1, 17),) * 3).reshape(-1, 3)
+        b = np.stack([mesh_box.min(axis=0), mesh_box.max(axis=0)])
+        lo, hi = np.minimum(lo, b[0]), np.maximum(hi, b[1])
+        solids.append({"id": rec.id, "topology": s.topology, "lattice": list(s.shape), "degree": list(s.degree),
+                       "control_points": s.n_control_points, "volume_mm3": s.volume(),
+                       "fibre_group": rec.fibre_group, "bounding_box_mm": b.tolist(),
+                       "samples": None if rec.sample_parameters is None else int(rec.sample_parameters.shape[0])})
+    info = {"file": str(args.file), "format_version": muscle.format_version, "muscle": muscle.muscle,
+            "units": muscle.units, "frame": muscle.frame.get("description"), "solids": solids,
+            "fibre_groups": muscle.fibre_groups(), "bounding_box_mm": [lo.tolist(), hi.tolist()],
+            "nesting": [{"child": n.child, "parent": n.parent, "stores": n.stores} for n in muscle.nesting],
+            "license": (muscle.provenance or {}).get("license")}
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    m = muscle.muscle
+    print(f"{args.file}: {m.get('name')} ({m.get('side', 'side not given')}), format {muscle.format_version}, "
+          f"units {muscle.units}")
+    print(f"  frame: {info['frame']}")
+    if info["license"]:
+        print(f"  licence: {info['license']}")
+    for s in solids:
+        print(f"  solid {s['id']}: {s['topology']}, lattice {'x'.join(map(str, s['lattice']))}, degree "
+              f"{tuple(s['degree'])}, volume {s['volume_mm3'] / 1000:.3f} cm^3, fibre group {s['fibre_group']}")
+    print(f"  bounding box (mm): {np.round(lo, 2).tolist()} to {np.round(hi, 2).tolist()}")
+    for n in info["nesting"]:
+        print(f"  nesting: {n['child']} in {n['parent']} (stores {n['stores']})")
+    return 0
+
+
+def _cmd_format(args: argparse.Namespace) -> int:
+    """Rewrite documents in canonical form (or, with --check, list those that are not)."""
+    import json
+
+    from ._document import dumps
+    from ._atomic import atomic_write_text
+
+    paths = _document_paths(args.paths)
+    changed = 0
+    for p in paths:
+        text = p.read_text(encoding="utf-8")
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            print(f"{p}: not valid JSON ({exc.msg}, line {exc.lineno}); run myosolid validate", file=sys.stderr)
+            return 1
+        canon = dumps(doc)
+        if canon != text:
+            changed += 1
+            if args.check:
+                print(f"{p}: not canonical")
+            else:
+                atomic_write_text(p, canon)
+                print(f"{p}: reformatted")
+    if args.check:
+        print(f"{len(paths)} files checked, {changed} not canonical")
+        return 1 if changed else 0
+    print(f"{len(paths)} files, {changed} reformatted")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="myosolid",
@@ -78,6 +188,28 @@ def build_parser() -> argparse.ArgumentParser:
                        description=_cmd_demo.__doc__)
     p.add_argument("-o", "--output", default="build/demo", help="folder for the meshes (default: build/demo)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("validate", help="validate muscle documents (files or folders)",
+                       description=_cmd_validate.__doc__)
+    p.add_argument("paths", nargs="+", metavar="PATH", help="*.myosolid.json files or folders (searched recursively)")
+    p.add_argument("--format", choices=("text", "json", "junit", "sarif"), default="text",
+                   help="report format (default: text)")
+    p.add_argument("--strict", action="store_true", help="apply the strict profile and fail on warnings")
+    p.add_argument("--certify", choices=("auto", "all", "none"), default="auto",
+                   help="det J certificate: within a work budget (auto), always (all) or never (none)")
+    p.add_argument("--max-issues", type=int, default=100, help="most issues listed per file (counts stay exact)")
+    p.add_argument("-o", "--output", help="write the report to this file (a text summary still goes to stdout)")
+    p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
+    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("format", help="rewrite documents canonically (or --check)", description=_cmd_format.__doc__)
+    p.add_argument("paths", nargs="+", metavar="PATH", help="*.myosolid.json files or folders")
+    p.add_argument("--check", action="store_true", help="change nothing; exit 1 if any file is not canonical")
+    p.set_defaults(func=_cmd_format)
     return parser
 
 
@@ -91,6 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except MyosolidError as exc:
         print(f"myosolid: error [{exc.code}]: {exc.args[0]}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"myosolid: error [FILE_UNREADABLE]: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("myosolid: interrupted", file=sys.stderr)

@@ -1,0 +1,87 @@
+"""Validation reports as text, JSON, JUnit XML and SARIF 2.1.0, for people and CI systems."""
+
+from __future__ import annotations
+
+import json
+from xml.sax.saxutils import escape, quoteattr
+
+from ._codes import CODES
+from ._validate import Report
+from ._version import __version__
+
+__all__ = ["render", "FORMATS"]
+
+FORMATS = ("text", "json", "junit", "sarif")
+
+
+def _text(reports: list[Report], strict: bool) -> str:
+    lines = []
+    for r in reports:
+        c = r.counts
+        state = "ok" if r.valid else "FAILED"
+        lines.append(f"{r.path}: {state} ({c['error']} errors, {c['warning']} warnings, {c['info']} info, "
+                     f"{c['hint']} hints)")
+        for i in r.issues:
+            times = f" (x{i.count})" if i.count > 1 else ""
+            lines.append(f"  {i.severity}: {i.code} at {i.pointer or '/'}: {i.message}{times}")
+    bad = sum(not r.valid for r in reports)
+    lines.append(f"{len(reports)} files checked{' (strict)' if strict else ''}, {bad} failed")
+    return "\n".join(lines) + "\n"
+
+
+def _json(reports: list[Report], strict: bool) -> str:
+    return json.dumps({"report_version": "1.0", "validator": f"myosolid {__version__}", "strict": strict,
+                       "reports": [r.to_json() for r in reports]}, indent=2) + "\n"
+
+
+def _junit(reports: list[Report], strict: bool) -> str:
+    cases = []
+    failures = 0
+    for r in reports:
+        body = ""
+        if not r.valid:
+            failures += 1
+            msgs = "\n".join(f"{i.severity} {i.code} at {i.pointer or '/'}: {i.message}" for i in r.issues)
+            first = next((i for i in r.issues if i.severity == "error"), r.issues[0] if r.issues else None)
+            summary = f"{first.code}: {first.message}" if first else "invalid"
+            body = f"<failure message={quoteattr(summary)} type=\"myosolid\">{escape(msgs)}</failure>"
+        elif r.issues:
+            body = "<system-out>" + escape("\n".join(f"{i.severity} {i.code}: {i.message}" for i in r.issues)) + \
+                "</system-out>"
+        cases.append(f'  <testcase classname="myosolid.validate" name={quoteattr(r.path)}>{body}</testcase>')
+    head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="myosolid validate" tests="{len(reports)}" '
+            f'failures="{failures}" errors="0">')
+    return "\n".join([head, *cases, "</testsuite>"]) + "\n"
+
+
+_SARIF_LEVEL = {"error": "error", "warning": "warning", "info": "note", "hint": "note"}
+
+
+def _sarif(reports: list[Report], strict: bool) -> str:
+    used = sorted({i.code for r in reports for i in r.issues})
+    rules = [{"id": c, "shortDescription": {"text": CODES[c].template},
+              "helpUri": f"spec/1.0/format.md#{CODES[c].anchor}",
+              "defaultConfiguration": {"level": _SARIF_LEVEL[CODES[c].severity]}} for c in used]
+    results = []
+    for r in reports:
+        for i in r.issues:
+            level = _SARIF_LEVEL[i.severity]
+            if strict and i.severity == "warning":
+                level = "error"
+            region = {"startLine": i.line} if i.line else None
+            loc = {"physicalLocation": {"artifactLocation": {"uri": r.path}},
+                   "logicalLocations": [{"fullyQualifiedName": i.pointer or "/", "kind": "member"}]}
+            if region:
+                loc["physicalLocation"]["region"] = region
+            results.append({"ruleId": i.code, "level": level, "message": {"text": i.message},
+                            "locations": [loc], "properties": {"pointer": i.pointer, "count": i.count,
+                                                               "args": i.args}})
+    log = {"$schema": "https://json.schemastore.org/sarif-2.1.0.json", "version": "2.1.0",
+           "runs": [{"tool": {"driver": {"name": "myosolid", "version": __version__, "rules": rules}},
+                     "results": results}]}
+    return json.dumps(log, indent=2) + "\n"
+
+
+def render(reports: list[Report], fmt: str, *, strict: bool = False) -> str:
+    """Render reports in one of :data:`FORMATS`."""
+    return {"text": _text, "json": _json, "junit": _junit, "sarif": _sarif}[fmt](reports, strict)

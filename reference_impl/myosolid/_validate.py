@@ -1,0 +1,654 @@
+"""The validator: layered checks of a muscle document, returning a report and never raising.
+
+Layers, in order: read (bytes, size, JSON with duplicate keys and non-finite
+numbers refused), version and extensions, JSON Schema (errors mapped onto
+project codes), semantic checks the schema cannot express (knots, lattice,
+collapsed axis, samples, det J certificate, fibre groups, ids, nesting), and the
+strict profile (SHOULD-level rules). Every issue has a stable code, a severity,
+a JSON Pointer, a message and structured arguments; repeats fold, and a cap on
+the list never changes the counts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from ._codes import CODES
+from ._document import FORMAT_VERSION, SUPPORTED_EXTENSIONS, migrate
+from ._errors import MyosolidError
+from ._version import __version__
+
+__all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_document", "schema_path",
+           "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET"]
+
+KNOWN_FIBRE_GROUPS = ("whole", "marginal", "posterior", "anterior")
+LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000}
+CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
+SPDX_KNOWN = {
+    "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
+    "MIT", "BSD-3-Clause", "Apache-2.0", "ODbL-1.0", "PDDL-1.0", "LicenseRef-proprietary",
+}
+SPEC = "spec/1.0/format.md"
+
+
+def schema_path(name: str = "document") -> Path:
+    """Path of a bundled schema file of format 1.0 (``document``, ``strict`` or ``report``)."""
+    return Path(__file__).parent / "schemas" / "1.0" / f"{name}.schema.json"
+
+
+@lru_cache(maxsize=None)
+def _validators():
+    import jsonschema
+    from referencing import Registry, Resource
+
+    schemas = {n: json.loads(schema_path(n).read_text()) for n in ("document", "strict", "report")}
+    registry = Registry().with_resources(
+        (s["$id"], Resource.from_contents(s)) for s in schemas.values())
+    cls = jsonschema.Draft202012Validator
+    return {n: cls(s, registry=registry) for n, s in schemas.items()}
+
+
+# ---------------------------------------------------------------------- report
+@dataclass
+class Issue:
+    code: str
+    severity: str
+    pointer: str
+    message: str
+    args: dict
+    count: int = 1
+    spec: str = ""
+    line: int | None = None
+
+    def to_json(self) -> dict:
+        out = {"code": self.code, "severity": self.severity, "pointer": self.pointer, "message": self.message,
+               "args": self.args, "count": self.count, "spec": self.spec}
+        if self.line is not None:
+            out["line"] = self.line
+        return out
+
+
+@dataclass
+class Report:
+    path: str
+    format_version: str | None = None
+    issues: list[Issue] = field(default_factory=list)
+    counts: dict = field(default_factory=lambda: {"error": 0, "warning": 0, "info": 0, "hint": 0})
+    truncated: bool = False
+    strict: bool = False
+
+    @property
+    def valid(self) -> bool:
+        return self.counts["error"] == 0 and (not self.strict or self.counts["warning"] == 0)
+
+    def codes(self) -> list[str]:
+        return [i.code for i in self.issues]
+
+    def to_json(self) -> dict:
+        return {"path": self.path, "format_version": self.format_version, "valid": self.valid,
+                "counts": dict(self.counts), "truncated": self.truncated,
+                "issues": [i.to_json() for i in self.issues]}
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.items: dict[tuple, Issue] = {}
+
+    def add(self, code: str, pointer: str = "", *, line: int | None = None, **args) -> None:
+        c = CODES[code]
+        try:
+            message = c.template.format(**args)
+        except (KeyError, IndexError, ValueError):  # pragma: no cover - registry and callers kept in step
+            message = c.template
+        key = (code, pointer, message)
+        if key in self.items:
+            self.items[key].count += 1
+            return
+        safe = {k: _jsonable(v) for k, v in args.items()}
+        self.items[key] = Issue(code, c.severity, pointer, message, safe, 1, f"{SPEC}#{c.anchor}", line)
+
+    def has(self, prefix: str) -> bool:
+        return any(i.pointer == prefix or i.pointer.startswith(prefix + "/") for i in self.items.values()
+                   if i.severity == "error")
+
+
+def _jsonable(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (str, int, float, bool)) or v is None:
+        return v
+    return str(v)
+
+
+def _pointer(parts: Iterable) -> str:
+    return "".join("/" + str(p).replace("~", "~0").replace("/", "~1") for p in parts)
+
+
+# ------------------------------------------------------------------------ read
+class _Duplicate(Exception):
+    def __init__(self, key: str) -> None:
+        self.key = key
+
+
+class _NonFinite(Exception):
+    def __init__(self, token: str) -> None:
+        self.token = token
+
+
+def _pairs(pairs):
+    obj = {}
+    for k, v in pairs:
+        if k in obj:
+            raise _Duplicate(k)
+        obj[k] = v
+    return obj
+
+
+def _constant(token):
+    raise _NonFinite(token)
+
+
+def _float(text):
+    x = float(text)
+    if not math.isfinite(x):
+        raise _NonFinite(text)
+    return x
+
+
+_BIG_EXPONENT = re.compile(rb"e\+?[0-9]{3}")  # searched in lower-cased text: a literal first byte is fast
+
+
+def _parse(data: bytes, col: _Collector):
+    if len(data) > LIMITS["document_bytes"]:
+        col.add("DOCUMENT_TOO_LARGE", size=len(data), limit=LIMITS["document_bytes"])
+        return None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        col.add("JSON_PARSE_ERROR", reason=f"not UTF-8 ({exc.reason})", line=1, column=1)
+        return None
+    # Only a number with a three-digit exponent can overflow to infinity: the per-number hook that
+    # catches it runs only when the raw text has one (it costs as much as the parse itself).
+    hook = {"parse_float": _float} if _BIG_EXPONENT.search(data.lower()) else {}
+    try:
+        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, **hook)
+    except _Duplicate as exc:
+        col.add("JSON_DUPLICATE_KEY", key=exc.key)
+        return None
+    except _NonFinite as exc:
+        col.add("JSON_NON_FINITE", token=exc.token)
+        return None
+    except json.JSONDecodeError as exc:
+        col.add("JSON_PARSE_ERROR", reason=exc.msg, line=exc.lineno, column=exc.colno)
+        return None
+    except RecursionError:
+        col.add("JSON_PARSE_ERROR", reason="nested too deeply", line=1, column=1)
+        return None
+    if not isinstance(doc, dict):
+        col.add("JSON_NOT_OBJECT", got=type(doc).__name__)
+        return None
+    return doc
+
+
+# --------------------------------------------------------------------- version
+def _version(s) -> tuple[int, int] | None:
+    if isinstance(s, str):
+        parts = s.split(".")
+        if len(parts) == 2 and all(p.isdigit() for p in parts):
+            return int(parts[0]), int(parts[1])
+    return None
+
+
+def _check_version(doc: dict, col: _Collector) -> bool:
+    """Returns False when the document cannot be read further (unknown format or major version)."""
+    if doc.get("format") != "myosolid":
+        col.add("FORMAT_UNKNOWN", "/format" if "format" in doc else "", got=doc.get("format"))
+        return False
+    mine = _version(FORMAT_VERSION)
+    v = _version(doc.get("format_version"))
+    if v is None:
+        col.add("VERSION_INVALID", "/format_version" if "format_version" in doc else "", member="format_version",
+                got=doc.get("format_version"))
+        return False
+    if v[0] != mine[0]:
+        col.add("VERSION_MAJOR_UNSUPPORTED", "/format_version", got=doc["format_version"], major=v[0],
+                supported=FORMAT_VERSION)
+        return False
+    if v > mine:
+        col.add("VERSION_MINOR_NEWER", "/format_version", got=doc["format_version"], supported=FORMAT_VERSION)
+    if "min_reader_version" in doc:
+        m = _version(doc["min_reader_version"])
+        if m is None:
+            col.add("VERSION_INVALID", "/min_reader_version", member="min_reader_version",
+                    got=doc["min_reader_version"])
+        elif m > mine:
+            col.add("MIN_READER_VERSION_UNMET", "/min_reader_version", needed=doc["min_reader_version"],
+                    supported=FORMAT_VERSION)
+            return False
+    used = doc.get("extensions_used", [])
+    required = doc.get("extensions_required", [])
+    ok = True
+    if isinstance(required, list):
+        for i, name in enumerate(required):
+            if not isinstance(name, str):
+                continue
+            if isinstance(used, list) and name not in used:
+                col.add("EXTENSION_REQUIRED_NOT_USED", f"/extensions_required/{i}", name=name)
+            if name not in SUPPORTED_EXTENSIONS:
+                col.add("EXTENSION_REQUIRED_UNKNOWN", f"/extensions_required/{i}", name=name)
+                ok = False
+    if isinstance(used, list):
+        for i, name in enumerate(used):
+            if isinstance(name, str) and name not in SUPPORTED_EXTENSIONS and name not in (required or []):
+                col.add("EXTENSION_USED_UNKNOWN", f"/extensions_used/{i}", name=name)
+    return ok
+
+
+# ---------------------------------------------------------------------- schema
+_BIG_ARRAYS = (("control_points",), ("samples", "parameters"), ("samples", "points"))
+
+
+def _stub_arrays(doc: dict, col: _Collector) -> dict:
+    """A shallow copy with the large numeric ``data`` arrays checked natively and replaced by []."""
+    out = dict(doc)
+
+    def check(arr, ptr):
+        if not (isinstance(arr, dict) and isinstance(arr.get("data"), list)):
+            return arr
+        data = arr["data"]
+        if not set(map(type, data)) <= {int, float}:
+            bad = [i for i, x in enumerate(data) if type(x) not in (int, float)]
+            for _ in bad:
+                col.add("SCHEMA_TYPE", f"{ptr}/data/{bad[0]}", got=type(data[bad[0]]).__name__, need="a number")
+        stub = dict(arr)
+        stub["data"] = []
+        return stub
+
+    if isinstance(doc.get("solids"), list):
+        solids = []
+        for i, s in enumerate(doc["solids"]):
+            if isinstance(s, dict):
+                s = dict(s)
+                if "control_points" in s:
+                    s["control_points"] = check(s["control_points"], f"/solids/{i}/control_points")
+                if isinstance(s.get("samples"), dict):
+                    smp = dict(s["samples"])
+                    for key in ("parameters", "points"):
+                        if key in smp:
+                            smp[key] = check(smp[key], f"/solids/{i}/samples/{key}")
+                    s["samples"] = smp
+            solids.append(s)
+        out["solids"] = solids
+    if isinstance(doc.get("nesting"), list):
+        out["nesting"] = [dict(n, parameters=check(n["parameters"], f"/nesting/{i}/parameters"))
+                          if isinstance(n, dict) and "parameters" in n else n for i, n in enumerate(doc["nesting"])]
+    return out
+
+
+def _describe(x) -> str:
+    s = json.dumps(x) if not isinstance(x, (dict, list)) else type(x).__name__
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+def _check_schema(doc: dict, col: _Collector, *, newer_minor: bool) -> None:
+    validator = _validators()["document"]
+    stub = _stub_arrays(doc, col)
+    for err in validator.iter_errors(stub):
+        _map_schema_error(err, col, newer_minor=newer_minor)
+
+
+_TYPE_NAMES = {"object": "an object", "array": "an array", "string": "a string", "number": "a number",
+               "integer": "an integer", "boolean": "true or false", "null": "null"}
+
+
+def _map_schema_error(err, col: _Collector, *, newer_minor: bool, strict: bool = False) -> None:
+    ptr = _pointer(err.absolute_path)
+    kind = err.validator
+    if strict:
+        if kind == "required":
+            for m in err.validator_value:
+                if isinstance(err.instance, dict) and m not in err.instance:
+                    col.add("STRICT_MISSING", ptr, member=m, why="the strict profile (catalogue entries) needs it")
+        return
+    if kind == "required":
+        for m in err.validator_value:
+            if isinstance(err.instance, dict) and m not in err.instance:
+                col.add("SCHEMA_REQUIRED_MISSING", ptr, member=m)
+    elif kind in ("additionalProperties", "unevaluatedProperties"):
+        if newer_minor:
+            return
+        allowed = set((err.schema.get("properties") or {}).keys())
+        for m in sorted(k for k in err.instance if k not in allowed):
+            col.add("SCHEMA_UNKNOWN_MEMBER", f"{ptr}/{m}", member=m)
+    elif kind == "type":
+        need = err.validator_value
+        need = " or ".join(_TYPE_NAMES.get(t, t) for t in (need if isinstance(need, list) else [need]))
+        col.add("SCHEMA_TYPE", ptr, got=_describe(err.instance), need=need)
+    elif kind == "enum":
+        col.add("SCHEMA_ENUM", ptr, got=_describe(err.instance), choices=", ".join(map(str, err.validator_value)))
+    elif kind == "const":
+        col.add("SCHEMA_CONST", ptr, got=_describe(err.instance), need=json.dumps(err.validator_value))
+    elif kind == "pattern":
+        col.add("SCHEMA_PATTERN", ptr, got=_describe(err.instance), pattern=err.validator_value)
+    elif kind in ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"):
+        sym = {"minimum": ">=", "maximum": "<=", "exclusiveMinimum": ">", "exclusiveMaximum": "<"}[kind]
+        col.add("SCHEMA_RANGE", ptr, got=_describe(err.instance), need=f"a number {sym} {err.validator_value}")
+    elif kind in ("minItems", "maxItems", "minLength", "maxLength"):
+        sym = ">=" if kind.startswith("min") else "<="
+        col.add("SCHEMA_LENGTH", ptr, got=len(err.instance), need=f"{sym} {err.validator_value}")
+    elif kind == "uniqueItems":
+        col.add("SCHEMA_UNIQUE", ptr)
+    else:
+        col.add("SCHEMA_OTHER", ptr, reason=err.message)
+
+
+# -------------------------------------------------------------------- semantic
+def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None, need_last: int | None = None):
+    """Checks shape against data before allocating; returns the ndarray or None."""
+    shape, data = arr["shape"], arr["data"]
+    size = math.prod(shape)
+    if size > LIMITS["array_values"]:
+        col.add("ARRAY_TOO_LARGE", f"{ptr}/shape", shape=shape, size=size, limit=LIMITS["array_values"])
+        return None
+    if len(data) != size:
+        col.add("ARRAY_DATA_LENGTH", f"{ptr}/data", shape=shape, need=size, got=len(data))
+        return None
+    if need_ndim is not None and (len(shape) != need_ndim or (need_last is not None and shape[-1] != need_last)):
+        need = "[" + ", ".join(["n"] * (need_ndim - 1) + [str(need_last)]) + "]"
+        col.add("ARRAY_SHAPE", f"{ptr}/shape", got=shape, need=need)
+        return None
+    return np.asarray(data, dtype=np.float64).reshape(shape)
+
+
+def _check_solid(i: int, s: dict, col: _Collector, certify: str):
+    from ._basis import BSplineBasis
+    from ._errors import KnotError
+    from ._solid import BSplineSolid
+
+    ptr = f"/solids/{i}"
+    cp = _array_ok(s["control_points"], f"{ptr}/control_points", col, 4, 3)
+    topo, per = s["topology"], s["periodic"]
+    need = {"box": [False, False, False], "cylinder": [False, True, False], "tube": [False, True, False]}[topo]
+    if per != need:
+        col.add("TOPOLOGY_PERIODIC", f"{ptr}/periodic", topology=topo, need=need, got=per)
+        return None
+    bases = []
+    for a, axis in enumerate("uvw"):
+        try:
+            bases.append(BSplineBasis(s["degree"][a], s["knots"][axis], per[a], axis=axis))
+        except KnotError as exc:
+            code = exc.code if exc.code in CODES else "KNOT_COUNT"
+            col.add(code, f"{ptr}/knots/{axis}", message=str(exc))
+        except MyosolidError as exc:
+            col.add("KNOT_COUNT", f"{ptr}/knots/{axis}", message=str(exc))
+    if len(bases) < 3 or cp is None:
+        return None
+    for a, b in enumerate(bases):
+        if cp.shape[a] != b.n:
+            kind = "one period of n + 1 knots" if b.periodic else "n + degree + 1 knots"
+            col.add("LATTICE_SHAPE", f"{ptr}/control_points/shape", message=(
+                f"control points in {'uvw'[a]}: got {cp.shape[a]} for {b.knots.size} knots of degree {b.degree}; "
+                f"need {b.n} ({kind})"))
+            return None
+    if topo == "cylinder":
+        if not bases[0].clamped:
+            col.add("AXIS_NOT_CLAMPED", f"{ptr}/knots/u")
+            return None
+        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
+        spread = np.abs(cp[0] - cp[0, :1]).max(axis=(0, 2))
+        worst = int(np.argmax(spread))
+        if spread[worst] > 1e-9 * scale:
+            col.add("AXIS_NOT_COLLAPSED", f"{ptr}/control_points", k=worst, spread=float(spread[worst]))
+            return None
+    solid = BSplineSolid._from_bases(bases, cp, topo)
+    _check_samples(ptr, s, solid, col)
+    _check_jacobian(ptr, solid, col, certify)
+    group = (s.get("fibres") or {}).get("group")
+    if group is not None and group not in KNOWN_FIBRE_GROUPS:
+        col.add("FIBRE_GROUP_UNKNOWN", f"{ptr}/fibres/group", group=group, known=", ".join(KNOWN_FIBRE_GROUPS))
+    return solid
+
+
+def _check_samples(ptr: str, s: dict, solid, col: _Collector) -> None:
+    samples = s.get("samples")
+    if not samples:
+        return
+    params = _array_ok(samples["parameters"], f"{ptr}/samples/parameters", col, 2, 3)
+    if params is None:
+        return
+    if params.shape[0] != solid.n_control_points:
+        col.add("SAMPLES_COUNT", f"{ptr}/samples/parameters/shape", got=params.shape[0],
+                need=solid.n_control_points)
+    bad = np.flatnonzero(np.any((params < 0.0) | (params > 1.0), axis=1))
+    if bad.size:
+        col.add("SAMPLE_OUT_OF_DOMAIN", f"{ptr}/samples/parameters/data/{3 * int(bad[0])}", count=int(bad.size),
+                first=int(bad[0]), value=params[bad[0]].tolist())
+        return
+    if "points" in samples:
+        pts = _array_ok(samples["points"], f"{ptr}/samples/points", col, 2, 3)
+        if pts is None:
+            return
+        if pts.shape[0] != params.shape[0]:
+            col.add("SAMPLES_POINTS_COUNT", f"{ptr}/samples/points/shape", points=pts.shape[0],
+                    params=params.shape[0])
+            return
+        size = float(np.linalg.norm(np.ptp(solid.control_points.reshape(-1, 3), axis=0))) or 1.0
+        res = float(np.abs(solid.evaluate(params) - pts).max()) if pts.size else 0.0
+        if res > 1e-6 * size:
+            col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=res / size)
+
+
+def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
+    nodes = int(np.prod([b.n_spans * 3 * b.degree for b in solid.bases]))
+    budget = CERTIFY_BUDGET
+    if certify.startswith("auto:"):
+        certify, budget = "auto", int(certify[5:])
+    if certify == "all" or (certify == "auto" and nodes <= budget):
+        cert = solid.jacobian_certificate()
+        where = [round(x, 6) for x in cert.where]
+        if cert.status == "folded":
+            col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=cert.min_sampled, where=where)
+        elif cert.status == "undecided":
+            col.add("JACOBIAN_UNDECIDED", f"{ptr}/control_points", bound=cert.lower_bound, value=cert.min_sampled,
+                    where=where)
+        return
+    if certify == "none":
+        return
+    # Over budget: sample det J (folds are still found where they show) and say it was not proven.
+    grids = [(np.arange(2 * b.n_spans) + 0.5) / (2 * b.n_spans) for b in solid.bases]
+    J = solid.jacobian_grid(*grids)
+    det = np.einsum("...i,...i->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
+    vol = solid.signed_volume()
+    rel = det * np.sign(vol) / (abs(vol) or 1.0)
+    idx = np.unravel_index(int(np.argmin(rel)), rel.shape)
+    where = [round(float(grids[a][idx[a]]), 6) for a in range(3)]
+    if rel[idx] <= 0:
+        col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=float(rel[idx]), where=where)
+    else:
+        col.add("JACOBIAN_NOT_CERTIFIED", f"{ptr}/control_points", samples=int(rel.size), value=float(rel[idx]),
+                nodes=nodes, budget=budget)
+
+
+def _check_nesting(doc: dict, solids: dict, shapes: dict, col: _Collector) -> None:
+    links = doc.get("nesting") or []
+    parent_of: dict[str, tuple[str, int]] = {}
+    for i, n in enumerate(links):
+        ptr = f"/nesting/{i}"
+        ok = True
+        for role in ("child", "parent"):
+            if n[role] not in shapes:
+                col.add("NESTING_TARGET_MISSING", f"{ptr}/{role}", role=role, id=n[role])
+                ok = False
+        if not ok:
+            continue
+        if n["child"] == n["parent"]:
+            col.add("NESTING_SELF", f"{ptr}/child", id=n["child"])
+            continue
+        if n["child"] in parent_of:
+            col.add("NESTING_MULTIPLE_PARENTS", f"{ptr}/child", id=n["child"], first=parent_of[n["child"]][0],
+                    second=n["parent"])
+            continue
+        parent_of[n["child"]] = (n["parent"], i)
+        params = _array_ok(n["parameters"], f"{ptr}/parameters", col)
+        if params is None:
+            continue
+        child_lattice, child_samples = shapes[n["child"]]
+        if n["stores"] == "control_points":
+            need = [*child_lattice, 3] if child_lattice else None
+        else:
+            need = [child_samples, 3] if child_samples else [params.shape[0], 3]
+        if need is not None and list(params.shape) != need:
+            col.add("NESTING_SHAPE", f"{ptr}/parameters/shape", got=list(params.shape), need=need)
+            continue
+        flat = params.reshape(-1, 3)
+        bad = np.flatnonzero(np.any((flat < 0.0) | (flat > 1.0), axis=1))
+        if bad.size:
+            col.add("NESTING_OUT_OF_DOMAIN", f"{ptr}/parameters/data/{3 * int(bad[0])}", count=int(bad.size),
+                    value=flat[bad[0]].tolist())
+    # cycles: follow parents
+    for start in parent_of:
+        seen = [start]
+        cur = start
+        while cur in parent_of:
+            cur = parent_of[cur][0]
+            if cur in seen:
+                cyc = seen[seen.index(cur):] + [cur]
+                if cur == min(cyc[:-1]):  # report each cycle once
+                    col.add("NESTING_CYCLE", f"/nesting/{parent_of[start][1]}", cycle=" -> ".join(cyc))
+                break
+            seen.append(cur)
+
+
+def _check_semantics(doc: dict, col: _Collector, certify: str) -> dict:
+    solids: dict = {}
+    shapes: dict = {}
+    first_index: dict[str, int] = {}
+    for i, s in enumerate(doc.get("solids", [])):
+        sid = s["id"]
+        if sid in first_index:
+            col.add("SOLID_ID_DUPLICATE", f"/solids/{i}/id", id=sid, first=first_index[sid])
+            continue
+        first_index[sid] = i
+        lattice = s["control_points"]["shape"][:3] if len(s["control_points"]["shape"]) == 4 else None
+        samples = s.get("samples", {}).get("parameters", {}).get("shape", [None])[0] if s.get("samples") else None
+        shapes[sid] = (lattice, samples)
+        if col.has(f"/solids/{i}"):
+            continue
+        try:
+            solid = _check_solid(i, s, col, certify)
+        except Exception as exc:  # never raise on a document
+            col.add("INTERNAL_CHECK_ERROR", f"/solids/{i}", reason=f"{type(exc).__name__}: {exc}")
+            solid = None
+        if solid is not None:
+            solids[sid] = solid
+    if not col.has("/nesting"):
+        _check_nesting(doc, solids, shapes, col)
+    return solids
+
+
+def _check_strict(doc: dict, col: _Collector) -> None:
+    for err in _validators()["strict"].iter_errors(doc):
+        _map_schema_error(err, col, newer_minor=False, strict=True)
+    lic = (doc.get("provenance") or {}).get("license")
+    if isinstance(lic, str):
+        ids = [t for t in lic.replace("(", " ").replace(")", " ").split() if t not in ("AND", "OR", "WITH")]
+        for t in ids:
+            if t not in SPDX_KNOWN:
+                col.add("LICENSE_UNKNOWN", "/provenance/license", license=t)
+
+
+# ------------------------------------------------------------------ entry points
+def _finish(col: _Collector, path: str, version, strict: bool, max_issues: int) -> Report:
+    issues = sorted(col.items.values(), key=lambda i: (("error", "warning", "info", "hint").index(i.severity),
+                                                         i.pointer, i.code))
+    counts = {"error": 0, "warning": 0, "info": 0, "hint": 0}
+    for i in issues:
+        counts[i.severity] += i.count
+    report = Report(path=path, format_version=version, counts=counts, strict=strict)
+    if len(issues) > max_issues:
+        left = len(issues) - max_issues
+        c = CODES["REPORT_TRUNCATED"]
+        issues = issues[:max_issues] + [Issue("REPORT_TRUNCATED", c.severity, "", c.template.format(left_out=left),
+                                              {"left_out": left}, 1, f"{SPEC}#{c.anchor}")]
+        report.truncated = True
+    report.issues = issues
+    return report
+
+
+def validate_document(doc, *, path: str = "<document>", strict: bool = False, certify: str = "auto",
+                      max_issues: int = 100, _col: _Collector | None = None):
+    """Validate a parsed document (a dict). Returns ``(report, migrated_document_or_None)``."""
+    col = _col or _Collector()
+    version = doc.get("format_version") if isinstance(doc, dict) else None
+    migrated = None
+    try:
+        if not isinstance(doc, dict):
+            col.add("JSON_NOT_OBJECT", got=type(doc).__name__)
+        elif _check_version(doc, col):
+            newer = (_version(doc.get("format_version")) or (0, 0)) > _version(FORMAT_VERSION)
+            migrated = migrate(doc)
+            _check_schema(migrated, col, newer_minor=newer)
+            if not _schema_blocks(col):
+                _check_semantics(migrated, col, certify)
+            if strict:
+                _check_strict(migrated, col)
+    except Exception as exc:  # the validator never raises on a document
+        col.add("INTERNAL_CHECK_ERROR", reason=f"{type(exc).__name__}: {exc}")
+    report = _finish(col, path, version if isinstance(version, str) else None, strict, max_issues)
+    return report, (migrated if report.counts["error"] == 0 else None)
+
+
+def _schema_blocks(col: _Collector) -> bool:
+    """Schema errors outside the solids and nesting stop the semantic layer (it needs their structure)."""
+    for i in col.items.values():
+        if i.severity != "error" or not i.code.startswith("SCHEMA_"):
+            continue
+        if not (i.pointer.startswith("/solids/") or i.pointer.startswith("/nesting/")):
+            return True
+    return False
+
+
+def validate_bytes(data: bytes, *, path: str = "<bytes>", strict: bool = False, certify: str = "auto",
+                   max_issues: int = 100, return_document: bool = False):
+    """Validate raw bytes of a document. Returns a :class:`Report` (and the migrated document if asked)."""
+    col = _Collector()
+    doc = _parse(data, col)
+    if doc is None:
+        report = _finish(col, path, None, strict, max_issues)
+        return (report, None) if return_document else report
+    report, migrated = validate_document(doc, path=path, strict=strict, certify=certify, max_issues=max_issues,
+                                         _col=col)
+    return (report, migrated) if return_document else report
+
+
+def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issues: int = 100,
+                  return_document: bool = False):
+    """Validate a document file. Never raises on bad input: an unreadable file is a FILE_UNREADABLE issue."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size > LIMITS["document_bytes"]:
+            col = _Collector()
+            col.add("DOCUMENT_TOO_LARGE", size=size, limit=LIMITS["document_bytes"])
+            report = _finish(col, str(path), None, strict, max_issues)
+            return (report, None) if return_document else report
+        data = p.read_bytes()
+    except OSError as exc:
+        col = _Collector()
+        col.add("FILE_UNREADABLE", reason=exc.strerror or str(exc))
+        report = _finish(col, str(path), None, strict, max_issues)
+        return (report, None) if return_document else report
+    return validate_bytes(data, path=str(path), strict=strict, certify=certify, max_issues=max_issues,
+                          return_document=return_document)

@@ -1,0 +1,300 @@
+"""Writes the conformance corpus: valid documents and invalid ones with their expected reports.
+
+Every invalid case is one deliberate mutation of a valid document, and its
+expected report names, by hand, the codes and JSON Pointers the mutation must
+produce. The test suite checks the committed files are what this script writes
+(``python tests/conformance/generate.py --check``) and that the validator's
+reports match the expectations.
+
+All geometry here is synthetic (canonical shapes), and says so in its provenance.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import myosolid as ms
+from myosolid._document import dumps, to_document
+
+HERE = Path(__file__).parent
+PROVENANCE = {"method": "synthetic", "sources": [{"name": "myosolid canonical shapes", "kind": "synthetic"}],
+              "license": "CC0-1.0", "attribution": "Myosolid conformance corpus (synthetic geometry)",
+              "notes": "Synthetic test geometry; not anatomical data."}
+FRAME = {"description": "synthetic: origin at the centre of the proximal cap, z along the muscle",
+         "axes": {"x": "unknown", "y": "unknown", "z": "inferior"}, "handedness": "right"}
+MUSCLE = {"name": "synthetic", "side": "none", "species": "none (synthetic)"}
+
+
+def muscle_doc(solids, nesting=(), strict=True) -> dict:
+    m = ms.Muscle(solids={r.id: r for r in solids}, muscle=dict(MUSCLE), frame=dict(FRAME),
+                  provenance=copy.deepcopy(PROVENANCE) if strict else None, nesting=list(nesting),
+                  generator="myosolid conformance corpus")
+    return to_document(m)
+
+
+def samples_for(solid):
+    g = [b.maxima() for b in solid.bases]
+    params = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
+    return params, solid.evaluate(params)
+
+
+def base_cylinder():
+    s = ms.cylinder(15.0, 120.0, shape=(4, 6, 4), degree=(3, 3, 3))
+    p, x = samples_for(s)
+    return ms.SolidRecord("whole", s, name="whole muscle", fibre_group="whole", sample_parameters=p,
+                          sample_points=x)
+
+
+def base_box():
+    s = ms.box((20.0, 30.0, 40.0), shape=(3, 4, 5), degree=(2, 3, 2))
+    return ms.SolidRecord("block", s, fibre_group="posterior")
+
+
+def nested_pair():
+    parent = base_cylinder()
+    rng = np.random.default_rng(0)
+    child_shape = (3, 6, 4)
+    params = np.stack(np.meshgrid(np.linspace(0.0, 0.5, 3), np.arange(6) / 6, np.linspace(0.2, 0.8, 4),
+                                  indexing="ij"), -1)
+    params[..., 0] += rng.uniform(0, 0.01, size=child_shape) * (params[..., 0] > 0)
+    cp = parent.solid.evaluate(params)
+    cp[0] = cp[0, :1]  # the child's axis is the parent's axis: collapsed
+    params[0, :, :, 1] = 0.0
+    child = ms.SolidRecord("inner", ms.BSplineSolid((2, 3, 3), (ms.uniform_knots(3, 2), ms.uniform_knots(6, 3, True),
+                                                               ms.uniform_knots(4, 3)), cp, (False, True, False)),
+                           fibre_group="anterior")
+    return parent, child, ms.NestingLink("inner", "whole", "control_points", params)
+
+
+def undecided_box():
+    """det J = 3((u - 0.3)^2 + 1e-4): positive, but too close to zero for the certificate to prove."""
+    d = 1e-4
+    c = [0.0, 0.09 + d, -0.12 + 2 * d, 0.37 + 3 * d]
+    s = ms.box(shape=(4, 2, 2), degree=(3, 1, 1))
+    cp = np.array(s.control_points)
+    cp[..., 0] = np.array(c)[:, None, None]
+    return ms.SolidRecord("tight", s.with_control_points(cp), fibre_group="whole")
+
+
+def folded_box():
+    s = ms.box((10.0, 10.0, 10.0), shape=(5, 5, 5), degree=2)
+    cp = np.array(s.control_points)
+    cp[2, 2, 2, 0], cp[3, 2, 2, 0] = cp[3, 2, 2, 0] + 3.0, cp[2, 2, 2, 0]
+    return ms.SolidRecord("folded", s.with_control_points(cp), fibre_group="whole")
+
+
+def cases():
+    """Yields (name, text or document, expected) where expected is {"valid", "codes", "options"}."""
+    valid = muscle_doc([base_cylinder()])
+    yield "valid/cylinder_with_samples", valid, {"valid": True, "codes": [], "strict": True}
+    yield "valid/box_minimal", muscle_doc([base_box()], strict=False), {"valid": True, "codes": []}
+    yield "valid/tube", muscle_doc([ms.SolidRecord("shell", ms.tube(5.0, 9.0, 50.0), fibre_group="marginal")]), \
+        {"valid": True, "codes": [], "strict": True}
+    p, c, link = nested_pair()
+    nested = muscle_doc([p, c], [link])
+    yield "valid/nested", nested, {"valid": True, "codes": [], "strict": True}
+    d = copy.deepcopy(valid)
+    d["format_version"] = "1.7"
+    d["future_member"] = {"ignored": True}
+    yield "valid/newer_minor", d, {"valid": True, "codes": [["VERSION_MINOR_NEWER", "/format_version"]]}
+    d = copy.deepcopy(valid)
+    d["extensions_used"] = ["ACME_colour"]
+    yield "valid/extension_used", d, {"valid": True, "codes": [["EXTENSION_USED_UNKNOWN", "/extensions_used/0"]]}
+    d = copy.deepcopy(valid)
+    d["colour"] = "red"
+    yield "valid/unknown_member", d, {"valid": True, "codes": [["SCHEMA_UNKNOWN_MEMBER", "/colour"]]}
+    d = muscle_doc([undecided_box()])
+    yield "valid/jacobian_undecided", d, {"valid": True, "codes": [["JACOBIAN_UNDECIDED", "/solids/0/control_points"]]}
+    d = copy.deepcopy(valid)
+    pts = d["solids"][0]["samples"]["points"]["data"]
+    pts[5] += 0.5
+    yield "valid/sample_residual", d, {"valid": True, "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
+    d = copy.deepcopy(valid)
+    d["solids"][0]["fibres"]["group"] = "deep"
+    yield "valid/fibre_group_unknown", d, {"valid": True,
+                                           "codes": [["FIBRE_GROUP_UNKNOWN", "/solids/0/fibres/group"]]}
+    yield "valid/not_certified", muscle_doc([base_cylinder()]), {
+        "valid": True, "codes": [["JACOBIAN_NOT_CERTIFIED", "/solids/0/control_points"]],
+        "options": {"certify_budget": 100}}
+
+    text = dumps(valid)
+    yield "invalid/parse_error", text[: len(text) // 2], {"codes": [["JSON_PARSE_ERROR", ""]]}
+    yield "invalid/duplicate_key", text.replace('"units": "mm",', '"units": "mm",\n  "units": "mm",'), \
+        {"codes": [["JSON_DUPLICATE_KEY", ""]]}
+    yield "invalid/nan", text.replace('"data": [\n', '"data": [\n        NaN,\n', 1), \
+        {"codes": [["JSON_NON_FINITE", ""]]}
+    yield "invalid/overflow", text.replace('"data": [\n', '"data": [\n        1E999,\n', 1), \
+        {"codes": [["JSON_NON_FINITE", ""]]}
+    yield "invalid/not_object", "[1, 2, 3]\n", {"codes": [["JSON_NOT_OBJECT", ""]]}
+    yield "invalid/too_large", text, {"codes": [["DOCUMENT_TOO_LARGE", ""]], "options": {"document_bytes": 1000}}
+
+    def mutate(name, fn, codes, **extra):
+        d = copy.deepcopy(valid)
+        fn(d)
+        return f"invalid/{name}", d, {"codes": codes, **extra}
+
+    yield mutate("format_unknown", lambda d: d.update(format="gltf"), [["FORMAT_UNKNOWN", "/format"]])
+    yield mutate("version_invalid", lambda d: d.update(format_version="one"), [["VERSION_INVALID", "/format_version"]])
+    yield mutate("version_major", lambda d: d.update(format_version="2.0"),
+                 [["VERSION_MAJOR_UNSUPPORTED", "/format_version"]])
+    yield mutate("min_reader", lambda d: d.update(min_reader_version="1.5"),
+                 [["MIN_READER_VERSION_UNMET", "/min_reader_version"]])
+    yield mutate("extension_required", lambda d: d.update(extensions_required=["ACME_magic"]),
+                 [["EXTENSION_REQUIRED_UNKNOWN", "/extensions_required/0"],
+                  ["EXTENSION_REQUIRED_NOT_USED", "/extensions_required/0"]])
+    yield mutate("missing_units", lambda d: d.pop("units"), [["SCHEMA_REQUIRED_MISSING", ""]])
+    yield mutate("degree_type", lambda d: d["solids"][0].update(degree="3"), [["SCHEMA_TYPE", "/solids/0/degree"]])
+    yield mutate("topology_enum", lambda d: d["solids"][0].update(topology="sphere"),
+                 [["SCHEMA_ENUM", "/solids/0/topology"]])
+    yield mutate("units_const", lambda d: d.update(units="cm"), [["SCHEMA_CONST", "/units"]])
+    yield mutate("fma_pattern", lambda d: d["muscle"].update(fma_id="22558"), [["SCHEMA_PATTERN", "/muscle/fma_id"]])
+    yield mutate("degree_range", lambda d: d["solids"][0].update(degree=[0, 3, 3]),
+                 [["SCHEMA_RANGE", "/solids/0/degree/0"]])
+    yield mutate("degree_length", lambda d: d["solids"][0].update(degree=[3, 3]),
+                 [["SCHEMA_LENGTH", "/solids/0/degree"]])
+    yield mutate("extensions_unique", lambda d: d.update(extensions_used=["ACME_a", "ACME_a"]),
+                 [["SCHEMA_UNIQUE", "/extensions_used"], ["EXTENSION_USED_UNKNOWN", "/extensions_used/0"],
+                  ["EXTENSION_USED_UNKNOWN", "/extensions_used/1"]])
+    yield mutate("data_type", lambda d: d["solids"][0]["control_points"]["data"].__setitem__(7, "x"),
+                 [["SCHEMA_TYPE", "/solids/0/control_points/data/7"]])
+
+    def drop(d):
+        del d["solids"][0]["control_points"]["data"][-3:]
+    yield mutate("data_length", drop, [["ARRAY_DATA_LENGTH", "/solids/0/control_points/data"]])
+
+    def shape2(d):
+        cp = d["solids"][0]["control_points"]
+        cp["shape"] = [4, 6, 6, 2]
+    yield mutate("array_shape", shape2, [["ARRAY_SHAPE", "/solids/0/control_points/shape"]])
+    yield mutate("array_too_large", lambda d: d["solids"][0]["control_points"].update(shape=[100000, 1000, 1000, 3]),
+                 [["ARRAY_TOO_LARGE", "/solids/0/control_points/shape"]])
+    yield mutate("duplicate_id", lambda d: d["solids"].append(copy.deepcopy(d["solids"][0])),
+                 [["SOLID_ID_DUPLICATE", "/solids/1/id"]])
+    yield mutate("topology_periodic", lambda d: d["solids"][0].update(periodic=[False, False, False]),
+                 [["TOPOLOGY_PERIODIC", "/solids/0/periodic"]])
+    yield mutate("knot_count", lambda d: d["solids"][0]["knots"]["u"].pop(), [["KNOT_COUNT", "/solids/0/knots/u"]])
+
+    def decreasing(d):
+        k = d["solids"][0]["knots"]["w"]
+        k[4], k[5] = 0.9, 0.4
+        k.insert(5, 0.6)
+        k.pop()
+    yield mutate("knot_decreasing", decreasing, [["KNOT_DECREASING", "/solids/0/knots/w"]])
+
+    def multiplicity(d):
+        d["solids"][0]["knots"]["w"] = [0, 0, 0, 0, 0.5, 0.5, 0.5, 0.5, 1, 1, 1, 1]
+    yield mutate("knot_multiplicity", multiplicity, [["KNOT_MULTIPLICITY", "/solids/0/knots/w"]])
+
+    def empty_domain(d):
+        d["solids"][0]["knots"]["u"] = [0.0] * 8
+    yield mutate("knot_domain_empty", empty_domain, [["KNOT_DOMAIN_EMPTY", "/solids/0/knots/u"]])
+
+    def lattice(d):
+        d["solids"][0]["knots"]["v"] = [0.0, 0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.0]
+    yield mutate("lattice_shape", lattice, [["LATTICE_SHAPE", "/solids/0/control_points/shape"]])
+
+    def spread(d):
+        d["solids"][0]["control_points"]["data"][3 * 4 + 0] += 1.0  # point (0, 1, 0), x
+    yield mutate("axis_not_collapsed", spread, [["AXIS_NOT_COLLAPSED", "/solids/0/control_points"]])
+
+    def unclamped(d):
+        d["solids"][0]["knots"]["u"] = [-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0, 4.0]
+    yield mutate("axis_not_clamped", unclamped, [["AXIS_NOT_CLAMPED", "/solids/0/knots/u"]])
+
+    def few_samples(d):
+        s = d["solids"][0]["samples"]
+        for k in ("parameters", "points"):
+            s[k]["shape"][0] -= 1
+            del s[k]["data"][-3:]
+    yield mutate("samples_count", few_samples, [["SAMPLES_COUNT", "/solids/0/samples/parameters/shape"]])
+
+    def points_count(d):
+        s = d["solids"][0]["samples"]["points"]
+        s["shape"][0] -= 1
+        del s["data"][-3:]
+    yield mutate("samples_points_count", points_count,
+                 [["SAMPLES_POINTS_COUNT", "/solids/0/samples/points/shape"]])
+
+    def out_of_domain(d):
+        d["solids"][0]["samples"]["parameters"]["data"][9] = 1.5
+    yield mutate("sample_out_of_domain", out_of_domain,
+                 [["SAMPLE_OUT_OF_DOMAIN", "/solids/0/samples/parameters/data/9"]])
+    yield "invalid/jacobian_folded", muscle_doc([folded_box()]), {
+        "codes": [["JACOBIAN_FOLDED", "/solids/0/control_points"]]}
+
+    def nest(fn, codes, name):
+        d = copy.deepcopy(nested)
+        fn(d)
+        return f"invalid/{name}", d, {"codes": codes}
+
+    yield nest(lambda d: d["nesting"][0].update(parent="nobody"), [["NESTING_TARGET_MISSING", "/nesting/0/parent"]],
+               "nesting_target")
+    yield nest(lambda d: d["nesting"][0].update(parent="inner"), [["NESTING_SELF", "/nesting/0/child"]],
+               "nesting_self")
+    back = {"shape": [4, 6, 4, 3], "data": [0.5] * (4 * 6 * 4 * 3)}
+    yield nest(lambda d: d["nesting"].append({"child": "whole", "parent": "inner", "stores": "control_points",
+                                              "parameters": back}),
+               [["NESTING_CYCLE", "/nesting/0"]], "nesting_cycle")
+
+    def two_parents(d):
+        third = copy.deepcopy(d["solids"][1])
+        third["id"] = "third"
+        d["solids"].append(third)
+        d["nesting"].append(dict(copy.deepcopy(d["nesting"][0]), parent="third"))
+    yield nest(two_parents, [["NESTING_MULTIPLE_PARENTS", "/nesting/1/child"]], "nesting_two_parents")
+
+    def nshape(d):
+        p = d["nesting"][0]["parameters"]
+        p["shape"] = [3, 6, 2, 6]
+    yield nest(nshape, [["NESTING_SHAPE", "/nesting/0/parameters/shape"]], "nesting_shape")
+
+    def ndomain(d):
+        d["nesting"][0]["parameters"]["data"][4] = -0.25
+    yield nest(ndomain, [["NESTING_OUT_OF_DOMAIN", "/nesting/0/parameters/data/3"]], "nesting_domain")
+
+    d = copy.deepcopy(valid)
+    del d["provenance"]["license"]
+    yield "invalid/strict_missing_license", d, {"codes": [["STRICT_MISSING", "/provenance"]], "strict": True,
+                                                 "valid_without_strict": True}
+    d = copy.deepcopy(valid)
+    d["provenance"]["license"] = "Beerware-ish"
+    yield "invalid/strict_license_unknown", d, {"codes": [["LICENSE_UNKNOWN", "/provenance/license"]],
+                                                "strict": True, "valid_without_strict": True}
+
+    def many(d):
+        d.update(units="cm", format_version="1.0")
+        d["muscle"]["fma_id"] = "x"
+        d["solids"][0].update(topology="sphere", degree="3")
+    yield mutate("report_truncated", many, [["REPORT_TRUNCATED", ""]], options={"max_issues": 2})
+
+
+def write(check: bool = False) -> list[str]:
+    stale = []
+    seen = set()
+    for name, doc, expected in cases():
+        text = doc if isinstance(doc, str) else dumps(doc)
+        exp = json.dumps(expected, indent=2, sort_keys=True) + "\n"
+        for path, content in ((HERE / f"{name}.myosolid.json", text), (HERE / f"{name}.expected.json", exp)):
+            seen.add(path)
+            if not path.exists() or path.read_text(encoding="utf-8") != content:
+                stale.append(str(path.relative_to(HERE)))
+                if not check:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    path.write_text(content, encoding="utf-8")
+    extra = [p for p in HERE.glob("*/*.json") if p not in seen]
+    stale += [f"{p.relative_to(HERE)} (not generated)" for p in extra]
+    return stale
+
+
+if __name__ == "__main__":
+    check = "--check" in sys.argv
+    stale = write(check=check)
+    if check and stale:
+        print("stale conformance files:\n  " + "\n  ".join(stale))
+        sys.exit(1)
+    print(f"conformance corpus {'checked' if check else 'written'}: {len(stale)} files {'stale' if check else 'changed'}")
