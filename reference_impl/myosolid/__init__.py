@@ -17,6 +17,11 @@ Format 1.0
     :class:`NestingLink`, :class:`DocumentError`, :func:`validate_file`,
     :func:`validate_bytes`, :func:`validate_document`, :class:`Report`,
     :class:`Issue`, :data:`CODES`, :data:`FORMAT_VERSION`.
+Reconstruction
+    :func:`read_mesh`, :func:`slice_mesh`, :class:`ContourStack`,
+    :class:`ContourCVSF`, :class:`BundleCVSF`, :class:`Bundle`,
+    :func:`read_bundles`, :class:`Fit`, :func:`fit_solid`,
+    :func:`reconstruct_mesh`, :class:`Reconstruction`.
 Numbers and errors
     :class:`Tolerances`, :data:`DEFAULT_TOLERANCES`, :class:`MyosolidError` and
     its subclasses.
@@ -27,7 +32,11 @@ Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
 from ._codes import CODES
 from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, SolidRecord, load, save
-from ._errors import KnotError, MyosolidError, ParameterError, ShapeError, TopologyError
+from ._contours import ContourStack, read_mesh, slice_mesh
+from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
+from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
+from ._fit import Fit, fit_solid
+from ._reconstruct import Reconstruction, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
 from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
 from ._surfaces import BSplineCurve, BSplineSurface
@@ -37,6 +46,8 @@ from ._validate import Issue, Report, validate_bytes, validate_document, validat
 from ._version import __version__
 
 __all__ = [
+    "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
+    "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",

@@ -14,6 +14,7 @@ __all__ = [
     "ShapeError",
     "ParameterError",
     "TopologyError",
+    "ReconstructionError",
 ]
 
 
@@ -57,3 +58,9 @@ class TopologyError(MyosolidError):
     """A lattice does not have the structure its topology declares."""
 
     default_code = "TOPOLOGY_INVALID"
+
+
+class ReconstructionError(MyosolidError):
+    """Data cannot be reconstructed as asked (the code says why: a mesh not closed, a multi-loop level, ...)."""
+
+    default_code = "RECONSTRUCT_FAILED"

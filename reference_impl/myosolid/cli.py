@@ -177,6 +177,33 @@ def _cmd_format(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    """Reconstruct a muscle solid from a closed surface mesh by axial contours; write a document and a fit report."""
+    import json
+
+    from ._atomic import atomic_write_text
+    from ._document import save
+    from ._reconstruct import reconstruct_mesh, reconstruction_muscle
+
+    t0 = time.perf_counter()
+
+    def progress(msg):
+        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+
+    rec = reconstruct_mesh(args.mesh, spacing=args.spacing, axis=args.axis,
+                           shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
+                           multi_loop=args.multi_loop, progress=progress)
+    name = args.name or Path(args.mesh).name.split(".")[0]
+    muscle = reconstruction_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
+                                   license=args.license, attribution=args.attribution, frame=args.frame)
+    out = save(muscle, args.output)
+    progress(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB)")
+    if args.report:
+        atomic_write_text(args.report, json.dumps(rec.report, indent=2) + "\n")
+        progress(f"wrote {args.report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="myosolid",
@@ -200,6 +227,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-issues", type=int, default=100, help="most issues listed per file (counts stay exact)")
     p.add_argument("-o", "--output", help="write the report to this file (a text summary still goes to stdout)")
     p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("reconstruct", help="fit a solid to a closed surface mesh (axial contours)",
+                       description=_cmd_reconstruct.__doc__)
+    p.add_argument("mesh", help="closed surface mesh in mm (.stl, .obj, .ply, optionally .xz or .gz)")
+    p.add_argument("--spacing", type=float, required=True, metavar="MM", help="contour spacing in mm")
+    p.add_argument("--axis", choices=("x", "y", "z"), default="z", help="slice axis (default z)")
+    p.add_argument("--shape", type=int, nargs=3, metavar=("NU", "NV", "NW"),
+                   help="lattice shape (default 4 24 contours+1)")
+    p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
+                   help="degrees (default 2 3 3)")
+    p.add_argument("--multi-loop", choices=("largest", "refuse"), default="largest",
+                   help="a plane cutting several loops keeps the largest (reported) or refuses")
+    p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write")
+    p.add_argument("--report", help="also write the fit report (JSON) here")
+    p.add_argument("--name", help="muscle name (default: the mesh file's stem)")
+    p.add_argument("--side", choices=("left", "right", "none"), help="body side")
+    p.add_argument("--species", help='species, e.g. "Homo sapiens"')
+    p.add_argument("--license", help="SPDX licence of the source data (goes into provenance)")
+    p.add_argument("--attribution", help="credit line the source's licence asks for")
+    p.add_argument("--frame", help="the coordinate frame in words (default: the mesh's frame)")
+    p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")

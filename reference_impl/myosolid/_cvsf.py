@@ -1,0 +1,367 @@
+"""Continuous volume sampling functions (CVSF): a point for every (u, v, w), built from real data.
+
+Two constructions, both from the original method:
+
+* :class:`ContourCVSF`, from a stack of axial contours (Visible Human style):
+  contours are oriented alike, re-indexed against their neighbour to remove
+  twist, resampled by arc length, and joined by quadratic interpolating splines
+  around each contour (v, periodic) and through the stack (w); the axis ``a(w)``
+  interpolates the contour centroids, and ``s(u, v, w) = (1 - u) a(w) + u l(v, w)``.
+* :class:`BundleCVSF`, from digitised fibre bundles (dissection style): profile
+  curves through the bundles' start points and end points, parameterised so that
+  one v gives both ends of one bundle, an axis between their centroids, and
+  ``s(u, v, w) = (1 - u) axis(w) + u [(1 - w) cap1(v) + w cap2(v)]``.
+
+A CVSF is a callable ``cvsf(params) -> points`` for params of shape (N, 3).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._basis import BSplineBasis, uniform_knots
+from ._errors import ParameterError, ReconstructionError, ShapeError
+from ._surfaces import BSplineCurve, BSplineSurface
+from ._typing import ArrayLike, FloatArray
+
+__all__ = ["ContourCVSF", "BundleCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
+
+
+def _polygon_centroid_normal(loop: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """Area centroid, unit normal (Newell) and area of a closed planar polygon in 3-D."""
+    p, q = loop, np.roll(loop, -1, axis=0)
+    n = 0.5 * np.cross(p, q).sum(axis=0)
+    area = float(np.linalg.norm(n))
+    if area <= 0:
+        raise ReconstructionError("a contour encloses no area", code="CONTOUR_DEGENERATE")
+    normal = n / area
+    ref = loop.mean(axis=0)
+    tri = np.cross(p - ref, q - ref) @ normal * 0.5  # signed fan areas
+    cen = ((p + q + ref) / 3.0 * tri[:, None]).sum(axis=0) / tri.sum()
+    return cen, normal, area
+
+
+def _resample_closed(loop: FloatArray, fractions: FloatArray, start: float = 0.0) -> FloatArray:
+    """Points at arc-length fractions (of the perimeter) after ``start`` along a closed polyline."""
+    pts = np.vstack([loop, loop[:1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    target = ((start + np.asarray(fractions)) % 1.0) * total
+    return np.stack([np.interp(target, s, pts[:, d]) for d in range(3)], axis=-1)
+
+
+def _kernel_point(ring: FloatArray, centroid: FloatArray, normal: FloatArray,
+                  keep: float = 0.5) -> tuple[FloatArray, float]:
+    """A point from which a closed planar ring is star-shaped, as near its centroid as a safe margin allows.
+
+    The kernel of a polygon (the points that see all of it) is an intersection of
+    half-planes, one per edge; the point deepest inside it solves a small linear
+    programme. The returned point lies on the segment from the centroid to that
+    deepest point, as close to the centroid as keeps half the deepest margin.
+    Returns the point and its margin relative to the ring's size (negative when
+    no point sees the whole ring).
+    """
+    from scipy.optimize import linprog
+
+    ex = ring[0] - centroid
+    ex -= (ex @ normal) * normal
+    ex /= np.linalg.norm(ex)
+    ey = np.cross(normal, ex)
+    p = np.stack([(ring - centroid) @ ex, (ring - centroid) @ ey], -1)
+    e = np.roll(p, -1, axis=0) - p
+    n = np.stack([-e[:, 1], e[:, 0]], -1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-300
+    off = (n * p).sum(axis=1)
+    size = float(np.ptp(p, axis=0).max()) or 1.0
+    res = linprog([0.0, 0.0, -1.0], A_ub=np.c_[-n, np.ones(len(n))], b_ub=-off,
+                  bounds=[(None, None), (None, None), (None, size)], method="highs")
+    if not res.success:
+        return centroid, -np.inf
+    deep, t = res.x[:2], float(res.x[2])
+
+    def margin(x):
+        return float(np.min(n @ x - off))
+
+    if t <= 0:
+        x = deep  # no point sees the whole ring: the least-bad one
+    elif margin(np.zeros(2)) >= keep * t:
+        x = np.zeros(2)
+    else:
+        lo, hi = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if margin(mid * deep) >= keep * t:
+                hi = mid
+            else:
+                lo = mid
+        x = hi * deep
+    return centroid + x[0] * ex + x[1] * ey, margin(x) / size
+
+
+def interpolating_curve_basis(params: FloatArray, degree: int) -> BSplineBasis:
+    """Clamped basis whose collocation at sorted ``params`` (first 0, last 1) is well posed (knot averaging)."""
+    n, p = params.size, degree
+    inner = [params[j:j + p].mean() for j in range(1, n - p)]
+    knots = np.concatenate([[0.0] * (p + 1), inner, [1.0] * (p + 1)])
+    return BSplineBasis(p, knots, axis="w")
+
+
+class ContourCVSF:
+    """CVSF from a stack of closed axial contours.
+
+    Parameters
+    ----------
+    contours : sequence of ndarray, shape (M_i, 3)
+        Closed planar loops in stack order (first point not repeated), mm.
+    ring_points : int, default 96
+        Points per contour after arc-length resampling (the v resolution of the CVSF).
+    degree : int, default 2
+        Degree of the interpolating splines in v and w (the method uses 2).
+
+    Notes
+    -----
+    *Orientation*: every contour is turned counter-clockwise about the stack
+    direction (first to last centroid), so (u, v, w) is right-handed.
+    *Axis*: the contour centroids, except where a centroid does not see its whole
+    contour (a crescent-shaped section): there the linear radial blend would fold
+    (det J < 0), so the axis point moves towards the deepest point of the
+    contour's kernel, just far enough to keep half the kernel's depth
+    (``axis="centroid"`` keeps the centroids). ``star_margins`` records, per
+    contour, how deep inside its kernel the axis point is (negative: no point
+    sees the whole contour, and the solid will fold there).
+    *Twist*: each contour's start point is the cyclic shift that best matches the
+    previous contour (least squares after removing the centroid offset); the
+    first contour starts where it meets the ray from its centroid along the
+    reference direction (the frame axis most perpendicular to the stack).
+    *End caps*: the CVSF spans exactly the first to the last contour; its faces
+    w = 0 and w = 1 are the flat fans from the axis to those contours. What lies
+    beyond (a muscle's tips) is left out, so the end contours should sit close to
+    the ends (``slice_mesh`` puts them 0.5 mm inside by default).
+    """
+
+    def __init__(self, contours, *, ring_points: int = 96, degree: int = 2, axis: str = "kernel",
+                 kernel_keep: float = 0.5) -> None:
+        if axis not in ("kernel", "centroid"):
+            raise ParameterError(f"axis: got {axis!r}; need 'kernel' or 'centroid'")
+        if len(contours) < 3:
+            raise ReconstructionError(f"got {len(contours)} contours; need at least 3", code="CONTOUR_TOO_FEW")
+        if ring_points < 3 * degree + 3:
+            raise ParameterError(f"ring_points: got {ring_points}; need at least {3 * degree + 3}")
+        loops = []
+        for i, c in enumerate(contours):
+            c = np.asarray(c, dtype=np.float64)
+            if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] < 3:
+                raise ShapeError(f"contour {i}: got shape {c.shape}; need (M, 3) with M >= 3")
+            if not np.all(np.isfinite(c)):
+                raise ShapeError(f"contour {i}: non-finite coordinates")
+            if np.allclose(c[0], c[-1]):
+                c = c[:-1]
+            loops.append(c)
+        info = [_polygon_centroid_normal(c) for c in loops]
+        cents = np.array([i[0] for i in info])
+        direction = cents[-1] - cents[0]
+        if np.linalg.norm(direction) == 0:
+            raise ReconstructionError("the first and last contours share a centroid; need a stack",
+                                      code="CONTOUR_DEGENERATE")
+        direction /= np.linalg.norm(direction)
+        for k, (c, (_, n, _)) in enumerate(zip(loops, info)):
+            if n @ direction < 0:
+                loops[k] = c[::-1]
+        self.direction = direction
+        self.ring_points = int(ring_points)
+        self.degree = int(degree)
+        bv = BSplineBasis(degree, uniform_knots(ring_points, degree, periodic=True), periodic=True, axis="v")
+        self._frac = bv.maxima()  # resampled point j sits at the maximum of basis function j
+        fine = 8 * ring_points
+        ffrac = np.arange(fine) / fine
+        ref_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
+        ref_axis = ref_axis - (ref_axis @ direction) * direction
+        rings = []
+        prev = None
+        for k, c in enumerate(loops):
+            dense = _resample_closed(c, ffrac)
+            cen = cents[k]
+            if prev is None:
+                start = int(np.argmax((dense - cen) @ ref_axis / (np.linalg.norm(dense - cen, axis=1) + 1e-300)))
+            else:
+                # least squares over cyclic shifts = the largest circular cross-correlation (by FFT)
+                rel, prel = dense - cen, prev - cents[k - 1]
+                corr = np.fft.ifft(np.fft.fft(rel, axis=0) * np.conj(np.fft.fft(prel, axis=0)), axis=0).real
+                start = int(np.argmax(corr.sum(axis=1)))
+            prev = np.roll(dense, -start, axis=0)
+            rings.append(_resample_closed(c, self._frac, start=start / fine))
+        self.rings = np.array(rings)                       # (K, M, 3)
+        self.centroids = cents
+        # w of each contour: its height along the stack direction (for parallel slices, exactly the
+        # slice height), so iso-w sections of the solid stay planar and dz/dw > 0 everywhere.
+        height = (cents - cents[0]) @ direction
+        if np.any(np.diff(height) <= 0):
+            raise ReconstructionError("contours are not ordered along the stack direction", code="CONTOUR_ORDER")
+        self.w_params = height / height[-1]
+        bw = interpolating_curve_basis(self.w_params, degree)
+        nw = bw.dense(self.w_params)
+        nv = bv.dense(self._frac)
+        # l(v, w): interpolate around each contour, then through the stack.
+        around = np.linalg.solve(nv, self.rings.transpose(1, 0, 2).reshape(ring_points, -1))
+        around = around.reshape(ring_points, len(loops), 3)
+        net = np.linalg.solve(nw, around.transpose(1, 0, 2).reshape(len(loops), -1)).reshape(len(loops),
+                                                                                        ring_points, 3)
+        self.lateral = BSplineSurface((bv, bw), net.transpose(1, 0, 2))
+        # The axis point of each contour: its centroid, moved towards the inside of the kernel of the
+        # interpolated ring (evaluated densely: the spline between resampled points counts, not only
+        # the points) when the centroid does not see the whole ring, where the linear radial blend
+        # would fold (det J < 0).
+        dense_v = np.arange(8 * ring_points) / (8 * ring_points)
+        dense_rings = self.lateral.evaluate_grid(dense_v, self.w_params).transpose(1, 0, 2)
+        centres, margins = [], []
+        for ring, c, (_, nrm, _) in zip(dense_rings, cents, info):
+            nrm = nrm if nrm @ direction >= 0 else -nrm
+            if axis == "centroid":
+                centres.append(c)
+                margins.append(np.nan)
+            else:
+                q, m = _kernel_point(ring, c, nrm, kernel_keep)
+                centres.append(q)
+                margins.append(m)
+        self.axis_points = np.array(centres)
+        self.star_margins = np.array(margins)
+        self.axis = BSplineCurve(bw, np.linalg.solve(nw, self.axis_points))
+
+    @property
+    def n_contours(self) -> int:
+        return self.rings.shape[0]
+
+    def __call__(self, params: ArrayLike) -> FloatArray:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        u = x[:, :1]
+        return (1.0 - u) * self.axis.evaluate(x[:, 2]) + u * self.lateral.evaluate(x[:, 1:])
+
+    def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
+        """The CVSF on a tensor grid, shape (len(u), len(v), len(w), 3)."""
+        lat = self.lateral.evaluate_grid(v, w)                      # (V, W, 3)
+        ax = self.axis.evaluate(w)                                  # (W, 3)
+        u = np.asarray(u, dtype=np.float64)[:, None, None, None]
+        return (1.0 - u) * ax[None, None] + u * lat[None]
+
+
+@dataclass
+class Bundle:
+    """One digitised fibre bundle: its group and its points from origin (start) to insertion (end)."""
+
+    group: str
+    points: FloatArray
+
+
+def read_bundles(path) -> list[Bundle]:
+    """Read fibre bundles from CSV or JSON.
+
+    CSV: a header ``bundle,group,index,x,y,z`` and one row per point; ``index``
+    orders a bundle's points from its start (origin) to its end (insertion).
+    JSON: ``{"bundles": [{"group": "posterior", "points": [[x, y, z], ...]}, ...]}``.
+    Units mm.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ReconstructionError(f"{path}: cannot read ({exc.strerror})", code="BUNDLES_UNREADABLE") from None
+    if p.suffix.lower() == ".json":
+        try:
+            doc = json.loads(text)
+            return [Bundle(str(b.get("group", "whole")), np.asarray(b["points"], dtype=np.float64))
+                    for b in doc["bundles"]]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ReconstructionError(f"{path}: not a bundle JSON document ({exc})", code="BUNDLES_INVALID") from None
+    rows: dict[str, list] = {}
+    groups: dict[str, str] = {}
+    reader = csv.DictReader(text.splitlines())
+    need = {"bundle", "group", "index", "x", "y", "z"}
+    if not reader.fieldnames or not need <= set(reader.fieldnames):
+        raise ReconstructionError(f"{path}: need the CSV header {','.join(sorted(need))}", code="BUNDLES_INVALID")
+    for line, r in enumerate(reader, start=2):
+        try:
+            rows.setdefault(r["bundle"], []).append((int(r["index"]), float(r["x"]), float(r["y"]), float(r["z"])))
+        except ValueError:
+            raise ReconstructionError(f"{path}: line {line}: index and coordinates must be numbers",
+                                      code="BUNDLES_INVALID") from None
+        groups[r["bundle"]] = r["group"]
+    out = []
+    for b, pts in rows.items():
+        pts.sort()
+        out.append(Bundle(groups[b], np.array([q[1:] for q in pts])))
+    return out
+
+
+class BundleCVSF:
+    """CVSF from fibre bundles (profile curves through their end points).
+
+    Parameters
+    ----------
+    starts, ends : ndarray, shape (B, 3)
+        Start (origin) and end (insertion) point of each bundle, mm.
+    degree : int, default 3
+        Degree of the periodic profile curves.
+
+    Notes
+    -----
+    Bundles are ordered by the angle of their start point around the axis from
+    the start centroid to the end centroid (counter-clockwise about it) and given
+    uniform parameters ``v_b``, the maxima of a uniform periodic basis, so the
+    same ``v_b`` gives both ends of bundle b on the two profile curves and the
+    CVSF's fibre through ``(u = 1, v_b)`` is exactly that bundle's chord.
+    """
+
+    def __init__(self, starts: ArrayLike, ends: ArrayLike, *, degree: int = 3) -> None:
+        s = np.asarray(starts, dtype=np.float64)
+        e = np.asarray(ends, dtype=np.float64)
+        if s.shape != e.shape or s.ndim != 2 or s.shape[1] != 3:
+            raise ShapeError(f"bundle ends: got {s.shape} and {e.shape}; need two (B, 3) arrays")
+        if s.shape[0] < degree + 2:
+            raise ReconstructionError(f"got {s.shape[0]} bundles; need at least {degree + 2}",
+                                      code="BUNDLES_TOO_FEW")
+        c1, c2 = s.mean(axis=0), e.mean(axis=0)
+        d = c2 - c1
+        if np.linalg.norm(d) == 0:
+            raise ReconstructionError("bundle starts and ends share a centroid", code="BUNDLES_DEGENERATE")
+        d /= np.linalg.norm(d)
+        ref = np.eye(3)[int(np.argmin(np.abs(d)))]
+        ex = ref - (ref @ d) * d
+        ex /= np.linalg.norm(ex)
+        ey = np.cross(d, ex)
+        ang = np.arctan2((s - c1) @ ey, (s - c1) @ ex)
+        order = np.argsort(ang)
+        self.order = order
+        bv = BSplineBasis(degree, uniform_knots(s.shape[0], degree, periodic=True), periodic=True, axis="v")
+        self.v_params = np.empty(s.shape[0])
+        self.v_params[order] = bv.maxima()
+        nv = bv.dense(bv.maxima())
+        self.cap1 = BSplineCurve(bv, np.linalg.solve(nv, s[order]))
+        self.cap2 = BSplineCurve(bv, np.linalg.solve(nv, e[order]))
+        self.start_centroid, self.end_centroid = c1, c2
+
+    def __call__(self, params: ArrayLike) -> FloatArray:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        u, v, w = x[:, :1], x[:, 1], x[:, 2:]
+        axis = (1.0 - w) * self.start_centroid + w * self.end_centroid
+        prof = (1.0 - w) * self.cap1.evaluate(v) + w * self.cap2.evaluate(v)
+        return (1.0 - u) * axis + u * prof
+
+    def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
+        g = np.stack(np.meshgrid(u, v, w, indexing="ij"), -1)
+        return self(g.reshape(-1, 3)).reshape(*g.shape)
+
+    @classmethod
+    def from_bundles(cls, bundles: list[Bundle], **kw) -> "BundleCVSF":
+        starts = np.array([b.points[0] for b in bundles])
+        ends = np.array([b.points[-1] for b in bundles])
+        return cls(starts, ends, **kw)

@@ -1,0 +1,84 @@
+"""Partitioned interpolating fit: against a dense Kronecker solve, self-fits, kept factorisation."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import myosolid as ms
+from myosolid._fit import Fit, default_bases
+
+
+def _perturbed(solid, rng, scale=0.2):
+    cp = solid.control_points + rng.normal(scale=scale, size=solid.control_points.shape)
+    if solid.topology == "cylinder":
+        cp[0] = cp[0, :1]
+    return solid.with_control_points(cp)
+
+
+SOLIDS = {
+    "cylinder": lambda: ms.cylinder(10.0, 50.0, shape=(4, 12, 10)),
+    "cylinder-quadratic": lambda: ms.cylinder(10.0, 50.0, shape=(5, 9, 7), degree=(2, 3, 2)),
+    "tube": lambda: ms.tube(5.0, 9.0, 40.0, shape=(4, 10, 6)),
+    "box": lambda: ms.box((3.0, 4.0, 5.0), shape=(5, 6, 7), degree=(3, 2, 3)),
+}
+
+
+class TestFit:
+    @pytest.mark.parametrize("name", SOLIDS)
+    def test_fitting_a_solids_own_samples_gives_back_its_control_points(self, name):
+        s = _perturbed(SOLIDS[name](), np.random.default_rng(0))
+        fit = Fit.for_solid(s)
+        for method in ("partitioned", "kronecker"):
+            cp = fit.refit(s.evaluate(fit.sample_parameters), method=method)
+            assert np.abs(cp - s.control_points).max() < 1e-11 * np.abs(s.control_points).max()
+
+    @pytest.mark.parametrize("name", SOLIDS)
+    def test_sequence_equals_dense_kronecker_solve(self, name):
+        s = SOLIDS[name]()
+        fit = Fit.for_solid(s)
+        rng = np.random.default_rng(1)
+        samples = s.evaluate(fit.sample_parameters) + rng.normal(size=(fit.n_samples, 3))
+        if s.topology == "cylinder":  # samples on the axis coincide, one per w
+            grid = samples.reshape(*s.shape, 3)
+            grid[0] = grid[0, :1]
+            samples = grid.reshape(-1, 3)
+        big = np.kron(np.kron(fit.collocation[0], fit.collocation[1]), fit.collocation[2])
+        dense = np.linalg.solve(big, samples).reshape(*s.shape, 3)
+        for method in ("partitioned", "kronecker"):
+            assert np.abs(fit.refit(samples, method=method) - dense).max() < 1e-9 * np.abs(dense).max()
+
+    def test_steps_follow_the_method(self):
+        fit = Fit(default_bases((4, 12, 10), 3, "cylinder"), "cylinder")
+        assert fit.steps == ["cap rings", "axis", "outer shell", "inner caps", "interior"]
+
+    def test_samples_sit_at_basis_maxima(self):
+        fit = Fit(default_bases((4, 12, 10), 3, "cylinder"), "cylinder")
+        for b, x in zip(fit.bases, fit.sample_grid):
+            table = b.dense(x)
+            assert np.array_equal(np.argmax(table, axis=1), np.arange(b.n))
+
+    def test_refit_reuses_the_factorisation(self, monkeypatch):
+        s = _perturbed(SOLIDS["cylinder"](), np.random.default_rng(2))
+        fit = Fit.for_solid(s)
+
+        def refuse(*a, **k):
+            raise AssertionError("refit factorised again")
+        monkeypatch.setattr(scipy.linalg, "lu_factor", refuse)
+        moved = s.evaluate(fit.sample_parameters) + 0.5
+        for method in ("partitioned", "kronecker"):
+            assert np.abs(fit.solid(moved, method=method).control_points - (s.control_points + 0.5)).max() < 1e-10
+
+    def test_cylinder_axis_stays_collapsed(self):
+        s = SOLIDS["cylinder"]()
+        fit = Fit.for_solid(s)
+        rng = np.random.default_rng(3)
+        samples = s.evaluate(fit.sample_parameters).reshape(*s.shape, 3)
+        samples[1:] += rng.normal(size=samples[1:].shape)
+        for method in ("partitioned", "kronecker"):
+            cp = fit.refit(samples, method=method)
+            assert np.abs(cp[0] - cp[0, :1]).max() == 0.0
+
+    def test_bad_samples(self):
+        fit = Fit.for_solid(SOLIDS["box"]())
+        with pytest.raises(ms.ShapeError, match=r"sample points: got shape \(7, 3\)"):
+            fit.refit(np.zeros((7, 3)))

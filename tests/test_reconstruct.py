@@ -1,0 +1,235 @@
+"""Reconstruction: slicing, CVSFs from contours and from bundles, and the real Visible Human meshes."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import myosolid as ms
+from myosolid._contours import read_mesh, slice_mesh
+from myosolid._cvsf import BundleCVSF, ContourCVSF, read_bundles
+from myosolid._fit import fit_solid
+from myosolid._reconstruct import closest_points, reconstruct_mesh
+from myosolid.cli import main
+
+SOURCES = Path(__file__).resolve().parents[1] / "muscles" / "sources"
+MESHES = {
+    "VHF soleus": SOURCES / "visible-human-du-soleus" / "VHF_Right_Muscle_Soleus_smooth.stl.xz",
+    "VHM soleus": SOURCES / "visible-human-du-soleus" / "VHM_Right_Muscle_Soleus_smooth.stl.xz",
+    "VHM medial gastrocnemius": SOURCES / "visible-human-du-leg" / "VHM_Right_Muscle_GastrocnemiusMedial_smooth.stl.xz",
+    "VHM tibialis anterior": SOURCES / "visible-human-du-leg" / "VHM_Right_Muscle_TibialisAnterior_smooth.stl.xz",
+    "BodyParts3D soleus": SOURCES / "bodyparts3d-soleus" / "FMA22558.stl.xz",
+}
+
+
+class TestSlicing:
+    def test_cylinder_mesh_gives_circles(self):
+        mesh = trimesh.creation.cylinder(radius=10.0, height=100.0, sections=256)
+        stack = slice_mesh(mesh, 10.0)
+        assert stack.heights[0] == pytest.approx(-49.5) and stack.heights[-1] == pytest.approx(49.5)
+        assert np.allclose(np.diff(stack.heights[1:-1]), 10.0)
+        for c, h in zip(stack.contours, stack.heights):
+            r = np.linalg.norm(c[:, :2], axis=1)
+            assert r.max() <= 10.0 + 1e-9 and r.min() > 10.0 * np.cos(np.pi / 256) - 1e-9
+            assert np.allclose(c[:, 2], h)
+
+    def test_multi_loop_policy_is_reported_or_refused(self):
+        a = trimesh.creation.box((20, 20, 100))
+        b = trimesh.creation.box((5, 5, 30))
+        b.apply_translation((30, 0, 20))
+        mesh = trimesh.util.concatenate([a, b])
+        stack = slice_mesh(mesh, 10.0)
+        assert len(stack.events) >= 2
+        ev = stack.events[0]
+        assert ev["loops"] == 2 and ev["kept_area_mm2"] == pytest.approx(400.0) and \
+            ev["dropped_area_mm2"] == pytest.approx(25.0)
+        with pytest.raises(ms.ReconstructionError) as info:
+            slice_mesh(mesh, 10.0, multi_loop="refuse")
+        assert info.value.code == "CONTOUR_MULTI_LOOP"
+
+    def test_bad_meshes_have_codes(self, tmp_path):
+        open_mesh = trimesh.creation.box((1, 1, 1))
+        open_mesh.faces = open_mesh.faces[:-2]
+        p = tmp_path / "open.stl"
+        open_mesh.export(p)
+        with pytest.raises(ms.ReconstructionError) as info:
+            read_mesh(p)
+        assert info.value.code == "MESH_NOT_CLOSED"
+        bad = tmp_path / "bad.stl.xz"
+        bad.write_bytes(b"not xz at all")
+        with pytest.raises(ms.ReconstructionError) as info:
+            read_mesh(bad)
+        assert info.value.code == "MESH_UNREADABLE"
+        with pytest.raises(ms.ParameterError, match="spacing"):
+            slice_mesh(trimesh.creation.box((1, 1, 10)), -1.0)
+
+
+class TestContourCVSF:
+    def _cone_contours(self, rng, reverse_some=True):
+        out = []
+        for k, z in enumerate(np.linspace(0.0, 60.0, 7)):
+            r = 10.0 - 0.1 * z
+            n = 60 + 7 * k
+            t = (np.arange(n) + 0.4 * rng.random(n)) / n * 2 * np.pi + rng.random() * 2 * np.pi  # random start
+            ring = np.stack([r * np.cos(t) + 0.05 * z, r * np.sin(t), np.full_like(t, z)], -1)
+            out.append(ring[::-1] if reverse_some and k % 2 else ring)
+        return out
+
+    def test_cone_is_reproduced_and_untwisted(self):
+        rng = np.random.default_rng(0)
+        cv = ContourCVSF(self._cone_contours(rng), ring_points=48)
+        v = np.linspace(0, 1, 50, endpoint=False)
+        for w in (0.0, 0.37, 1.0):
+            pts = cv(np.stack([np.ones(50), v, np.full(50, w)], -1))
+            z = pts[:, 2]
+            assert np.allclose(z, 60.0 * w, atol=1e-9)  # iso-w sections are planar at their height
+            r = np.linalg.norm(pts[:, :2] - [0.05 * z[0], 0.0], axis=1)
+            assert np.abs(r - (10.0 - 0.1 * z)).max() < 0.05  # on the cone (polygons of 40+ points)
+        # no twist: one v gives the same angle on every contour
+        ang = []
+        for w in cv.w_params:
+            p = cv(np.array([[1.0, 0.3, w]]))[0]
+            ang.append(np.arctan2(p[1], p[0] - 0.05 * p[2]))  # about the contour's centre
+        assert np.ptp(np.unwrap(ang)) < np.radians(3.0)
+        assert np.allclose(cv(np.array([[0.0, 0.7, 0.5]]))[0], cv.axis.evaluate([0.5])[0])
+
+    def test_orientation_makes_a_right_handed_solid(self):
+        cv = ContourCVSF(self._cone_contours(np.random.default_rng(1)), ring_points=24)
+        solid, fit, samples = fit_solid(cv, shape=(4, 24, 8), degree=(2, 3, 3))
+        assert solid.signed_volume() > 0 and solid.jacobian_certificate().positive
+        assert np.abs(solid.evaluate(fit.sample_parameters) - samples).max() < 1e-9 * np.ptp(samples)
+        # the volume of the frustum-like cone stack (the solid spans the first to the last contour)
+        h, r0, r1 = 60.0, 10.0, 4.0
+        assert solid.volume() == pytest.approx(np.pi * h / 3 * (r0 * r0 + r0 * r1 + r1 * r1), rel=0.01)
+
+    def test_errors(self):
+        with pytest.raises(ms.ReconstructionError) as info:
+            ContourCVSF([np.eye(3)] * 2)
+        assert info.value.code == "CONTOUR_TOO_FEW"
+        with pytest.raises(ms.ShapeError, match="contour 1"):
+            ContourCVSF([np.ones((5, 3)), np.ones((5, 2)), np.ones((5, 3))])
+
+
+class TestBundleCVSF:
+    """Bundles here are synthetic: generated from a known twisted, tapering solid, then recovered."""
+
+    @staticmethod
+    def _known(u, v, w, twist=0.6):
+        """Straight oblique fibres between two circles, the second smaller and turned by ``twist``."""
+        a = 2 * np.pi * v
+        cap1 = np.stack([20.0 * np.cos(a), 20.0 * np.sin(a), np.zeros_like(a)], -1)
+        cap2 = np.stack([12.0 * np.cos(a + twist), 12.0 * np.sin(a + twist), np.full_like(a, 80.0)], -1)
+        axis = np.stack([np.zeros_like(w), np.zeros_like(w), 80.0 * w], -1)
+        w, u = w[..., None], u[..., None]
+        return (1 - u) * axis + u * ((1 - w) * cap1 + w * cap2)
+
+    def test_fibres_are_recovered(self, tmp_path):
+        b = 32
+        v = (np.arange(b) + 0.5) / b
+        starts = self._known(np.ones(b), v, np.zeros(b))
+        ends = self._known(np.ones(b), v, np.ones(b))
+        lines = ["bundle,group,index,x,y,z"]
+        for i in np.random.default_rng(0).permutation(b):  # any order in the file
+            for j, p in ((0, starts[i]), (1, ends[i])):
+                lines.append(f"b{i},posterior,{j},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}")
+        path = tmp_path / "synthetic_bundles.csv"
+        path.write_text("\n".join(lines) + "\n")
+        bundles = read_bundles(path)
+        assert len(bundles) == b and {x.group for x in bundles} == {"posterior"}
+        cv = BundleCVSF.from_bundles(bundles)
+        solid, fit, samples = fit_solid(cv, shape=(4, b, 6), degree=(2, 3, 3))
+        assert solid.jacobian_certificate().positive
+        for i, bd in enumerate(bundles):
+            vb = cv.v_params[i]
+            f = solid.fibre(1.0, vb)
+            assert np.abs(f.evaluate([0.0])[0] - bd.points[0]).max() < 1e-9
+            assert np.abs(f.evaluate([1.0])[0] - bd.points[-1]).max() < 1e-9
+            mid = f.evaluate([0.5])[0]
+            assert np.abs(mid - 0.5 * (bd.points[0] + bd.points[-1])).max() < 1e-9  # straight, as the bundle
+        # between bundles: fibre directions of the known solid, to a fraction of a degree
+        rng = np.random.default_rng(1)
+        uvw = np.stack([rng.uniform(0.3, 1.0, 200), rng.random(200), rng.random(200)], -1)
+        # parameters of the known solid: v shifted by the order the CVSF chose
+        order_shift = cv.v_params[np.argmin([np.linalg.norm(x.points[0] - starts[0]) for x in bundles])] - v[0]
+        known_w = np.gradient(self._known(uvw[:, 0:1] * np.ones((1, 3)), (uvw[:, 1:2] - order_shift) +
+                                          np.zeros((1, 3)), uvw[:, 2:3] + [[-1e-4, 0.0, 1e-4]]), axis=1)[:, 1]
+        got = solid.jacobian(uvw)[:, :, 2]
+        cos = np.einsum("nd,nd->n", got, known_w) / np.linalg.norm(got, axis=1) / np.linalg.norm(known_w, axis=1)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5
+
+    def test_bundle_file_errors(self, tmp_path):
+        p = tmp_path / "b.csv"
+        p.write_text("a,b\n1,2\n")
+        with pytest.raises(ms.ReconstructionError) as info:
+            read_bundles(p)
+        assert info.value.code == "BUNDLES_INVALID"
+
+
+class TestClosestPoints:
+    def test_against_analytic_sphere(self):
+        sphere = trimesh.creation.icosphere(subdivisions=5, radius=10.0)
+        rng = np.random.default_rng(0)
+        q = rng.normal(size=(500, 3))
+        q *= (rng.uniform(5, 15, 500) / np.linalg.norm(q, axis=1))[:, None]
+        _, d = closest_points(sphere, q)
+        assert np.abs(d - np.abs(np.linalg.norm(q, axis=1) - 10.0)).max() < 0.01  # icosphere chord error
+        ref = trimesh.proximity.closest_point_naive(sphere, q[:50])[1]
+        assert np.abs(d[:50] - ref).max() < 1e-9
+
+
+@pytest.fixture(scope="module")
+def reconstructions():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            try:
+                cache[name] = reconstruct_mesh(MESHES[name], spacing=10.0)
+            except ms.ReconstructionError as exc:
+                cache[name] = exc
+        return cache[name]
+    return get
+
+
+class TestRealData:
+    @pytest.mark.parametrize("name", ["VHF soleus", "VHM medial gastrocnemius", "VHM tibialis anterior"])
+    def test_accuracy_goals_from_10mm_contours(self, name, reconstructions):
+        rec = reconstructions(name)
+        rep = rec.report
+        d = rep["surface_distance"]["both"]
+        assert d["mean_mm"] <= 0.3 and d["p95_mm"] <= 1.0
+        assert abs(rep["volume"]["relative_error"]) <= 0.01
+        assert rep["mid_plane_areas"]["median_relative_error"] <= 0.02
+        assert rep["jacobian"]["status"] == "positive"
+        assert rec.solid.n_control_points <= 4000
+        assert rep["sample_residual_relative"] <= 1e-9
+        assert rep["volume"]["mesh_mm3"] == pytest.approx(rec.mesh.volume)
+
+    def test_vhm_soleus_refuses_with_a_code(self, reconstructions):
+        err = reconstructions("VHM soleus")
+        assert isinstance(err, ms.ReconstructionError) and err.code == "RECONSTRUCT_FOLDED"
+        assert "1170.0, 1180.0" in str(err)
+
+    def test_bodyparts3d_refuses_with_a_code(self):
+        with pytest.raises(ms.ReconstructionError) as info:
+            reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, report=False)
+        assert info.value.code == "RECONSTRUCT_FOLDED"
+        with pytest.raises(ms.ReconstructionError) as info:
+            reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, multi_loop="refuse", report=False)
+        assert info.value.code == "CONTOUR_MULTI_LOOP"
+
+    def test_cli_writes_a_valid_document_and_report(self, tmp_path, capsys):
+        out, rep = tmp_path / "vhf.myosolid.json", tmp_path / "vhf.report.json"
+        code = main(["reconstruct", str(MESHES["VHF soleus"]), "--spacing", "10", "-o", str(out), "--report",
+                     str(rep), "--license", "CC-BY-4.0", "--side", "right", "--species", "Homo sapiens"])
+        assert code == 0
+        printed = capsys.readouterr().out
+        assert "contours: 31 planes" in printed and "det J positive" in printed
+        muscle = ms.load(out)
+        rec = muscle.solids["whole"]
+        assert rec.sample_parameters.shape == (rec.solid.n_control_points, 3)
+        assert muscle.provenance["method"] == "contours" and muscle.provenance["license"] == "CC-BY-4.0"
+        assert rec.fit_report["jacobian"]["status"] == "positive"
+        assert main(["reconstruct", str(MESHES["VHM soleus"]), "--spacing", "10", "-o", str(tmp_path / "m.json")]) == 1
+        assert "[RECONSTRUCT_FOLDED]" in capsys.readouterr().err and not (tmp_path / "m.json").exists()
