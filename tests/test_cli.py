@@ -22,13 +22,16 @@ class TestCli:
         assert info.value.code == 0
         assert "usage: myosolid " + command in capsys.readouterr().out
 
-    def test_demo_writes_meshes(self, tmp_path, capsys):
+    def test_demo_reconstructs_and_writes(self, tmp_path, capsys):
         assert main(["demo", "-o", str(tmp_path)]) == 0
         out = capsys.readouterr().out
-        assert "exact volume" in out and "watertight True" in out
+        assert "contours: 31 planes" in out and "refitted in" in out and "det J positive" in out
         import trimesh
-        mesh = trimesh.load(tmp_path / "deformed.stl")
+
+        import myosolid as ms
+        mesh = trimesh.load(tmp_path / "vhf_soleus_stretched.stl")
         assert mesh.is_watertight
+        assert ms.validate_file(tmp_path / "vhf_soleus.myosolid.json", strict=True).valid
 
     def test_module_entry_and_no_command(self):
         r = subprocess.run([sys.executable, "-m", "myosolid"], capture_output=True, text=True)

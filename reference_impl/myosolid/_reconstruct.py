@@ -293,8 +293,8 @@ def sha256_of(path) -> str:
 
 def reconstruction_muscle(rec: Reconstruction, *, source_path, name: str, side: str | None = None,
                           species: str | None = None, license: str | None = None, attribution: str | None = None,
-                          frame: str | None = None) -> Muscle:
-    """Wrap a reconstruction in a muscle document with provenance."""
+                          frame: str | dict | None = None) -> Muscle:
+    """Wrap a reconstruction in a muscle document with provenance (``frame``: words, or a full frame dict)."""
     src = {"name": Path(source_path).name, "kind": "real", "sha256": sha256_of(source_path)}
     if license:
         src["license"] = license
@@ -311,5 +311,6 @@ def reconstruction_muscle(rec: Reconstruction, *, source_path, name: str, side: 
     if species:
         muscle["species"] = species
     return Muscle(solids={"whole": rec.record()}, muscle=muscle,
-                  frame={"description": frame or "the source mesh's frame (mm), unchanged"},
+                  frame=dict(frame) if isinstance(frame, dict) else
+                  {"description": frame or "the source mesh's frame (mm), unchanged"},
                   provenance=prov)

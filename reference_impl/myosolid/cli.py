@@ -18,52 +18,63 @@ from ._errors import MyosolidError
 __all__ = ["main", "build_parser"]
 
 
+def _bundled_source(name: str) -> Path:
+    """A mesh of the bundled catalogue sources (muscles/sources in a checkout)."""
+    here = Path(__file__).resolve()
+    for root in (here.parents[2], Path.cwd()):
+        p = root / "muscles" / "sources" / name
+        if p.exists():
+            return p
+    raise MyosolidError(f"bundled source data not found: muscles/sources/{name} (run from a checkout)",
+                        code="SOURCE_NOT_FOUND")
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    """Build a cylinder muscle, deform it, report volume and certificate, write meshes."""
-    from ._shapes import cylinder
-    from ._tessellate import BoundaryTessellation
+    """Reconstruct the bundled Visible Human Female soleus, move its samples, refit, and write the results."""
+    from ._atomic import atomic_write_bytes, atomic_write_text
+    from ._document import save
+    from ._reconstruct import reconstruct_mesh, reconstruction_muscle
 
     out = Path(args.output)
     t0 = time.perf_counter()
-    say = print
-    solid = cylinder(radius=20.0, length=200.0, shape=(4, 12, 10), degree=3)
-    say(f"built a cylinder solid: {solid.shape[0]}x{solid.shape[1]}x{solid.shape[2]} control points, "
-        f"degree {solid.degree}, radius 20 mm, length 200 mm")
-    v0 = solid.volume()
-    say(f"  exact volume {v0 / 1000:.3f} cm^3 (a circle of 20 mm radius would give {np.pi * 400 * 200 / 1000:.3f})")
-    cert = solid.jacobian_certificate()
-    say(f"  det J certificate: {cert.status} (lower bound {cert.lower_bound:.3g} of the mean)")
 
-    # Deform: bulge the belly outwards and bend the distal end, through the tessellation's
-    # incremental update (only the vertices each control point touches are recomputed).
-    tess = BoundaryTessellation(solid, (8, 48, 64))
-    cp = solid.control_points
-    moved = 0
-    touched = set()
-    for k in range(1, solid.shape[2] - 1):
-        belly = np.sin(np.pi * k / (solid.shape[2] - 1))
-        bend = 15.0 * (k / (solid.shape[2] - 1)) ** 2
-        for i in range(solid.shape[0]):
-            for j in range(solid.shape[1]):
-                p = cp[i, j, k].copy()
-                p[:2] *= 1.0 + 0.25 * belly * (i / (solid.shape[0] - 1))
-                p[0] += bend
-                touched.update(tess.move_control_point((i, j, k), p).tolist())
-                moved += 1
-    deformed = tess.current_solid()
-    v1 = deformed.volume()
-    say(f"deformed it: moved {moved} control points (belly +25 %, distal bend 15 mm); "
-        f"{len(touched)} of {tess.params.shape[0]} mesh vertices updated incrementally")
-    say(f"  exact volume {v1 / 1000:.3f} cm^3 ({100 * (v1 / v0 - 1):+.1f} %); "
-        f"certificate: {deformed.jacobian_certificate().status}")
-    mesh = tess.mesh()
-    say(f"  boundary mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, watertight "
-        f"{mesh.is_watertight}, mesh volume {mesh.volume / 1000:.3f} cm^3")
-    from ._atomic import atomic_write_bytes
-    for name, m in (("cylinder.stl", solid.boundary_mesh((8, 48, 64))), ("deformed.stl", mesh)):
-        path = atomic_write_bytes(out / name, m.export(file_type="stl"))
-        say(f"wrote {path}")
-    say(f"done in {time.perf_counter() - t0:.2f} s")
+    def say(msg):
+        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+
+    src = _bundled_source("visible-human-du-soleus/VHF_Right_Muscle_Soleus_smooth.stl.xz")
+    say(f"source: {src.name} (Visible Human Female right soleus, University of Denver, CC BY 4.0)")
+    rec = reconstruct_mesh(src, spacing=10.0, progress=say)
+    muscle = reconstruction_muscle(
+        rec, source_path=src, name="soleus", side="right", species="Homo sapiens", license="CC-BY-4.0",
+        attribution="Soleus geometry: University of Denver Center for Orthopaedic Biomechanics, Visible Human "
+                    "lower-extremity geometry (Andreassen et al. 2023), from NLM Visible Human Project cryosections; "
+                    "CC BY 4.0.",
+        frame={"description": "Visible Human Female frame as released by the University of Denver (mm), origin "
+                              "arbitrary (image coordinates)",
+               "axes": {"x": "right", "y": "anterior", "z": "superior"}, "handedness": "right"})
+    doc = save(muscle, out / "vhf_soleus.myosolid.json")
+    import json
+    atomic_write_text(out / "vhf_soleus.report.json", json.dumps(rec.report, indent=2) + "\n")
+    say(f"wrote {doc} and the fit report")
+    solid = rec.solid
+    atomic_write_bytes(out / "vhf_soleus.stl", solid.boundary_mesh((4, 96, 124)).export(file_type="stl"))
+    # Direct manipulation: pull the distal (w = 1) end 15 mm further along the muscle, blending to
+    # nothing at the proximal end, and refit through the kept factorisation.
+    fit, samples = rec.fit, rec.samples
+    w = fit.sample_parameters[:, 2:3]
+    axis_dir = rec.cvsf.direction
+    moved = samples + 15.0 * w * axis_dir
+    t = time.perf_counter()
+    stretched = fit.solid(moved)
+    dt = time.perf_counter() - t
+    v0, v1 = solid.volume(), stretched.volume()
+    say(f"moved all {len(samples)} samples (distal end +15 mm) and refitted in {dt * 1e3:.2f} ms: volume "
+        f"{v0 / 1000:.1f} -> {v1 / 1000:.1f} cm^3 ({100 * (v1 / v0 - 1):+.1f} %), det J "
+        f"{stretched.jacobian_certificate().status}")
+    atomic_write_bytes(out / "vhf_soleus_stretched.stl",
+                       stretched.boundary_mesh((4, 96, 124)).export(file_type="stl"))
+    say(f"wrote {out / 'vhf_soleus.stl'} and {out / 'vhf_soleus_stretched.stl'}")
+    say("validate it with: myosolid validate " + str(doc))
     return 0
 
 
@@ -211,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ._version import __version__
     parser.add_argument("--version", action="version", version=f"myosolid {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("demo", help="build, deform and mesh a cylinder muscle; print what was done",
+    p = sub.add_parser("demo", help="reconstruct the bundled soleus, deform it, write files; print what was done",
                        description=_cmd_demo.__doc__)
     p.add_argument("-o", "--output", default="build/demo", help="folder for the meshes (default: build/demo)")
     p.set_defaults(func=_cmd_demo)
