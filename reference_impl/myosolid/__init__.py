@@ -22,6 +22,13 @@ Reconstruction
     :class:`ContourCVSF`, :class:`BundleCVSF`, :class:`Bundle`,
     :func:`read_bundles`, :class:`Fit`, :func:`fit_solid`,
     :func:`reconstruct_mesh`, :class:`Reconstruction`.
+Deformation, nesting, fibres
+    :func:`preserve_volume`, :class:`VolumeProjection`,
+    :class:`ViscoelasticNetwork`, :func:`invert` (and ``BSplineSolid.invert``),
+    :func:`embed`, :func:`nested_solid`, :func:`update_nested`,
+    :func:`link_common_points`, :class:`CommonPoints`,
+    :func:`seed_fibres`, :func:`fibre_polylines`, :func:`fibre_direction`,
+    :func:`architecture`.
 Numbers and errors
     :class:`Tolerances`, :data:`DEFAULT_TOLERANCES`, :class:`MyosolidError` and
     its subclasses.
@@ -35,7 +42,10 @@ from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, Solid
 from ._contours import ContourStack, read_mesh, slice_mesh
 from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
+from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
+from ._fibres import architecture, fibre_direction, fibre_polylines, seed_fibres
 from ._fit import Fit, fit_solid
+from ._nesting import CommonPoints, embed, invert, link_common_points, nested_solid, update_nested
 from ._reconstruct import Reconstruction, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
 from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
@@ -46,6 +56,8 @@ from ._validate import Issue, Report, validate_bytes, validate_document, validat
 from ._version import __version__
 
 __all__ = [
+    "ViscoelasticNetwork", "VolumeProjection", "architecture", "embed", "fibre_direction", "fibre_polylines",
+    "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "load",

@@ -552,6 +552,16 @@ class BSplineSolid:
             status = "undecided"
         return JacobianCertificate(status, lower, min_sampled, where, level)
 
+    def invert(self, points: ArrayLike, *, tol: float = 1e-10) -> tuple[FloatArray, np.ndarray]:
+        """Parameters of points inside the solid: ``(params (N, 3), converged (N,))``.
+
+        A KD-tree start on a parameter grid, then damped Newton (Levenberg-Marquardt);
+        points outside are flagged (``converged`` False), not forced. See
+        :func:`myosolid._nesting.invert`.
+        """
+        from ._nesting import invert
+        return invert(self, points, tol=tol)
+
     # ------------------------------------------------------ curves and surfaces
     def isocurve(self, axis, at: tuple[float, float]) -> BSplineCurve:
         """The exact iso-parametric curve along ``axis`` with the other two parameters fixed.

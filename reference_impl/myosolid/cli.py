@@ -215,6 +215,30 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_architecture(args: argparse.Namespace) -> int:
+    """Fibre architecture of a muscle document: per solid and fibre group, volume, fibre length, pennation, PCSA."""
+    import json
+
+    from ._document import load
+    from ._fibres import architecture
+
+    muscle = load(args.file)
+    arch = architecture(muscle, n_fibres=args.fibres)
+    if args.json:
+        print(json.dumps(arch, indent=2))
+        return 0
+    print(f"{args.file}: {len(muscle.solids)} solids, {args.fibres} fibres each, seeded by area on w = 0")
+    for kind in ("solids", "groups"):
+        for key, a in arch[kind].items():
+            fl, pn = a["fibre_length_mm"], a["pennation_line_of_action_deg"]
+            at = a["attachment_angle_deg"]
+            print(f"  {kind[:-1]} {key}: volume {a['volume_mm3'] / 1000:.1f} cm^3, fibre length {fl['mean']:.1f} "
+                  f"+/- {fl['sd']:.1f} mm, pennation (line of action) {pn['mean']:.1f} deg, attachment angle "
+                  f"{at['origin']['mean']:.1f} / {at['insertion']['mean']:.1f} deg, PCSA "
+                  f"{a['pcsa_mm2']['with_pennation'] / 100:.1f} cm^2")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="myosolid",
@@ -259,6 +283,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attribution", help="credit line the source's licence asks for")
     p.add_argument("--frame", help="the coordinate frame in words (default: the mesh's frame)")
     p.set_defaults(func=_cmd_reconstruct)
+
+    p = sub.add_parser("architecture", help="fibre lengths, pennation and PCSA of a muscle document",
+                       description=_cmd_architecture.__doc__)
+    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.add_argument("--fibres", type=int, default=2000, help="fibres per solid (default 2000)")
+    p.set_defaults(func=_cmd_architecture)
 
     p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")

@@ -1,0 +1,228 @@
+"""Inversion of the map (x -> (u, v, w)) and nesting of solids inside solids.
+
+:func:`invert` finds parameters of points inside a solid: a start from a KD-tree
+over a parameter grid, then damped Newton (Levenberg-Marquardt) steps, with the
+periodic seam wrapped and the domain's walls respected; the collapsed axis,
+where dV/dv vanishes, is handled by the damping. Points outside are flagged,
+not forced.
+
+:func:`embed` stores a child solid in its parent's (u, v, w) space — its control
+points, or its sample points (then refitted) — so that the child follows any
+deformation of the parent; :func:`nested_solid` rebuilds the child from a
+(deformed) parent, and :func:`update_nested` does so along chains of links.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._document import Muscle, NestingLink
+from ._errors import MyosolidError, ParameterError, ShapeError
+from ._fit import Fit
+from ._solid import BSplineSolid
+from ._typing import ArrayLike, FloatArray
+
+__all__ = ["invert", "embed", "nested_solid", "update_nested", "CommonPoints", "link_common_points"]
+
+def _start_tree(solid: BSplineSolid, per_span: int = 3):
+    hit = getattr(solid, "_inversion_tree", None)
+    if hit is not None:
+        return hit
+    grids = []
+    for b in solid.bases:
+        br = b.breakpoints
+        g = (br[:-1, None] + (br[1:] - br[:-1])[:, None] * (np.arange(per_span) / per_span)).ravel()
+        if not b.periodic:
+            g = np.concatenate([g, [1.0]])
+        grids.append(g)
+    if solid.topology == "cylinder":
+        grids[0] = np.maximum(grids[0], 0.25 * grids[0][1])  # no starts on the axis, where v is arbitrary
+    pts = solid.evaluate_grid(*grids).reshape(-1, 3)
+    params = np.stack(np.meshgrid(*grids, indexing="ij"), -1).reshape(-1, 3)
+    tree = (cKDTree(pts), params)
+    solid._inversion_tree = tree  # cached on the solid: its control points never change
+    return tree
+
+
+def invert(solid: BSplineSolid, points: ArrayLike, *, tol: float = 1e-10, max_iter: int = 60,
+           candidates: int = 8) -> tuple[FloatArray, np.ndarray]:
+    """Parameters (u, v, w) of points inside a solid.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+    tol : float
+        Distance (mm) under which a point counts as recovered.
+    candidates : int
+        Starting points tried (the nearest grid nodes), for points the first
+        start does not bring in.
+
+    Returns
+    -------
+    params : ndarray, shape (N, 3)
+        The best parameters found (for a point outside: the nearest point of the
+        solid's domain reached by the iteration).
+    converged : ndarray of bool, shape (N,)
+        True where ``|V(params) - point| <= tol``; points outside are False.
+    """
+    q = np.asarray(points, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ShapeError(f"points: got shape {q.shape}; need (N, 3)")
+    if not np.all(np.isfinite(q)):
+        raise ShapeError("points: need finite coordinates")
+    tree, grid = _start_tree(solid)
+    k = min(candidates, len(grid))
+    _, idx = tree.query(q, k=k)
+    idx = np.asarray(idx).reshape(len(q), k)
+    params = grid[idx[:, 0]].copy()
+    per = np.array(solid.periodic)
+    best, res = _levenberg_marquardt(solid, q, params, tol, max_iter, per)
+    for c in range(1, k):
+        todo = np.flatnonzero(res > tol)
+        if not todo.size:
+            break
+        p2, r2 = _levenberg_marquardt(solid, q[todo], grid[idx[todo, c]].copy(), tol, max_iter, per)
+        better = r2 < res[todo]
+        best[todo[better]] = p2[better]
+        res[todo[better]] = r2[better]
+    return best, res <= tol
+
+
+def _levenberg_marquardt(solid, q, p, tol, max_iter, per):
+    cyl = solid.topology == "cylinder"
+    lam = np.full(len(q), 1e-3)
+    x, J = solid.position_and_jacobian(p)
+    r = x - q
+    err = np.linalg.norm(r, axis=1)
+    active = err > tol
+    for _ in range(max_iter):
+        if not np.any(active):
+            break
+        a = np.flatnonzero(active)
+        Ja, ra = J[a], r[a]
+        jtj = np.einsum("nki,nkj->nij", Ja, Ja)
+        g = np.einsum("nki,nk->ni", Ja, ra)
+        scale = np.trace(jtj, axis1=1, axis2=2) / 3.0 + 1e-300
+        damp = lam[a, None, None] * (np.einsum("nii->ni", jtj)[:, :, None] * np.eye(3) + 1e-12 * scale[:, None, None]
+                                      * np.eye(3))
+        step = -np.linalg.solve(jtj + damp, g[..., None])[..., 0]
+        trial = p[a] + step
+        if cyl:
+            # through the axis: (-u, v) continues as (u, v + 1/2) on the other side
+            through = trial[:, 0] < 0
+            trial[through, 0] *= -1.0
+            trial[through, 1] += 0.5
+        trial[:, ~per] = np.clip(trial[:, ~per], 0.0, 1.0)
+        trial[:, per] %= 1.0
+        xt, Jt = solid.position_and_jacobian(trial)
+        rt = xt - q[a]
+        et = np.linalg.norm(rt, axis=1)
+        ok = et < err[a]
+        acc = a[ok]
+        p[acc], x[acc], J[acc], r[acc], err[acc] = trial[ok], xt[ok], Jt[ok], rt[ok], et[ok]
+        lam[acc] = np.maximum(lam[acc] * 0.1, 1e-12)
+        lam[a[~ok]] *= 10.0
+        stalled = a[~ok][lam[a[~ok]] > 1e8]
+        active[acc[err[acc] <= tol]] = False
+        active[stalled] = False
+    return p, err
+
+
+def embed(child: BSplineSolid, parent: BSplineSolid, *, stores: str = "control_points", child_id: str = "child",
+          parent_id: str = "parent", tol: float = 1e-10) -> NestingLink:
+    """Store a child solid in its parent's (u, v, w) space.
+
+    Parameters
+    ----------
+    stores : {"control_points", "sample_points"}
+        Locate the child's control points (they must lie inside the parent) or
+        the child's fit samples (they lie on the child, so inside a parent that
+        contains it); the latter is refitted when the parent moves.
+    tol : float
+        Distance (mm) within which each stored point must be recovered.
+
+    Raises
+    ------
+    MyosolidError
+        ``NESTING_OUTSIDE`` if some stored points are not inside the parent.
+    """
+    if stores == "control_points":
+        pts = child.control_points.reshape(-1, 3)
+        shape = child.control_points.shape
+    elif stores == "sample_points":
+        fit = Fit.for_solid(child)
+        pts = child.evaluate(fit.sample_parameters)
+        shape = (fit.n_samples, 3)
+    else:
+        raise ParameterError(f"stores: got {stores!r}; need 'control_points' or 'sample_points'")
+    params, ok = invert(parent, pts, tol=tol)
+    if not np.all(ok):
+        raise MyosolidError(f"{int((~ok).sum())} of {len(ok)} {stores.replace('_', ' ')} of the child lie outside "
+                            "the parent" + (" (control points can lie outside a solid they shape; try "
+                                            "stores='sample_points')" if stores == "control_points" else ""),
+                            code="NESTING_OUTSIDE")
+    return NestingLink(child_id, parent_id, stores, params.reshape(shape))
+
+
+def nested_solid(link: NestingLink, parent: BSplineSolid, child: BSplineSolid) -> BSplineSolid:
+    """The child as carried by a (deformed) parent; ``child`` supplies the lattice (and fit) of the child."""
+    pts = parent.evaluate(link.parameters.reshape(-1, 3))
+    if link.stores == "control_points":
+        cp = pts.reshape(child.control_points.shape)
+        if child.topology == "cylinder":
+            cp[0] = cp[0].mean(axis=0, keepdims=True)
+        return BSplineSolid._from_bases(child.bases, cp, child.topology)
+    return Fit.for_solid(child).solid(pts)
+
+
+def update_nested(muscle: Muscle, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
+    """Propagate deformed solids to every solid nested in them, along chains of links.
+
+    Returns the new solid of every solid that changed (the given ones and their descendants).
+    """
+    out = dict(deformed)
+    children: dict[str, list[NestingLink]] = {}
+    for link in muscle.nesting:
+        children.setdefault(link.parent, []).append(link)
+    queue = list(deformed)
+    while queue:
+        pid = queue.pop(0)
+        for link in children.get(pid, []):
+            out[link.child] = nested_solid(link, out[pid], muscle.solids[link.child].solid)
+            queue.append(link.child)
+    return out
+
+
+class CommonPoints:
+    """Samples two solids share (an attachment, a shared tendon): they move as one.
+
+    Attributes
+    ----------
+    pairs : ndarray of int, shape (P, 2)
+        Sample index in the first solid's fit and in the second's.
+    """
+
+    def __init__(self, pairs: np.ndarray) -> None:
+        self.pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+    def carry(self, samples_a: ArrayLike, samples_b: ArrayLike) -> FloatArray:
+        """The second solid's samples with the shared ones moved to where the first solid's are now."""
+        b = np.array(samples_b, dtype=np.float64)
+        b[self.pairs[:, 1]] = np.asarray(samples_a, dtype=np.float64)[self.pairs[:, 0]]
+        return b
+
+
+def link_common_points(samples_a: ArrayLike, samples_b: ArrayLike, *, tol: float = 1e-6) -> CommonPoints:
+    """Pair the samples of two solids that coincide (within ``tol`` mm), e.g. along a shared face.
+
+    After the first solid deforms, ``link.carry(new_a, samples_b)`` moves the
+    shared samples of the second, which is then refitted (``Fit.solid``).
+    """
+    a = np.asarray(samples_a, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(samples_b, dtype=np.float64).reshape(-1, 3)
+    d, idx = cKDTree(a).query(b, distance_upper_bound=tol)
+    hit = np.flatnonzero(np.isfinite(d))
+    if not hit.size:
+        raise MyosolidError(f"the two solids share no sample points within {tol} mm", code="NO_COMMON_POINTS")
+    return CommonPoints(np.stack([idx[hit], hit], -1))

@@ -1,0 +1,298 @@
+"""Deformation, inversion, nesting and fibre architecture against analytic solids and independent checks."""
+
+import json
+
+import numpy as np
+import pytest
+
+import myosolid as ms
+from myosolid.cli import main
+
+
+def _lumpy_cylinder(seed=0, scale=0.4, shape=(5, 12, 8)):
+    s = ms.cylinder(20.0, 150.0, shape=shape)
+    rng = np.random.default_rng(seed)
+    cp = s.control_points + rng.normal(scale=scale, size=s.control_points.shape)
+    cp[0] = cp[0, :1]
+    return s.with_control_points(cp)
+
+
+class TestPreserveVolume:
+    def test_stretch_20_percent_thins_the_muscle(self):
+        s = ms.cylinder(20.0, 200.0, shape=(4, 12, 10))
+        cp = np.array(s.control_points)
+        cp[..., 2] *= 1.2
+        out, info = ms.preserve_volume(s, cp, full_output=True)
+        assert info.relative_error <= 1e-10 and info.iterations <= 10
+        assert abs(out.volume() - s.volume()) <= 1e-10 * s.volume()
+        r0 = np.linalg.norm(s.evaluate([[1.0, 0.3, 0.5]])[0, :2])
+        r1 = np.linalg.norm(out.evaluate([[1.0, 0.3, 0.5]])[0, :2])
+        assert r1 < r0 * 0.97  # a lengthening muscle thins
+        assert np.abs(out.control_points[0] - out.control_points[0, :1]).max() == 0.0  # axis still collapsed
+        assert out.jacobian_certificate().positive
+
+    def test_random_deformation_is_the_closest_lattice(self):
+        s = _lumpy_cylinder(1)
+        rng = np.random.default_rng(2)
+        cp = s.control_points + rng.normal(scale=1.0, size=s.control_points.shape)
+        cp[0] = cp[0, :1]
+        out, info = ms.preserve_volume(s, cp, full_output=True)
+        assert info.relative_error <= 1e-10 and info.iterations <= 10
+        # optimality (KKT): the change is parallel to the (axis-averaged) volume gradient
+        g = out.volume_gradient()
+        g[0] = g[0].mean(axis=0, keepdims=True)
+        d = out.control_points - cp
+        lam = np.vdot(d, g) / np.vdot(g, g)
+        assert np.abs(d - lam * g).max() < 1e-6 * np.abs(d).max()  # the last step used the previous gradient
+        # and no better than scipy's constrained optimiser on the same problem
+        from scipy.optimize import minimize
+        small = ms.box((10.0, 10.0, 10.0), shape=(3, 3, 3), degree=2)
+        target = small.volume()
+        c1 = small.control_points + np.random.default_rng(3).normal(scale=0.5, size=small.control_points.shape)
+        ours = ms.preserve_volume(small, c1)
+        res = minimize(lambda x: 0.5 * np.sum((x - c1.ravel()) ** 2), c1.ravel(), method="SLSQP",
+                       jac=lambda x: x - c1.ravel(), constraints=[{
+                           "type": "eq", "fun": lambda x: small.with_control_points(x.reshape(c1.shape)).volume() - target,
+                           "jac": lambda x: small.with_control_points(x.reshape(c1.shape)).volume_gradient().ravel()}],
+                       options={"ftol": 1e-14, "maxiter": 200})
+        assert 0.5 * np.sum((ours.control_points - c1) ** 2) <= res.fun * (1 + 1e-6) + 1e-12
+
+    def test_fixed_points_and_target(self):
+        s = ms.box((10.0, 10.0, 30.0), shape=(4, 4, 5))
+        fixed = np.zeros(s.shape, dtype=bool)
+        fixed[:, :, 0] = True  # the origin attachment does not move
+        out = ms.preserve_volume(s, target=1.1 * s.volume(), fixed=fixed)
+        assert out.volume() == pytest.approx(1.1 * s.volume(), rel=1e-12)
+        assert np.array_equal(out.control_points[:, :, 0], s.control_points[:, :, 0])
+
+    def test_errors(self):
+        s = ms.cylinder()
+        with pytest.raises(ms.ShapeError, match="need"):
+            ms.preserve_volume(s, np.zeros((2, 2, 2, 3)))
+        bad = np.array(s.control_points)
+        bad[0, 1, 0] += 1.0
+        with pytest.raises(ms.ShapeError, match="collapsed"):
+            ms.preserve_volume(s, bad)
+        with pytest.raises(ms.MyosolidError) as info:
+            ms.preserve_volume(s, fixed=np.ones(s.shape, dtype=bool), target=2.0)
+        assert info.value.code == "VOLUME_NOT_ADJUSTABLE"
+
+
+def _network(stiffness=50.0, damping=0.5, mass=1.0):
+    s = ms.cylinder(10.0, 60.0, shape=(4, 8, 6))
+    fit = ms.Fit.for_solid(s)
+    return s, fit, ms.ViscoelasticNetwork(fit, s.evaluate(fit.sample_parameters), stiffness=stiffness,
+                                          damping=damping, mass=mass)
+
+
+class TestViscoelasticNetwork:
+    def test_rest_state_is_an_equilibrium(self):
+        s, fit, net = _network()
+        x0 = net.x.copy()
+        for _ in range(5):
+            net.step(0.01)
+        assert np.abs(net.x - x0).max() < 1e-12
+        assert np.abs(net.solid().control_points - s.control_points).max() < 1e-9
+
+    def test_energy_never_increases_with_damping(self):
+        s, fit, net = _network()
+        rng = np.random.default_rng(0)
+        net.x = net.x + rng.normal(scale=0.5, size=net.x.shape)
+        e = [net.energy()]
+        for _ in range(60):
+            net.step(0.02)
+            e.append(net.energy())
+        assert all(b <= a * (1 + 1e-12) for a, b in zip(e, e[1:]))
+        assert e[-1] < 0.5 * e[0]
+
+    def test_stiff_network_is_stable_where_explicit_blows_up(self):
+        s, fit, net = _network(stiffness=1e5, damping=1.0)
+        rng = np.random.default_rng(1)
+        kick = rng.normal(scale=0.1, size=net.x.shape)
+        explicit = _network(stiffness=1e5, damping=1.0)[2]
+        net.x = net.x + kick
+        explicit.x = explicit.x + kick
+        dt = 0.01  # far above 2 / sqrt(k / m) ~ 0.006 for one unit
+        for _ in range(40):
+            net.step(dt)
+            explicit.step_explicit(dt)
+        assert np.isfinite(net.energy()) and net.energy() < 1e3
+        assert not np.isfinite(explicit.energy()) or explicit.energy() > 1e6
+
+    def test_pulled_solid_converges_to_the_static_solution(self):
+        s, fit, net = _network(stiffness=20.0, damping=2.0)
+        origin = fit.sample_parameters[:, 2] == 0.0
+        net.fix(origin)
+        insertion_nodes = np.unique(net.node_of_sample(np.flatnonzero(fit.sample_parameters[:, 2] == 1.0)))
+        net.external[insertion_nodes, 2] = 1.0
+        rest = net.x.copy()
+        for _ in range(600):
+            net.step(0.05)
+        # the static solution, found independently: forces vanish at the free nodes (scipy root finding)
+        from scipy.optimize import least_squares
+        free = ~net.fixed
+
+        def residual(y):
+            x = rest.copy()
+            x[free] = y.reshape(-1, 3)
+            return net.forces(x, np.zeros_like(x))[free].ravel()
+        static = least_squares(residual, net.x[free].ravel() * 0.0 + rest[free].ravel(), xtol=1e-14, ftol=1e-14,
+                               gtol=1e-14).x.reshape(-1, 3)
+        assert np.abs(net.x[free] - static).max() < 1e-5
+        assert np.abs(net.v).max() < 1e-6
+        stretched = net.solid()
+        assert stretched.evaluate([[0.5, 0.0, 1.0]])[0, 2] > s.evaluate([[0.5, 0.0, 1.0]])[0, 2]
+
+    def test_volume_constraint_per_step(self):
+        s, fit, net = _network(stiffness=20.0, damping=2.0)
+        net.fix(fit.sample_parameters[:, 2] == 0.0)
+        net.external[np.unique(net.node_of_sample(np.flatnonzero(fit.sample_parameters[:, 2] == 1.0))), 2] = 2.0
+        v0 = s.volume()
+        vols = []
+        net.run(0.05, 10, keep_volume=v0, callback=lambda n, nw, sol: vols.append(sol.volume()))
+        assert np.allclose(vols, v0, rtol=1e-10)
+
+
+class TestInversion:
+    def test_recovers_points_inside(self):
+        s = _lumpy_cylinder(3)
+        rng = np.random.default_rng(4)
+        p = rng.random((3000, 3))
+        p[:30, 0] = 0.0   # on the axis
+        p[30:60, 1] = 0.0  # on the seam
+        x = s.evaluate(p)
+        q, ok = s.invert(x)
+        assert ok.all()
+        assert np.abs(s.evaluate(q) - x).max() < 1e-9
+
+    def test_points_outside_are_flagged(self):
+        s = _lumpy_cylinder(5)
+        x = s.evaluate(np.random.default_rng(6).random((100, 3))) + [0.0, 0.0, 500.0]
+        _, ok = s.invert(x)
+        assert not ok.any()
+
+    def test_box_matches_the_identity(self):
+        s = ms.box((2.0, 3.0, 4.0), shape=(4, 4, 4))
+        p = np.random.default_rng(7).random((200, 3))
+        q, ok = s.invert(p * [2.0, 3.0, 4.0])
+        assert ok.all() and np.abs(q - p).max() < 1e-9
+
+
+class TestNesting:
+    def _pair(self):
+        parent = _lumpy_cylinder(8, scale=0.2)
+        child = ms.cylinder(8.0, 80.0, shape=(4, 8, 5)).transformed(offset=(0.0, 0.0, 30.0))
+        return parent, child
+
+    def test_child_follows_the_parent(self):
+        parent, child = self._pair()
+        for stores in ("control_points", "sample_points"):
+            link = ms.embed(child, parent, stores=stores, child_id="inner", parent_id="whole")
+            same = ms.nested_solid(link, parent, child)
+            assert np.abs(same.control_points - child.control_points).max() < 1e-8
+            a = np.diag([1.3, 0.8, 1.1])
+            moved_parent = parent.transformed(a, (1.0, 2.0, 3.0))
+            moved_child = ms.nested_solid(link, moved_parent, child)
+            # an affine parent map carries the child exactly
+            assert np.abs(moved_child.control_points - (child.control_points @ a.T + [1, 2, 3])).max() < 1e-8
+
+    def test_chains_and_documents(self, tmp_path):
+        parent, child = self._pair()
+        grandchild = ms.cylinder(3.0, 30.0, shape=(3, 8, 4), degree=(2, 3, 3)).transformed(offset=(0, 0, 50.0))
+        l1 = ms.embed(child, parent, child_id="inner", parent_id="whole")
+        l2 = ms.embed(grandchild, child, child_id="core", parent_id="inner")
+        m = ms.Muscle(solids={i: ms.SolidRecord(i, s, fibre_group="whole") for i, s in
+                              (("whole", parent), ("inner", child), ("core", grandchild))},
+                      nesting=[l1, l2], muscle={"name": "nest"}, frame={"description": "test"})
+        path = ms.save(m, tmp_path / "n.myosolid.json")
+        loaded = ms.load(path)
+        bent = loaded["whole"].transformed(np.diag([1.0, 1.0, 1.5]))
+        out = ms.update_nested(loaded, {"whole": bent})
+        assert set(out) == {"whole", "inner", "core"}
+        assert np.abs(out["core"].control_points[..., 2] - 1.5 * grandchild.control_points[..., 2]).max() < 1e-7
+
+    def test_solids_linked_at_common_points(self):
+        # two blocks sharing the face x = 10: moving the first drags the shared samples of the second
+        a = ms.box((10.0, 10.0, 20.0), shape=(4, 4, 4))
+        b = ms.box((10.0, 10.0, 20.0), origin=(10.0, 0.0, 0.0), shape=(4, 4, 4))
+        fa, fb = ms.Fit.for_solid(a), ms.Fit.for_solid(b)
+        sa, sb = a.evaluate(fa.sample_parameters), b.evaluate(fb.sample_parameters)
+        link = ms.link_common_points(sa, sb)
+        assert len(link.pairs) == 16  # the 4 x 4 samples of the shared face
+        moved_a = sa + [0.0, 0.0, 5.0] * (sa[:, 2:3] / 20.0)  # stretch a along z
+        new_b = fb.solid(link.carry(moved_a, sb))
+        face = np.stack(np.meshgrid([0.0], np.linspace(0, 1, 7), np.linspace(0, 1, 9), indexing="ij"), -1).reshape(-1, 3)
+        other = face.copy()
+        other[:, 0] = 1.0
+        assert np.abs(new_b.evaluate(face) - fa.solid(moved_a).evaluate(other)).max() < 1e-9
+        with pytest.raises(ms.MyosolidError) as info:
+            ms.link_common_points(sa, sb + 100.0)
+        assert info.value.code == "NO_COMMON_POINTS"
+
+    def test_outside_child_is_refused(self):
+        parent, child = self._pair()
+        with pytest.raises(ms.MyosolidError) as info:
+            ms.embed(child.transformed(offset=(0, 0, 400.0)), parent)
+        assert info.value.code == "NESTING_OUTSIDE"
+
+
+class TestArchitecture:
+    def test_straight_cylinder(self):
+        a = ms.architecture(ms.cylinder(10.0, 80.0, shape=(4, 12, 6)), n_fibres=1000)
+        assert a["fibres"] == 1000
+        assert a["fibre_length_mm"]["mean"] == pytest.approx(80.0, abs=1e-9)
+        assert a["fibre_length_mm"]["sd"] < 1e-9
+        assert a["pennation_line_of_action_deg"]["mean"] < 1e-6
+        assert a["attachment_angle_deg"]["origin"]["mean"] == pytest.approx(90.0, abs=1e-6)
+        v = a["volume_mm3"]
+        assert a["pcsa_mm2"]["volume_over_length"] == pytest.approx(v / 80.0)
+
+    def test_sheared_box(self):
+        alpha = np.radians(30.0)
+        b = ms.box((20.0, 20.0, 50.0), shape=(3, 3, 3), degree=2)
+        cp = np.array(b.control_points)
+        cp[..., 0] += np.tan(alpha) * cp[..., 2]
+        a = ms.architecture(b.with_control_points(cp), n_fibres=1000)
+        assert a["fibre_length_mm"]["mean"] == pytest.approx(50.0 / np.cos(alpha), rel=1e-12)
+        assert a["attachment_angle_deg"]["origin"]["mean"] == pytest.approx(60.0, abs=1e-9)
+        assert a["attachment_angle_deg"]["insertion"]["mean"] == pytest.approx(60.0, abs=1e-9)
+        assert a["pennation_line_of_action_deg"]["mean"] < 1e-6  # the line of action is sheared too
+
+    def test_pennate_block_against_line_of_action(self):
+        # fibres at 25 degrees to a line of action along z: a block whose w = 0 and w = 1 faces are offset
+        beta = np.radians(25.0)
+        b = ms.box((40.0, 10.0, 30.0), shape=(2, 2, 2), degree=1)
+        cp = np.array(b.control_points)
+        cp[:, :, 1, 0] += 30.0 * np.tan(beta)  # insertion face shifted in x: fibres lean by beta
+        cp[:, :, 1, 2] -= 0.0
+        s = b.with_control_points(cp)
+        a = ms.architecture(s, n_fibres=1000)
+        assert a["pennation_line_of_action_deg"]["mean"] < 1e-6  # here too the line leans with the fibres
+        seeds = ms.seed_fibres(s, 10)
+        lines = ms.fibre_polylines(s, seeds, 5)
+        d = lines[:, -1] - lines[:, 0]
+        assert np.allclose(np.degrees(np.arccos(d[:, 2] / np.linalg.norm(d, axis=1))), 25.0)
+
+    def test_fibre_direction_field(self):
+        s = _lumpy_cylinder(9)
+        p = np.random.default_rng(10).random((50, 3))
+        d, ok = ms.fibre_direction(s, s.evaluate(p))
+        ref = s.jacobian(p)[:, :, 2]
+        assert ok.all() and np.abs(d - ref / np.linalg.norm(ref, axis=1, keepdims=True)).max() < 1e-7
+
+    def test_seeds_are_uniform_by_area(self):
+        s = ms.cylinder(10.0, 50.0)
+        uv = ms.seed_fibres(s, 20000, seed=1)
+        r = np.linalg.norm(s.evaluate(np.column_stack([uv, np.zeros(len(uv))]))[:, :2], axis=1)
+        # uniform on a disc: P(r < R/2) = 1/4
+        assert abs(np.mean(r < 5.0 * np.max(r) / np.max(r)) - 0.25) < 0.02
+
+    def test_cli(self, tmp_path, capsys):
+        m = ms.Muscle(solids={"a": ms.SolidRecord("a", ms.cylinder(10.0, 80.0), fibre_group="posterior")},
+                      muscle={"name": "x"}, frame={"description": "test"})
+        p = ms.save(m, tmp_path / "a.myosolid.json")
+        assert main(["architecture", str(p), "--json", "--fibres", "1000"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["groups"]["posterior"]["fibre_length_mm"]["mean"] == pytest.approx(80.0)
+        assert main(["architecture", str(p), "--fibres", "1000"]) == 0
+        assert "fibre length 80.0" in capsys.readouterr().out
