@@ -193,7 +193,8 @@ def reconstructions():
 
 
 class TestRealData:
-    @pytest.mark.parametrize("name", ["VHF soleus", "VHM medial gastrocnemius", "VHM tibialis anterior"])
+    @pytest.mark.parametrize("name", ["VHF soleus", "VHM soleus", "VHM medial gastrocnemius",
+                                      "VHM tibialis anterior"])
     def test_accuracy_goals_from_10mm_contours(self, name, reconstructions):
         rec = reconstructions(name)
         rep = rec.report
@@ -206,10 +207,14 @@ class TestRealData:
         assert rep["sample_residual_relative"] <= 1e-9
         assert rep["volume"]["mesh_mm3"] == pytest.approx(rec.mesh.volume)
 
-    def test_vhm_soleus_refuses_with_a_code(self, reconstructions):
-        err = reconstructions("VHM soleus")
-        assert isinstance(err, ms.ReconstructionError) and err.code == "RECONSTRUCT_FOLDED"
-        assert "1170.0, 1180.0" in str(err)
+    def test_crescent_sections_take_the_harmonic_map(self, reconstructions):
+        rec = reconstructions("VHM soleus")
+        assert rec.cvsf.radial == "harmonic" and rec.report["parameters"]["radial"] == "harmonic"
+        assert np.any(rec.cvsf.star_margins < 0)  # sections that no point sees whole
+        linear = ContourCVSF(rec.stack.contours, ring_points=24, radial="linear")
+        folded, _, _ = fit_solid(linear, shape=rec.solid.shape, degree=rec.solid.degree)
+        assert folded.jacobian_certificate().status == "folded"  # the linear blend would fold there
+        assert reconstructions("VHF soleus").cvsf.radial == "linear"
 
     def test_bodyparts3d_refuses_with_a_code(self):
         with pytest.raises(ms.ReconstructionError) as info:
@@ -231,5 +236,6 @@ class TestRealData:
         assert rec.sample_parameters.shape == (rec.solid.n_control_points, 3)
         assert muscle.provenance["method"] == "contours" and muscle.provenance["license"] == "CC-BY-4.0"
         assert rec.fit_report["jacobian"]["status"] == "positive"
-        assert main(["reconstruct", str(MESHES["VHM soleus"]), "--spacing", "10", "-o", str(tmp_path / "m.json")]) == 1
+        bp = ["reconstruct", str(MESHES["BodyParts3D soleus"]), "--spacing", "10", "-o", str(tmp_path / "m.json")]
+        assert main(bp) == 1
         assert "[RECONSTRUCT_FOLDED]" in capsys.readouterr().err and not (tmp_path / "m.json").exists()

@@ -104,6 +104,110 @@ def _kernel_point(ring: FloatArray, centroid: FloatArray, normal: FloatArray,
     return centroid + x[0] * ex + x[1] * ey, margin(x) / size
 
 
+def _inside_polygon(q: FloatArray, poly: FloatArray) -> np.ndarray:
+    """Even-odd test of points q (N, 2) against a closed polygon (M, 2)."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    qy, qx = q[:, 1:2], q[:, 0:1]
+    cond = (a[None, :, 1] > qy) != (b[None, :, 1] > qy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a[None, :, 0] + (qy - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (b[None, :, 1] - a[None, :, 1])
+    return (np.count_nonzero(cond & (qx < xint), axis=1) % 2) == 1
+
+
+def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: FloatArray) -> FloatArray:
+    """Points of a planar closed ring's interior at polar parameters, by a discrete harmonic map.
+
+    The ring's interior is triangulated and mapped onto the unit disk by a Tutte
+    (uniform-weight harmonic) embedding, boundary point m going to angle
+    ``2 pi m / M``; Tutte's theorem makes that map one-to-one, so its inverse,
+    evaluated at ``u (cos 2 pi v, sin 2 pi v)``, gives interior points that never
+    fold, for any simple contour (crescents included). ``u = 0`` is one point.
+
+    Returns an array of shape (len(u), len(v), 3).
+    """
+    import scipy.sparse
+    import scipy.sparse.linalg
+    from scipy.spatial import Delaunay
+
+    m = ring.shape[0]
+    c = ring.mean(axis=0)
+    ex = ring[0] - c
+    ex -= (ex @ normal) * normal
+    ex /= np.linalg.norm(ex)
+    ey = np.cross(normal, ex)
+    p = np.stack([(ring - c) @ ex, (ring - c) @ ey], -1)
+    if loop_orientation(p) < 0:
+        raise ReconstructionError("internal: ring orientation", code="CONTOUR_DEGENERATE")
+    h = np.mean(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1))
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + h, h), np.arange(lo[1], hi[1] + h, h * np.sqrt(3) / 2))
+    gx = gx + (np.arange(gx.shape[0]) % 2)[:, None] * h / 2  # a triangular lattice
+    cand = np.stack([gx.ravel(), gy.ravel()], -1)
+    inside = _inside_polygon(cand, p)
+    cand = cand[inside]
+    # keep interior points away from the boundary (no slivers)
+    from scipy.spatial import cKDTree
+    dist, _ = cKDTree(p).query(cand)
+    cand = cand[dist > 0.6 * h]
+    pts = np.vstack([p, cand])
+    tri = Delaunay(pts).simplices
+    cen = pts[tri].mean(axis=1)
+    tri = tri[_inside_polygon(cen, p)]
+    n = len(pts)
+    # uniform-weight graph Laplacian over the triangulation's edges
+    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    adj = scipy.sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                                  shape=(n, n)).tocsr()
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    lap = scipy.sparse.diags(deg) - adj
+    theta = 2 * np.pi * np.arange(m) / m
+    disk = np.zeros((n, 2))
+    disk[:m] = np.stack([np.cos(theta), np.sin(theta)], -1)
+    interior = np.arange(m, n)
+    if interior.size:
+        a_ii = lap[interior][:, interior].tocsc()
+        rhs = -(lap[interior][:, :m] @ disk[:m])
+        disk[interior] = np.column_stack([scipy.sparse.linalg.spsolve(a_ii, rhs[:, k]) for k in range(2)])
+    # invert: locate each disk point in the image triangulation, barycentric back to the plane
+    uu, vv = np.meshgrid(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64), indexing="ij")
+    q = np.stack([uu * np.cos(2 * np.pi * vv), uu * np.sin(2 * np.pi * vv)], -1).reshape(-1, 2)
+    q *= 1.0 - 1e-12  # the boundary itself: just inside the polygonal disk
+    dt = disk[tri]
+    tree = cKDTree(dt.mean(axis=1))
+    out = np.full((len(q), 2), np.nan)
+    todo = np.arange(len(q))
+    k = 8
+    while todo.size and k <= len(tri):
+        _, idx = tree.query(q[todo], k=min(k, len(tri)))
+        idx = np.atleast_2d(idx)
+        a, b, cc = dt[idx, 0], dt[idx, 1], dt[idx, 2]
+        v0, v1, v2 = b - a, cc - a, q[todo][:, None] - a
+        den = v0[..., 0] * v1[..., 1] - v0[..., 1] * v1[..., 0]
+        l1 = (v2[..., 0] * v1[..., 1] - v2[..., 1] * v1[..., 0]) / den
+        l2 = (v0[..., 0] * v2[..., 1] - v0[..., 1] * v2[..., 0]) / den
+        l0 = 1 - l1 - l2
+        score = np.minimum(np.minimum(l0, l1), l2)
+        j = np.argmax(score, axis=1)
+        r = np.arange(len(todo))
+        ok = score[r, j] >= -1e-9
+        t = idx[r, j]
+        bary = np.stack([l0[r, j], l1[r, j], l2[r, j]], -1)
+        out[todo[ok]] = np.einsum("nk,nkd->nd", bary[ok], pts[tri[t[ok]]])
+        todo = todo[~ok]
+        k *= 4
+    if todo.size:  # points outside the polygonal disk (numerically on its rim): the nearest boundary point
+        ang = np.arctan2(q[todo, 1], q[todo, 0]) % (2 * np.pi) / (2 * np.pi) * m
+        out[todo] = p[np.rint(ang).astype(int) % m]
+    xyz = c + out[:, :1] * ex + out[:, 1:] * ey
+    return xyz.reshape(len(u), len(v), 3)
+
+
+def loop_orientation(p: FloatArray) -> float:
+    """Twice the signed area of a 2-D loop (positive counter-clockwise)."""
+    return float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+
+
 def interpolating_curve_basis(params: FloatArray, degree: int) -> BSplineBasis:
     """Clamped basis whose collocation at sorted ``params`` (first 0, last 1) is well posed (knot averaging)."""
     n, p = params.size, degree
@@ -135,6 +239,13 @@ class ContourCVSF:
     (``axis="centroid"`` keeps the centroids). ``star_margins`` records, per
     contour, how deep inside its kernel the axis point is (negative: no point
     sees the whole contour, and the solid will fold there).
+    *Radial map*: ``radial="linear"`` is the method's blend
+    ``(1 - u) a(w) + u l(v, w)``. A contour that no interior point sees whole
+    (a crescent) would make it fold, so ``"auto"`` (default) switches, for the
+    whole stack, to ``"harmonic"``: each contour's interior is the inverse of a
+    Tutte (harmonic) map onto the unit disk, polar (u, v) on the disk, which
+    cannot fold; the maps are interpolated through the stack like the contours.
+    The lateral surface (u = 1) is the same either way.
     *Twist*: each contour's start point is the cyclic shift that best matches the
     previous contour (least squares after removing the centroid offset); the
     first contour starts where it meets the ray from its centroid along the
@@ -146,9 +257,11 @@ class ContourCVSF:
     """
 
     def __init__(self, contours, *, ring_points: int = 96, degree: int = 2, axis: str = "kernel",
-                 kernel_keep: float = 0.5) -> None:
+                 kernel_keep: float = 0.5, radial: str = "auto", radial_points: int = 9) -> None:
         if axis not in ("kernel", "centroid"):
             raise ParameterError(f"axis: got {axis!r}; need 'kernel' or 'centroid'")
+        if radial not in ("auto", "linear", "harmonic"):
+            raise ParameterError(f"radial: got {radial!r}; need 'auto', 'linear' or 'harmonic'")
         if len(contours) < 3:
             raise ReconstructionError(f"got {len(contours)} contours; need at least 3", code="CONTOUR_TOO_FEW")
         if ring_points < 3 * degree + 3:
@@ -232,6 +345,36 @@ class ContourCVSF:
         self.axis_points = np.array(centres)
         self.star_margins = np.array(margins)
         self.axis = BSplineCurve(bw, np.linalg.solve(nw, self.axis_points))
+        if radial == "auto":
+            radial = "linear" if axis == "centroid" or np.all(self.star_margins > 0) else "harmonic"
+        self.radial = radial
+        self.volume_map = None
+        if radial == "harmonic":
+            self._build_harmonic(dense_v, dense_rings, [i[1] for i in info], direction, bv, bw, nv, nw,
+                                 int(radial_points))
+
+    def _build_harmonic(self, dense_v, dense_rings, normals, direction, bv, bw, nv, nw, n_u) -> None:
+        """The interior from a harmonic (Tutte) map of every contour onto the disk, interpolated through the stack."""
+        from ._solid import BSplineSolid
+
+        bu = BSplineBasis(2, uniform_knots(n_u, 2), axis="u")
+        u = bu.maxima()
+        v = bv.maxima()
+        grids = []
+        for ring, nrm in zip(dense_rings, normals):
+            nrm = nrm if nrm @ direction >= 0 else -nrm
+            grids.append(harmonic_disk_map(ring, nrm, u, v))
+        g = np.array(grids)                                     # (K, n_u, n_v, 3)
+        nu_ = bu.dense(u)
+        x = np.linalg.solve(nu_, g.transpose(1, 0, 2, 3).reshape(n_u, -1)).reshape(n_u, *g.shape[0:1], *g.shape[2:])
+        x = x.transpose(0, 2, 1, 3)                             # (n_u, n_v, K, 3)
+        x = np.linalg.solve(nv, x.transpose(1, 0, 2, 3).reshape(nv.shape[0], -1)).reshape(
+            nv.shape[0], n_u, -1, 3).transpose(1, 0, 2, 3)
+        x = np.linalg.solve(nw, x.transpose(2, 0, 1, 3).reshape(nw.shape[0], -1)).reshape(
+            nw.shape[0], n_u, nv.shape[0], 3).transpose(1, 2, 0, 3)
+        x[0] = x[0].mean(axis=0, keepdims=True)                 # the disk centre: one point per contour
+        self.volume_map = BSplineSolid._from_bases((bu, bv, bw), np.ascontiguousarray(x), "cylinder")
+        self.axis = self.volume_map.isocurve("w", (0.0, 0.0))
 
     @property
     def n_contours(self) -> int:
@@ -241,11 +384,15 @@ class ContourCVSF:
         x = np.asarray(params, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != 3:
             raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        if self.volume_map is not None:
+            return self.volume_map.evaluate(x)
         u = x[:, :1]
         return (1.0 - u) * self.axis.evaluate(x[:, 2]) + u * self.lateral.evaluate(x[:, 1:])
 
     def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
         """The CVSF on a tensor grid, shape (len(u), len(v), len(w), 3)."""
+        if self.volume_map is not None:
+            return self.volume_map.evaluate_grid(u, v, w)
         lat = self.lateral.evaluate_grid(v, w)                      # (V, W, 3)
         ax = self.axis.evaluate(w)                                  # (W, 3)
         u = np.asarray(u, dtype=np.float64)[:, None, None, None]

@@ -138,7 +138,7 @@ def _stats(d: np.ndarray) -> dict:
 
 def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.ndarray, fit: Fit,
                n_surface: int = 20000, seed: int = 0, source_bytes: int | None = None,
-               certify: bool = True) -> dict:
+               certificate=None) -> dict:
     """Measure a fitted solid against its source mesh (see the module notes)."""
     out: dict = {}
     res = np.abs(solid.evaluate(fit.sample_parameters) - samples).max()
@@ -181,10 +181,9 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
         "planes": len(rows), "median_relative_error": float(np.median(errs)), "max_relative_error": float(errs.max()),
         "worst_height_mm": rows[int(np.argmax(errs))][0],
         "table": [{"height_mm": h, "mesh_mm2": a, "solid_mm2": b, "relative_error": r} for h, a, b, r in rows]}
-    if certify:
-        cert = solid.jacobian_certificate()
-        out["jacobian"] = {"status": cert.status, "lower_bound": cert.lower_bound, "min_sampled": cert.min_sampled,
-                           "where": list(cert.where)}
+    cert = certificate or solid.jacobian_certificate()
+    out["jacobian"] = {"status": cert.status, "lower_bound": cert.lower_bound, "min_sampled": cert.min_sampled,
+                       "where": list(cert.where), "subdivisions": cert.refinements}
     out["size"] = {"control_points": solid.n_control_points, "mesh_vertices": int(len(mesh.vertices)),
                    "mesh_triangles": int(len(mesh.faces))}
     if source_bytes is not None:
@@ -224,7 +223,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     spacing : float
         Contour spacing in mm along ``axis``.
     shape : (n_u, n_v, n_w), optional
-        Lattice; default ``(4, 24, contours + 1)``.
+        Lattice; default ``(4, 24, contours + 1)``, or ``(5, 24, contours)`` when the
+        contours need the harmonic radial map.
     degree : (p_u, p_v, p_w)
     multi_loop : {"largest", "refuse"}
     progress : callable, optional
@@ -234,8 +234,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     ------
     ReconstructionError
         With a code: ``MESH_*``, ``CONTOUR_*`` or ``RECONSTRUCT_FOLDED`` (the
-        contours cannot be spanned without folding, e.g. a section no interior
-        point sees whole).
+        fitted solid's det J certificate found a fold, e.g. at a split or
+        twisted section).
     """
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -249,35 +249,38 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     stack = slice_mesh(mesh, spacing, axis=axis, multi_loop=multi_loop)
     say(f"contours: {len(stack.contours)} planes every {spacing:g} mm along {axis}"
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
+    cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]) if shape else DEFAULT_SHAPE_V)
     if shape is None:
-        shape = (4, DEFAULT_SHAPE_V, len(stack.contours) + 1)
-    cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]))
+        # Default lattice: 24 around; along w one more than the contours; 4 radial layers, or 5 where the
+        # harmonic radial map (crescent sections) bends the radial lines and needs one more.
+        k = len(stack.contours)
+        shape = (4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k)
     bad = np.flatnonzero(cvsf.star_margins < 0)
-    if bad.size:
-        hs = ", ".join(f"{stack.heights[i]:.1f}" for i in bad[:8])
-        raise ReconstructionError(
-            f"{bad.size} contours (at {axis} = {hs} mm) are not star-shaped about any interior point (crescent or "
-            "split sections), so the linear radial blend from the axis would fold (det J < 0); reconstruct the "
-            "parts separately (e.g. posterior and anterior compartments) or slice along another axis",
-            code="RECONSTRUCT_FOLDED")
-    say(f"CVSF: {cvsf.n_contours} contours, {cvsf.ring_points} points a ring, axis through kernel centres")
+    how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
+        f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
+        f"{', '.join(f'{stack.heights[i]:.0f}' for i in bad[:6])} mm, no point sees whole)")
+    say(f"CVSF: {cvsf.n_contours} contours, {cvsf.ring_points} points a ring, {how}")
     solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
     say(f"fit: lattice {'x'.join(map(str, solid.shape))} ({solid.n_control_points} control points), steps "
         f"{', '.join(fit.steps)}")
+    cert = solid.jacobian_certificate()
+    if cert.status == "folded":
+        where = np.round(cert.where, 3).tolist()
+        height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
+        raise ReconstructionError(
+            f"the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm: the contours "
+            "there cannot be spanned without folding (e.g. a split or twisted section); try --multi-loop refuse to "
+            "see split levels, or a finer lattice", code="RECONSTRUCT_FOLDED")
     rep = {}
     if report:
         rep = fit_report(solid, mesh, stack=stack, samples=samples, fit=fit, n_surface=n_surface, seed=seed,
-                         source_bytes=source_bytes)
-        if rep["jacobian"]["status"] == "folded":
-            raise ReconstructionError(
-                f"the fitted solid folds (det J <= 0) near (u, v, w) = {np.round(rep['jacobian']['where'], 3).tolist()};"
-                " try a finer lattice in v or w", code="RECONSTRUCT_FOLDED")
+                         source_bytes=source_bytes, certificate=cert)
         d = rep["surface_distance"]["both"]
         say(f"report: surface distance mean {d['mean_mm']:.3f} mm, p95 {d['p95_mm']:.3f} mm, max {d['max_mm']:.2f} mm;"
             f" volume {100 * rep['volume']['relative_error']:+.2f} %; mid-plane area error (median) "
             f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}")
     rep_params = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape), "degree": list(solid.degree),
-                  "multi_loop": multi_loop, "seconds": round(time.perf_counter() - t0, 3)}
+                  "multi_loop": multi_loop, "radial": cvsf.radial, "seconds": round(time.perf_counter() - t0, 3)}
     if report:
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
     return Reconstruction(solid, fit, samples, cvsf, stack, rep, mesh)

@@ -491,30 +491,26 @@ class BSplineSolid:
         return grad
 
     # ------------------------------------------------------------- certificate
-    def jacobian_certificate(self, *, max_refinements: int = 2) -> JacobianCertificate:
+    def jacobian_certificate(self, *, max_refinements: int = 4) -> JacobianCertificate:
         """Prove det J > 0 over the whole solid, or find where it fails.
 
         On every knot span, det J is a polynomial of degree 3p - 1 per direction.
         It is sampled at Chebyshev-Lobatto nodes and converted exactly to its
         Bernstein coefficients, whose minimum bounds det J from below on the span.
-        Where the bound is not positive but no sample is either, every span is
-        split in two (exact knot insertion) and the test repeated.
+        Spans whose bound is not positive (while no sample is negative) are split
+        in two along every direction by exact de Casteljau subdivision of their
+        coefficients, up to ``max_refinements`` times, which tightens the bound.
 
         On a collapsed axis (cylinder), det J vanishes at u = 0 by construction;
-        the span's coefficients at u = 0 are skipped, which proves det J / u > 0.
+        the coefficients on the face u = 0 of the spans there are skipped, which
+        proves det J / u > 0.
         """
-        solid = self
-        for level in range(max_refinements + 1):
-            cert = solid._certify_once(level)
-            if cert.status != "undecided" or level == max_refinements:
-                return cert
-            solid = solid.refined(2)
-        return cert  # pragma: no cover
+        return self._certify(int(max_refinements))
 
-    def _certify_once(self, level: int) -> JacobianCertificate:
+    def _certify(self, max_depth: int) -> JacobianCertificate:
         q = [3 * p for p in self.degree]  # coefficients per direction
         nodes, inv = [], []
-        for a, (b, qa) in enumerate(zip(self.bases, q)):
+        for b, qa in zip(self.bases, q):
             br = b.breakpoints
             s = 0.5 - 0.5 * np.cos(np.pi * np.arange(qa) / (qa - 1))  # Chebyshev-Lobatto on [0, 1]
             nodes.append((br[:-1, None] + (br[1:] - br[:-1])[:, None] * s).ravel())
@@ -522,35 +518,77 @@ class BSplineSolid:
             bern = np.array([[math.comb(m, i) * si ** i * (1 - si) ** (m - i) for i in range(qa)] for si in s])
             inv.append(np.linalg.inv(bern))
         J = self.jacobian_grid(*nodes)
-        det = np.linalg.det(J)
+        det = np.einsum("...d,...d->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
         mean = self.signed_volume()
-        sign = 1.0 if mean >= 0 else -1.0
         scale = abs(mean) or 1.0
-        det = det * sign
+        det = det * (1.0 if mean >= 0 else -1.0)
         nsp = [b.n_spans for b in self.bases]
         cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2])
-        coef = np.einsum("ia,uavbwc->uivbwc", inv[0], cells, optimize=True)
-        coef = np.einsum("jb,uivbwc->uivjwc", inv[1], coef, optimize=True)
-        coef = np.einsum("kc,uivjwc->uivjwk", inv[2], coef, optimize=True)
+        coef = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
+        coef = np.einsum("jb,uvwibc->uvwijc", inv[1], coef, optimize=True)
+        coef = np.einsum("kc,uvwijc->uvwijk", inv[2], coef, optimize=True)   # (cells..., q_u, q_v, q_w)
         sample_mask = np.ones(det.shape, dtype=bool)
-        if self.topology == "cylinder":
-            # The layer at u = 0 of the first u span is det J on the axis, zero by construction.
-            if np.all(np.abs(coef[0, 0]) <= 1e-9 * scale):
-                coef = coef.copy()
-                coef[0, 0] = np.inf
-            sample_mask[0] = False
-        lower = float(coef.min()) / scale
+        cyl = self.topology == "cylinder"
+        if cyl:
+            sample_mask[0] = False  # det J = 0 on the axis itself
         masked = np.where(sample_mask, det, np.inf)
         idx = np.unravel_index(int(np.argmin(masked)), det.shape)
         where = (float(nodes[0][idx[0]]), float(nodes[1][idx[1]]), float(nodes[2][idx[2]]))
         min_sampled = float(masked[idx]) / scale
+        blocks = coef.reshape(-1, *q)
+        on_axis = np.zeros(len(blocks), dtype=bool)
+        if cyl:
+            on_axis = (np.arange(len(blocks)) // (nsp[1] * nsp[2])) == 0
+            if np.any(np.abs(blocks[on_axis][:, 0]) > 1e-9 * scale):
+                on_axis[:] = False  # not actually collapsed: nothing to skip
+        lower, undecided, depth = self._bound_blocks(blocks, on_axis, scale, q, max_depth)
         if min_sampled <= 0.0:
             status = "folded"
-        elif lower > 0.0:
+        elif not undecided:
             status = "positive"
         else:
             status = "undecided"
-        return JacobianCertificate(status, lower, min_sampled, where, level)
+        return JacobianCertificate(status, lower, min_sampled, where, depth)
+
+    @staticmethod
+    def _bound_blocks(blocks, on_axis, scale, q, max_depth):
+        """Smallest Bernstein bound over the cells, subdividing the undecided ones (de Casteljau at 1/2)."""
+        splits = []
+        for qa in q:
+            m = qa - 1
+            left = np.array([[math.comb(i, j) / 2.0 ** i if j <= i else 0.0 for j in range(qa)] for i in range(qa)])
+            right = left[::-1, ::-1]
+            splits.append((left, right))
+
+        def bounds(bl, ax):
+            low = bl.reshape(len(bl), -1).min(axis=1)
+            if np.any(ax):
+                low[ax] = bl[ax][:, 1:].reshape(int(ax.sum()), -1).min(axis=1)
+            return low
+
+        low = bounds(blocks, on_axis)
+        todo = low <= 0.0
+        final = [low[~todo]]          # bounds of the cells decided so far
+        depth = 0
+        while np.any(todo) and depth < max_depth and int(todo.sum()) * 8 * int(np.prod(q)) <= 8_000_000:
+            depth += 1
+            bl, ax = blocks[todo], on_axis[todo]
+            kids, kax = [], []
+            for su in (0, 1):
+                x = np.einsum("ia,nabc->nibc", splits[0][su], bl)
+                for sv in (0, 1):
+                    y = np.einsum("jb,nibc->nijc", splits[1][sv], x)
+                    for sw in (0, 1):
+                        kids.append(np.einsum("kc,nijc->nijk", splits[2][sw], y))
+                        kax.append(ax & (su == 0))
+            blocks, on_axis = np.concatenate(kids), np.concatenate(kax)
+            low = bounds(blocks, on_axis)
+            todo = low <= 0.0
+            final.append(low[~todo])
+        final.append(low[todo])
+        worst = float(np.concatenate(final).min()) / scale
+        undecided = bool(np.any(todo))
+        return worst, undecided, depth
 
     def invert(self, points: ArrayLike, *, tol: float = 1e-10) -> tuple[FloatArray, np.ndarray]:
         """Parameters of points inside the solid: ``(params (N, 3), converged (N,))``.

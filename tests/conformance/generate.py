@@ -72,8 +72,8 @@ def nested_pair():
 
 
 def undecided_box():
-    """det J = 3((u - 0.3)^2 + 1e-4): positive, but too close to zero for the certificate to prove."""
-    d = 1e-4
+    """det J = 3((u - 0.3)^2 + 1e-7): positive, but too close to zero for the certificate to prove."""
+    d = 1e-7
     c = [0.0, 0.09 + d, -0.12 + 2 * d, 0.37 + 3 * d]
     s = ms.box(shape=(4, 2, 2), degree=(3, 1, 1))
     cp = np.array(s.control_points)
