@@ -106,3 +106,32 @@ def random_solid(rng, shape=(5, 6, 7), degree=(3, 2, 3), periodic=(False, False,
     g = np.meshgrid(*[np.linspace(0, 1, n) for n in shape], indexing="ij")
     cp = np.stack(g, -1) * [10.0, 12.0, 14.0] + rng.normal(scale=0.3, size=(*shape, 3))
     return ms.BSplineSolid(degree, knots, cp, periodic, topology="box" if not any(periodic) else "tube")
+
+
+def random_muscle(rng):
+    """A random valid muscle document: boxes, cylinders and tubes with samples and reports."""
+    import myosolid as ms
+
+    solids = {}
+    for n in range(int(rng.integers(1, 3))):
+        kind = rng.integers(3)
+        degree = tuple(int(d) for d in rng.integers(1, 4, size=3))
+        shape = tuple(int(d + 1 + rng.integers(0, 3)) for d in degree)
+        if kind == 0:
+            s = ms.box(rng.uniform(1, 50, 3), shape=shape, degree=degree)
+        elif kind == 1:
+            s = ms.cylinder(float(rng.uniform(1, 30)), float(rng.uniform(10, 300)), shape=(shape[0], shape[1] + 2,
+                                                                                        shape[2]), degree=degree)
+        else:
+            s = ms.tube(1.0, 2.0, 5.0, shape=(shape[0], shape[1] + 2, shape[2]), degree=degree)
+        cp = s.control_points + rng.normal(scale=1e-3, size=s.control_points.shape) * rng.random()
+        if s.topology == "cylinder":
+            cp[0] = cp[0, :1]
+        s = s.with_control_points(cp * rng.uniform(0.5, 3.0))
+        params = rng.random((s.n_control_points, 3))
+        solids[f"s{n}"] = ms.SolidRecord(f"s{n}", s, fibre_group=str(rng.choice(["whole", "anterior"])),
+                                         sample_parameters=params, sample_points=s.evaluate(params),
+                                         fit_report={"residual_mm": float(rng.random()), "note": "x\u00e9"})
+    return ms.Muscle(solids=solids, muscle={"name": "random", "side": "left"},
+                     frame={"description": "random test frame"},
+                     provenance={"method": "synthetic", "license": "CC0-1.0"})

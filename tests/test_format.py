@@ -19,13 +19,20 @@ import myosolid as ms
 from myosolid import _validate as V
 from myosolid._document import dumps, to_document
 from myosolid.cli import main
+from oracles import random_muscle as _random_muscle
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "tests" / "conformance"
 CASES = sorted(CORPUS.glob("*/*.expected.json"))
 # Codes that no document file can trigger, each with the test below that does.
 TRIGGERED_ELSEWHERE = {"FILE_UNREADABLE": "test_unreadable_file", "INTERNAL_CHECK_ERROR": "test_internal_error",
-                       "SCHEMA_OTHER": "test_unmapped_schema_keyword"}
+                       "SCHEMA_OTHER": "test_unmapped_schema_keyword",
+                       # USD stages: tests/test_usd.py
+                       "USD_UNREADABLE": "test_not_a_muscle", "USD_NOT_MYOSOLID": "test_not_a_muscle",
+                       "USD_VALIDATOR": "test_not_a_muscle", "USD_COMPOSITION_REFUSED": "test_untrusted_files_are_refused",
+                       "USD_ASSET_OUTSIDE": "test_untrusted_files_are_refused",
+                       "USD_SCHEMA_CHECK": "test_broken_stages_give_codes",
+                       "USD_VALIDATOR_WARNING": "test_validator_warnings_keep_their_severity"}
 
 
 def _run_case(exp_path: Path):
@@ -147,32 +154,6 @@ class TestSpecAndSchema:
 
     def test_spec_example_validates(self):
         assert V.validate_file(ROOT / "spec" / "1.0" / "examples" / "minimal.myosolid.json", strict=True).valid
-
-
-def _random_muscle(rng) -> ms.Muscle:
-    solids = {}
-    for n in range(int(rng.integers(1, 3))):
-        kind = rng.integers(3)
-        degree = tuple(int(d) for d in rng.integers(1, 4, size=3))
-        shape = tuple(int(d + 1 + rng.integers(0, 3)) for d in degree)
-        if kind == 0:
-            s = ms.box(rng.uniform(1, 50, 3), shape=shape, degree=degree)
-        elif kind == 1:
-            s = ms.cylinder(float(rng.uniform(1, 30)), float(rng.uniform(10, 300)), shape=(shape[0], shape[1] + 2,
-                                                                                        shape[2]), degree=degree)
-        else:
-            s = ms.tube(1.0, 2.0, 5.0, shape=(shape[0], shape[1] + 2, shape[2]), degree=degree)
-        cp = s.control_points + rng.normal(scale=1e-3, size=s.control_points.shape) * rng.random()
-        if s.topology == "cylinder":
-            cp[0] = cp[0, :1]
-        s = s.with_control_points(cp * rng.uniform(0.5, 3.0))
-        params = rng.random((s.n_control_points, 3))
-        solids[f"s{n}"] = ms.SolidRecord(f"s{n}", s, fibre_group=str(rng.choice(["whole", "anterior"])),
-                                         sample_parameters=params, sample_points=s.evaluate(params),
-                                         fit_report={"residual_mm": float(rng.random()), "note": "x\u00e9"})
-    return ms.Muscle(solids=solids, muscle={"name": "random", "side": "left"},
-                     frame={"description": "random test frame"},
-                     provenance={"method": "synthetic", "license": "CC0-1.0"})
 
 
 class TestLoadSave:

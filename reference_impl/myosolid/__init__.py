@@ -29,6 +29,9 @@ Deformation, nesting, fibres
     :func:`link_common_points`, :class:`CommonPoints`,
     :func:`seed_fibres`, :func:`fibre_polylines`, :func:`fibre_direction`,
     :func:`architecture`.
+USD
+    :func:`usd_plugin_path` (no pxr import), :func:`usd_register`,
+    :func:`export_usd`, :func:`import_usd`, :func:`validate_usd`.
 Numbers and errors
     :class:`Tolerances`, :data:`DEFAULT_TOLERANCES`, :class:`MyosolidError` and
     its subclasses.
@@ -52,10 +55,14 @@ from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
 from ._surfaces import BSplineCurve, BSplineSurface
 from ._tessellate import BasisTable, BoundaryTessellation
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._usd import export_usd, import_usd, validate_usd
+from ._usd import plugin_path as usd_plugin_path
+from ._usd import register as usd_register
 from ._validate import Issue, Report, validate_bytes, validate_document, validate_file
 from ._version import __version__
 
 __all__ = [
+    "export_usd", "import_usd", "usd_plugin_path", "usd_register", "validate_usd",
     "ViscoelasticNetwork", "VolumeProjection", "architecture", "embed", "fibre_direction", "fibre_polylines",
     "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 __all__ = ["Code", "CODES", "SEVERITIES", "PHASES"]
 
 SEVERITIES = ("error", "warning", "info", "hint")
-PHASES = ("read", "version", "schema", "semantic", "strict")
+PHASES = ("read", "version", "schema", "semantic", "strict", "usd")
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,16 @@ _ENTRIES = [
     Code("STRICT_MISSING", "strict", "warning", "the member \"{member}\" should be given ({why})", "strict-profile"),
     Code("LICENSE_UNKNOWN", "strict", "warning",
          "the licence \"{license}\" is not an SPDX identifier this validator knows", "provenance"),
+    # USD stages
+    Code("USD_UNREADABLE", "usd", "error", "not a USD file that can be read: {reason}", "usd"),
+    Code("USD_COMPOSITION_REFUSED", "usd", "error",
+         "composition arcs (sublayers, references, payloads, inherits, specializes) are refused in a muscle file: "
+         "{reason}", "usd"),
+    Code("USD_ASSET_OUTSIDE", "usd", "error", "an asset path reaches outside the document's folder: {reason}", "usd"),
+    Code("USD_NOT_MYOSOLID", "usd", "error", "the stage holds no Myosolid muscle: {reason}", "usd"),
+    Code("USD_VALIDATOR", "usd", "error", "USD validator {validator}: {message}", "usd"),
+    Code("USD_VALIDATOR_WARNING", "usd", "warning", "USD validator {validator}: {message}", "usd"),
+    Code("USD_SCHEMA_CHECK", "usd", "error", "{validator} ({check}): {message}", "usd"),
     # report
     Code("REPORT_TRUNCATED", "read", "info", "{left_out} more issues were left out of this list (the counts include them)",
          "reports"),

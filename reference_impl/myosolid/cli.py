@@ -84,6 +84,7 @@ def _document_paths(paths: list[str]) -> list[Path]:
     for p in map(Path, paths):
         if p.is_dir():
             out.extend(sorted(p.rglob("*.myosolid.json")))
+            out.extend(sorted(q for ext in ("usd", "usda", "usdc") for q in p.rglob(f"*.myosolid.{ext}")))
         else:
             out.append(p)
     return out
@@ -102,7 +103,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     for n, p in enumerate(paths, 1):
         if len(paths) > 3 and args.format == "text" and sys.stderr.isatty():
             print(f"\r[{n}/{len(paths)}] {p}", end="", file=sys.stderr, flush=True)
-        reports.append(validate_file(p, strict=args.strict, certify=args.certify, max_issues=args.max_issues))
+        if p.suffix in (".usd", ".usda", ".usdc"):
+            from ._usd import validate_usd
+            reports.append(validate_usd(p, strict=args.strict, max_issues=args.max_issues))
+        else:
+            reports.append(validate_file(p, strict=args.strict, certify=args.certify, max_issues=args.max_issues))
     if len(paths) > 3 and args.format == "text" and sys.stderr.isatty():
         print(file=sys.stderr)
     text = render(reports, args.format, strict=args.strict)
@@ -239,6 +244,31 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    """Export a muscle document to another format (usd: .usda or .usdc with previews)."""
+    from ._document import load
+
+    muscle = load(args.file)
+    if args.to == "usd":
+        from ._usd import export_usd, register
+        register()
+        out = export_usd(muscle, args.output)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    """Import a USD file written by Myosolid back into a .myosolid.json document (lossless)."""
+    from ._document import save
+    from ._usd import import_usd, register
+
+    register()
+    muscle = import_usd(args.file)
+    out = save(muscle, args.output)
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="myosolid",
@@ -290,6 +320,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.add_argument("--fibres", type=int, default=2000, help="fibres per solid (default 2000)")
     p.set_defaults(func=_cmd_architecture)
+
+    p = sub.add_parser("export", help="export a document (usd)", description=_cmd_export.__doc__)
+    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("--to", choices=("usd",), required=True, help="target format")
+    p.add_argument("-o", "--output", required=True, help="output file (.usda or .usdc for usd)")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("import", help="import a Myosolid USD file as a JSON document", description=_cmd_import.__doc__)
+    p.add_argument("file", help="a .usda/.usdc/.usd file written by myosolid export")
+    p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write (never implied)")
+    p.set_defaults(func=_cmd_import)
 
     p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")

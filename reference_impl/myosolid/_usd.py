@@ -1,0 +1,579 @@
+"""USD: the Myosolid schema, export with previews, lossless import, and validation of USD stages.
+
+The schema (``schema/usd/1.0``) is codeless: a typed ``MyosolidBSplineSolid``
+prim (a ``Boundable``; TfType ``MyosolidSchemaBSplineSolid``) and a
+single-apply ``MyosolidNestingAPI``. Hosts find the plugin folder with the
+pxr-free :func:`plugin_path`; scripts call :func:`register` before any stage is
+used. An exported file reads in any USD runtime: every attribute is authored,
+the solid falls back to ``Xform``, and preview geometry (a boundary ``Mesh``
+with a level-of-detail variant set, fibres as ``BasisCurves``, the samples as
+``Points`` and the exact boundary faces as guide ``NurbsPatch``es) sits under
+each solid with an authored, padded ``extent``.
+
+What the typed attributes do not hold (header, muscle, frame, provenance,
+extras, reports) travels as canonical JSON strings, so JSON -> USD -> JSON gives
+the same document, control points bit-exact, in usda and usdc alike.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ._document import Muscle, NestingLink, SolidRecord, from_document, to_document
+from ._errors import MyosolidError
+
+__all__ = ["plugin_path", "register", "export_usd", "import_usd", "validate_usd", "generate_schema",
+           "USD_PRIM_TYPE"]
+
+USD_PRIM_TYPE = "MyosolidBSplineSolid"
+NESTING_API = "MyosolidNestingAPI"
+_NS = "myosolid:"
+_state = {"registered": False}
+
+
+def plugin_path() -> Path:
+    """The folder holding the schema's ``plugInfo.json`` (for ``PXR_PLUGINPATH_NAME``); imports no pxr."""
+    return Path(__file__).resolve().parent / "schemas" / "usd" / "1.0"
+
+
+def register() -> None:
+    """Register the Myosolid schema with USD in this process.
+
+    Must run before any stage is opened or the schema registry is used (USD
+    builds its prim definitions once). Called later it raises
+    ``USD_REGISTER_TOO_LATE`` instead of leaving prims silently typeless; a
+    host that loads plugins from ``PXR_PLUGINPATH_NAME`` needs no call at all.
+    """
+    from pxr import Plug, Usd
+
+    if _state["registered"]:
+        return
+    Plug.Registry().RegisterPlugins(str(plugin_path()))
+    if Usd.SchemaRegistry().FindConcretePrimDefinition(USD_PRIM_TYPE) is None:
+        raise MyosolidError("the Myosolid USD schema was registered after USD built its schema registry; call "
+                            "myosolid.usd_register() before opening any stage, or set PXR_PLUGINPATH_NAME to "
+                            f"{plugin_path()} before importing pxr", code="USD_REGISTER_TOO_LATE")
+    _state["registered"] = True
+    _register_validators()
+
+
+def generate_schema(outdir) -> list[Path]:
+    """Run usdGenSchema (codeless) on ``schema.usda`` into ``outdir``; placeholders resolved for a resource plugin."""
+    import subprocess
+    import sys
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    src = plugin_path() / "schema.usda"
+    with tempfile.TemporaryDirectory() as tmp:
+        r = subprocess.run([sys.executable, "-m", "pxr.Usd.usdGenSchema", str(src), tmp], capture_output=True,
+                           text=True)
+        if r.returncode != 0:
+            raise MyosolidError(f"usdGenSchema failed: {r.stderr[-2000:]}", code="USD_SCHEMA_GENERATION")
+        info = (Path(tmp) / "plugInfo.json").read_text()
+        import re
+        info = re.sub(r'\n[ \t]*"LibraryPath": "@PLUG_INFO_LIBRARY_PATH@",[ \t]*', "", info)
+        info = info.replace("@PLUG_INFO_RESOURCE_PATH@", ".").replace("@PLUG_INFO_ROOT@", ".")
+        (out / "plugInfo.json").write_text(info)
+        (out / "generatedSchema.usda").write_text((Path(tmp) / "generatedSchema.usda").read_text())
+    return [out / "plugInfo.json", out / "generatedSchema.usda"]
+
+
+# ---------------------------------------------------------------------- export
+def _vec3d(arr):
+    from pxr import Vt
+    return Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(np.asarray(arr, dtype=np.float64).reshape(-1, 3)))
+
+
+def _vec3f(arr):
+    from pxr import Vt
+    return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(np.asarray(arr, dtype=np.float32).reshape(-1, 3)))
+
+
+def _doubles(arr):
+    from pxr import Vt
+    return Vt.DoubleArray.FromNumpy(np.ascontiguousarray(np.asarray(arr, dtype=np.float64).ravel()))
+
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+def _attr(prim, name, type_name, value, *, uniform=False, time=None):
+    from pxr import Sdf
+    a = prim.GetAttribute(name)
+    if not a:
+        a = prim.CreateAttribute(name, type_name, False, Sdf.VariabilityUniform if uniform else
+                                 Sdf.VariabilityVarying)
+    if time is None:
+        a.Set(value)
+    else:
+        a.Set(value, time)
+    return a
+
+
+def _preview_data(solid, lods, n_fibres):
+    from ._fibres import fibre_polylines, seed_fibres
+    from ._tessellate import BoundaryTessellation
+
+    meshes = {}
+    for name, res in lods.items():
+        t = BoundaryTessellation(solid, res)
+        meshes[name] = (t.positions, t.faces)
+    seeds = seed_fibres(solid, n_fibres, seed=0)
+    fibres = fibre_polylines(solid, seeds, 17)
+    return meshes, fibres
+
+
+def _nurbs_faces(solid):
+    """Exact boundary faces as NURBS patch data (unrolled periodic knots, u fastest points)."""
+    faces = []
+    for f in solid.boundary_faces():
+        surf = solid.boundary_surface(f)
+        b1, b2 = surf.bases
+        cp = surf.control_points
+        idx1, idx2 = b1._fmap, b2._fmap  # extended (wrapped) control nets for periodic directions
+        net = cp[np.ix_(idx1, idx2)]
+        faces.append((f, b1, b2, net))
+    return faces
+
+
+def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None, n_fibres: int = 64,
+               up_axis: str = "Z") -> Path:
+    """Write a muscle as a USD stage (``.usda`` or ``.usdc``), atomically.
+
+    Parameters
+    ----------
+    sequence : dict of float to dict of str to BSplineSolid, optional
+        A deformation sequence: time code -> solid id -> deformed solid. Control
+        points, every preview and the extent get time samples at those times;
+        the default values stay the rest pose.
+    lods : dict of str to resolution, optional
+        Level-of-detail variants of the preview mesh (default low/medium/high).
+    """
+    from pxr import Kind, Sdf, Usd, UsdGeom, Vt
+
+    path = Path(path)
+    if path.suffix not in (".usda", ".usdc", ".usd"):
+        raise MyosolidError(f"{path}: need a .usda, .usdc or .usd file name", code="USD_EXTENSION")
+    lods = lods or {"low": (2, 24, 24), "medium": (4, 48, 64), "high": (8, 96, 128)}
+    doc = to_document(muscle)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
+    os.close(fd)
+    os.unlink(tmp)
+    try:
+        stage = Usd.Stage.CreateNew(tmp)
+        UsdGeom.SetStageMetersPerUnit(stage, 0.001 if doc["units"] == "mm" else 1.0)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if up_axis == "Z" else UsdGeom.Tokens.y)
+        name = "".join(c if c.isalnum() else "_" for c in str(doc["muscle"].get("name", "Muscle"))) or "Muscle"
+        if not name[0].isalpha():
+            name = "M_" + name
+        root = UsdGeom.Xform.Define(stage, f"/{name}")
+        stage.SetDefaultPrim(root.GetPrim())
+        Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
+        header = {k: v for k, v in doc.items() if k not in ("solids", "nesting")}
+        _attr(root.GetPrim(), _NS + "document", Sdf.ValueTypeNames.String, _canonical(header), uniform=True)
+        times = sorted((sequence or {}).keys())
+        paths = {}
+        for entry, rec in zip(doc["solids"], muscle.solids.values()):
+            p = root.GetPath().AppendChild("".join(c if c.isalnum() or c == "_" else "_" for c in rec.id))
+            paths[rec.id] = p
+            prim = stage.DefinePrim(p, USD_PRIM_TYPE)
+            _write_solid(prim, entry, rec)
+            _write_previews(stage, prim, rec.solid, lods, n_fibres, None)
+            for t in times:
+                s_t = sequence[t].get(rec.id)
+                if s_t is not None:
+                    _attr(prim, _NS + "controlPoints", Sdf.ValueTypeNames.Point3dArray, _vec3d(s_t.control_points),
+                          time=t)
+                    _write_previews(stage, prim, s_t, lods, n_fibres, t)
+        for n in doc.get("nesting", []):
+            child = stage.GetPrimAtPath(paths[n["child"]])
+            child.AddAppliedSchema(NESTING_API)
+            rel = child.CreateRelationship(_NS + "nesting:parent", False)
+            rel.SetTargets([paths[n["parent"]]])
+            _attr(child, _NS + "nesting:stores", Sdf.ValueTypeNames.Token, n["stores"], uniform=True)
+            par = np.asarray(n["parameters"]["data"], dtype=np.float64)
+            _attr(child, _NS + "nesting:parameters", Sdf.ValueTypeNames.Double3Array, _vec3d(par))
+            _attr(child, _NS + "nesting:shape", Sdf.ValueTypeNames.IntArray,
+                  Vt.IntArray(list(n["parameters"]["shape"])), uniform=True)
+        stage.GetRootLayer().pseudoRoot.SetInfo("fallbackPrimTypes", {USD_PRIM_TYPE: Vt.TokenArray(["Xform"])})
+        if _state["registered"]:
+            stage.WriteFallbackPrimTypes()
+        stage.GetRootLayer().Save()
+        del stage
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _write_solid(prim, entry, rec: SolidRecord) -> None:
+    from pxr import Sdf
+
+    s = rec.solid
+    T = Sdf.ValueTypeNames
+    _attr(prim, _NS + "id", T.String, rec.id, uniform=True)
+    _attr(prim, _NS + "topology", T.Token, s.topology, uniform=True)
+    for a, axis in enumerate("uvw"):
+        b = s.bases[a]
+        _attr(prim, f"{_NS}{axis}Count", T.Int, int(b.n), uniform=True)
+        _attr(prim, f"{_NS}{axis}Order", T.Int, int(b.degree + 1), uniform=True)
+        _attr(prim, f"{_NS}{axis}Form", T.Token, "periodic" if b.periodic else "open", uniform=True)
+        _attr(prim, f"{_NS}{axis}Knots", T.DoubleArray, _doubles(b.knots))
+    _attr(prim, _NS + "controlPoints", T.Point3dArray, _vec3d(s.control_points))
+    _attr(prim, _NS + "sampleParameters", T.Double3Array,
+          _vec3d(rec.sample_parameters if rec.sample_parameters is not None else np.zeros((0, 3))))
+    _attr(prim, _NS + "samplePoints", T.Point3dArray,
+          _vec3d(rec.sample_points if rec.sample_points is not None else np.zeros((0, 3))))
+    _attr(prim, _NS + "fibreDirection", T.Token, "w", uniform=True)
+    _attr(prim, _NS + "fibreGroup", T.Token, rec.fibre_group or "", uniform=True)
+    _attr(prim, _NS + "name", T.String, rec.name or "", uniform=True)
+    for key, attr in (("fit_report", "fitReport"), ("architecture_report", "architectureReport"),
+                      ("extras", "extras")):
+        val = entry.get(key)
+        _attr(prim, _NS + attr, T.String, "" if val is None else _canonical(val), uniform=True)
+    flags = {"samples": rec.sample_parameters is not None, "points": rec.sample_points is not None}
+    _attr(prim, _NS + "present", T.String, _canonical(flags), uniform=True)
+
+
+def _write_previews(stage, prim, solid, lods, n_fibres, time) -> None:
+    from pxr import UsdGeom, Vt
+
+    meshes, fibres = _preview_data(solid, lods, n_fibres)
+    base = prim.GetPath()
+    cp = solid.control_points.reshape(-1, 3)
+    size = float(np.ptp(cp, axis=0).max()) or 1.0
+    lo, hi = cp.min(axis=0) - 1e-6 * size, cp.max(axis=0) + 1e-6 * size
+    ext = Vt.Vec3fArray.FromNumpy(np.array([np.nextafter(lo.astype(np.float32), -np.inf),
+                                            np.nextafter(hi.astype(np.float32), np.inf)], dtype=np.float32))
+    UsdGeom.Boundable(prim).CreateExtentAttr().Set(ext) if time is None else \
+        UsdGeom.Boundable(prim).GetExtentAttr().Set(ext, time)
+    mesh = UsdGeom.Mesh.Define(stage, base.AppendChild("Preview"))
+    vset = mesh.GetPrim().GetVariantSets().AddVariantSet("lod")
+    for name, (pts, tri) in meshes.items():
+        vset.AddVariant(name)
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            _set(mesh.CreatePointsAttr(), _vec3f(pts), time)
+            if time is None:
+                mesh.CreateFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(tri)))
+                mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(tri.astype(np.int32).ravel()))
+                mesh.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
+            _set(mesh.CreateExtentAttr(), UsdGeom.Boundable.ComputeExtentFromPlugins(mesh, 0) or
+                 Vt.Vec3fArray.FromNumpy(np.array([pts.min(0), pts.max(0)], dtype=np.float32)), time)
+    vset.SetVariantSelection("medium" if "medium" in meshes else next(iter(meshes)))
+    curves = UsdGeom.BasisCurves.Define(stage, base.AppendChild("Fibres"))
+    if time is None:
+        curves.CreateTypeAttr().Set(UsdGeom.Tokens.linear)
+        curves.CreateCurveVertexCountsAttr().Set(Vt.IntArray([fibres.shape[1]] * fibres.shape[0]))
+        curves.CreateWidthsAttr().Set(Vt.FloatArray([0.3]))
+        curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    _set(curves.CreatePointsAttr(), _vec3f(fibres), time)
+    _set(curves.CreateExtentAttr(), Vt.Vec3fArray.FromNumpy(
+        np.array([fibres.reshape(-1, 3).min(0), fibres.reshape(-1, 3).max(0)], dtype=np.float32)), time)
+    from ._fit import Fit
+    samples = solid.evaluate(Fit.for_solid(solid).sample_parameters)
+    points = UsdGeom.Points.Define(stage, base.AppendChild("Samples"))
+    if time is None:
+        points.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+        points.CreateWidthsAttr().Set(Vt.FloatArray([0.5]))
+        points.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    _set(points.CreatePointsAttr(), _vec3f(samples), time)
+    _set(points.CreateExtentAttr(), Vt.Vec3fArray.FromNumpy(np.array([samples.min(0), samples.max(0)],
+                                                                       dtype=np.float32)), time)
+    faces = UsdGeom.Scope.Define(stage, base.AppendChild("Faces"))
+    if time is None:
+        faces.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+    for f, b1, b2, net in _nurbs_faces(solid):
+        patch = UsdGeom.NurbsPatch.Define(stage, faces.GetPath().AppendChild(f"face_{f}"))
+        pts = net.transpose(1, 0, 2).reshape(-1, 3)  # u (first face parameter) fastest
+        if time is None:
+            patch.CreateUVertexCountAttr().Set(int(net.shape[0]))
+            patch.CreateVVertexCountAttr().Set(int(net.shape[1]))
+            patch.CreateUOrderAttr().Set(int(b1.degree + 1))
+            patch.CreateVOrderAttr().Set(int(b2.degree + 1))
+            patch.CreateUKnotsAttr().Set(_doubles(b1._t))
+            patch.CreateVKnotsAttr().Set(_doubles(b2._t))
+            patch.CreateUFormAttr().Set(UsdGeom.Tokens.periodic if b1.periodic else UsdGeom.Tokens.open)
+            patch.CreateVFormAttr().Set(UsdGeom.Tokens.periodic if b2.periodic else UsdGeom.Tokens.open)
+            patch.CreateURangeAttr().Set((0.0, 1.0))
+            patch.CreateVRangeAttr().Set((0.0, 1.0))
+            patch.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
+        _set(patch.CreatePointsAttr(), _vec3f(pts), time)
+        _set(patch.CreateExtentAttr(), Vt.Vec3fArray.FromNumpy(np.array([pts.min(0), pts.max(0)], dtype=np.float32)),
+             time)
+
+
+def _set(attr, value, time):
+    if time is None:
+        attr.Set(value)
+    else:
+        attr.Set(value, time)
+
+
+# ---------------------------------------------------------------------- import
+def _untrusted_check(layer, folder: Path) -> None:
+    """Refuse composition arcs and asset paths that reach outside the document's folder."""
+    from pxr import Sdf
+
+    if layer.subLayerPaths:
+        raise MyosolidError(f"{layer.identifier}: sublayers are not accepted in a muscle file ({list(layer.subLayerPaths)})",
+                            code="USD_COMPOSITION_REFUSED")
+    problems = []
+
+    def visit(path):
+        spec = layer.GetObjectAtPath(path)
+        if isinstance(spec, Sdf.PrimSpec):
+            for kind, lst in (("references", spec.referenceList), ("payloads", spec.payloadList),
+                              ("inherits", spec.inheritPathList), ("specializes", spec.specializesList)):
+                if lst.GetAddedOrExplicitItems():
+                    problems.append(f"{path} has {kind}")
+        elif isinstance(spec, Sdf.AttributeSpec) and spec.typeName in (Sdf.ValueTypeNames.Asset,
+                                                                        Sdf.ValueTypeNames.AssetArray):
+            vals = spec.default if spec.default is not None else []
+            for v in (vals if isinstance(vals, (list, tuple)) or hasattr(vals, "__len__") and not
+                      hasattr(vals, "path") else [vals]):
+                p = Path(getattr(v, "path", str(v)))
+                target = (folder / p).resolve() if not p.is_absolute() else p.resolve()
+                if folder.resolve() not in target.parents and target != folder.resolve():
+                    problems.append(f"{path} points outside the folder ({p})")
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    if problems:
+        code = "USD_ASSET_OUTSIDE" if any("outside" in p for p in problems) else "USD_COMPOSITION_REFUSED"
+        raise MyosolidError("; ".join(problems[:5]), code=code)
+
+
+def stage_to_document(stage) -> dict:
+    """The format-1.0 document held by a stage written by :func:`export_usd`."""
+    from pxr import Usd
+
+    root = stage.GetDefaultPrim()
+    if not root or not root.GetAttribute(_NS + "document"):
+        raise MyosolidError("the stage holds no Myosolid muscle (no default prim with myosolid:document)",
+                            code="USD_NOT_MYOSOLID")
+    doc = json.loads(root.GetAttribute(_NS + "document").Get())
+    solids, nesting = [], []
+    for prim in root.GetChildren():
+        if prim.GetTypeName() != USD_PRIM_TYPE:
+            continue
+        g = prim.GetAttribute
+        present = json.loads(g(_NS + "present").Get() or "{}")
+        n = [int(g(f"{_NS}{a}Count").Get()) for a in "uvw"]
+        entry = {"id": g(_NS + "id").Get()}
+        if g(_NS + "name").Get():
+            entry["name"] = g(_NS + "name").Get()
+        entry["topology"] = str(g(_NS + "topology").Get())
+        entry["degree"] = [int(g(f"{_NS}{a}Order").Get()) - 1 for a in "uvw"]
+        entry["periodic"] = [str(g(f"{_NS}{a}Form").Get()) == "periodic" for a in "uvw"]
+        entry["knots"] = {a: np.asarray(g(f"{_NS}{a}Knots").Get(), dtype=np.float64).tolist() for a in "uvw"}
+        cp = np.asarray(g(_NS + "controlPoints").Get(Usd.TimeCode.Default()), dtype=np.float64)
+        entry["control_points"] = {"shape": [*n, 3], "data": cp.ravel().tolist()}
+        if present.get("samples"):
+            sp = np.asarray(g(_NS + "sampleParameters").Get(), dtype=np.float64)
+            entry["samples"] = {"parameters": {"shape": [len(sp), 3], "data": sp.ravel().tolist()}}
+            if present.get("points"):
+                pp = np.asarray(g(_NS + "samplePoints").Get(), dtype=np.float64)
+                entry["samples"]["points"] = {"shape": [len(pp), 3], "data": pp.ravel().tolist()}
+        entry["fibres"] = {"direction": "w"}
+        if g(_NS + "fibreGroup").Get():
+            entry["fibres"]["group"] = str(g(_NS + "fibreGroup").Get())
+        for key, attr in (("fit_report", "fitReport"), ("architecture_report", "architectureReport"),
+                          ("extras", "extras")):
+            text = g(_NS + attr).Get()
+            if text:
+                entry[key] = json.loads(text)
+        solids.append(entry)
+        if NESTING_API in prim.GetAppliedSchemas():
+            targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
+            parent = stage.GetPrimAtPath(targets[0]) if targets else None
+            par = np.asarray(g(_NS + "nesting:parameters").Get(), dtype=np.float64)
+            shape = list(g(_NS + "nesting:shape").Get() or [len(par), 3])
+            nesting.append({"child": entry["id"],
+                            "parent": parent.GetAttribute(_NS + "id").Get() if parent else "",
+                            "stores": str(g(_NS + "nesting:stores").Get()),
+                            "parameters": {"shape": shape, "data": par.ravel().tolist()}})
+    out = dict(doc)
+    out["solids"] = solids
+    order = ["format", "format_version", "min_reader_version", "generator", "units", "frame", "muscle", "provenance",
+             "solids", "nesting", "extensions_used", "extensions_required", "extras"]
+    if nesting:
+        out["nesting"] = nesting
+    return {k: out[k] for k in order if k in out} | {k: v for k, v in out.items() if k not in order}
+
+
+def _open_checked(path):
+    from pxr import Sdf, Usd
+
+    p = Path(path)
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(p))
+    except Exception as exc:  # pxr raises Tf.ErrorException for a malformed layer
+        raise MyosolidError(f"{path}: not a USD file this reader can open ({str(exc).strip().splitlines()[-1]})",
+                            code="USD_UNREADABLE") from None
+    if layer is None:
+        raise MyosolidError(f"{path}: not a USD file this reader can open", code="USD_UNREADABLE")
+    _untrusted_check(layer, p.parent)
+    return Usd.Stage.Open(layer)
+
+
+def import_usd(path) -> Muscle:
+    """Read a muscle from a USD file written by :func:`export_usd` (validated like a JSON document)."""
+    from ._validate import validate_document
+
+    stage = _open_checked(path)
+    doc = stage_to_document(stage)
+    report, migrated = validate_document(doc, path=str(path))
+    if migrated is None:
+        first = next(i for i in report.issues if i.severity == "error")
+        raise MyosolidError(f"{path}: the muscle in the stage is invalid: [{first.code}] {first.pointer}: "
+                            f"{first.message}", code=first.code)
+    return from_document(migrated)
+
+
+# ------------------------------------------------------------------ validation
+_VALIDATORS = ("myosolid:KnotCounts", "myosolid:LatticeSize", "myosolid:NestingTarget", "myosolid:CollapsedAxis")
+
+
+def _register_validators() -> None:
+    """Project validators, registered with UsdValidation from Python (run with the built-in ones)."""
+    from pxr import UsdValidation
+
+    reg = UsdValidation.ValidationRegistry()
+
+    def make(name, check):
+        md = UsdValidation.ValidatorMetadata(name=name, doc=check.__doc__ or name, keywords=["myosolid"],
+                                             schemaTypes=[], isTimeDependent=False, isSuite=False)
+
+        def task(stage, *args):
+            errors = []
+            for prim, code, msg in check(stage):
+                site = UsdValidation.ValidationErrorSite(stage, prim.GetPath())
+                errors.append(UsdValidation.ValidationError(code, UsdValidation.ValidationErrorType.Error, [site],
+                                                            msg))
+            return errors
+        if not reg.HasValidator(name):
+            reg.RegisterStageValidator(md, task)
+
+    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis)):
+        make(name, check)
+
+
+def _solid_prims(stage):
+    return [p for p in stage.Traverse() if p.GetTypeName() == USD_PRIM_TYPE]
+
+
+def _check_knots(stage):
+    """Knot counts: n + degree + 1 (open) or n + 1 (periodic) per direction."""
+    for prim in _solid_prims(stage):
+        for a in "uvw":
+            n = prim.GetAttribute(f"{_NS}{a}Count").Get()
+            order = prim.GetAttribute(f"{_NS}{a}Order").Get()
+            per = prim.GetAttribute(f"{_NS}{a}Form").Get() == "periodic"
+            knots = prim.GetAttribute(f"{_NS}{a}Knots").Get() or []
+            need = n + 1 if per else n + order
+            if len(knots) != need:
+                yield prim, "KNOT_COUNT", f"knots in {a}: got {len(knots)} for {n} control points of order {order}; need {need}"
+
+
+def _check_lattice(stage):
+    """Lattice size: uCount * vCount * wCount control points."""
+    for prim in _solid_prims(stage):
+        n = [prim.GetAttribute(f"{_NS}{a}Count").Get() for a in "uvw"]
+        got = len(prim.GetAttribute(_NS + "controlPoints").Get() or [])
+        if got != n[0] * n[1] * n[2]:
+            yield prim, "LATTICE_SHAPE", f"{got} control points for a {n[0]}x{n[1]}x{n[2]} lattice"
+
+
+def _check_nesting(stage):
+    """Nesting targets: the parent relationship names one Myosolid solid."""
+    for prim in _solid_prims(stage):
+        if NESTING_API not in prim.GetAppliedSchemas():
+            continue
+        targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
+        parent = stage.GetPrimAtPath(targets[0]) if len(targets) == 1 else None
+        if not parent or parent.GetTypeName() != USD_PRIM_TYPE:
+            yield prim, "NESTING_TARGET_MISSING", f"the nesting parent {list(targets)} is not a Myosolid solid"
+
+
+def _check_axis(stage):
+    """Collapsed axis: a cylinder's u = 0 layer is one point per w index."""
+    for prim in _solid_prims(stage):
+        if prim.GetAttribute(_NS + "topology").Get() != "cylinder":
+            continue
+        n = [prim.GetAttribute(f"{_NS}{a}Count").Get() for a in "uvw"]
+        cp = np.asarray(prim.GetAttribute(_NS + "controlPoints").Get() or [], dtype=np.float64)
+        if cp.size != 3 * n[0] * n[1] * n[2]:
+            continue
+        cp = cp.reshape(*n, 3)
+        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
+        if np.abs(cp[0] - cp[0, :1]).max() > 1e-9 * scale:
+            yield prim, "AXIS_NOT_COLLAPSED", "the u = 0 layer is not one point per w index"
+
+
+def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
+    """Validate a USD muscle file: built-in UsdValidation validators, the project's, then the document checks.
+
+    Returns a :class:`Report` with the same codes and format as for JSON documents;
+    pointers are prim paths (and, for the document checks, the JSON Pointer of
+    the converted document after a ``#``).
+    """
+    from ._validate import _Collector, _finish, validate_document
+
+    col = _Collector()
+    try:
+        register()
+    except MyosolidError as exc:
+        col.add("USD_VALIDATOR", "", validator="register", message=str(exc))
+    try:
+        stage = _open_checked(path)
+    except MyosolidError as exc:
+        code = exc.code if exc.code in ("USD_COMPOSITION_REFUSED", "USD_ASSET_OUTSIDE") else "USD_UNREADABLE"
+        col.add(code, "", reason=exc.args[0])
+        return _finish(col, str(path), None, strict, max_issues)
+    from pxr import UsdValidation
+
+    reg = UsdValidation.ValidationRegistry()
+    for v in reg.GetOrLoadAllValidators():
+        name = v.GetMetadata().name
+        try:
+            errors = v.Validate(stage)
+        except Exception as exc:  # pragma: no cover - a validator that cannot run on this stage
+            col.add("USD_VALIDATOR", "", validator=name, message=f"could not run: {exc}")
+            continue
+        for e in errors or []:
+            if e.HasNoError():
+                continue
+            sites = e.GetSites()
+            where = str(sites[0].GetPrim().GetPath()) if sites and sites[0].IsPrim() else ""
+            ident = str(e.GetName())
+            if name.startswith("myosolid:") and ident in ("KNOT_COUNT", "LATTICE_SHAPE", "AXIS_NOT_COLLAPSED",
+                                                          "NESTING_TARGET_MISSING"):
+                col.add("USD_SCHEMA_CHECK", where, validator=name, check=ident, message=e.GetMessage())
+            elif e.GetType() == UsdValidation.ValidationErrorType.Error:
+                col.add("USD_VALIDATOR", where, validator=name, message=e.GetMessage())
+            else:
+                col.add("USD_VALIDATOR_WARNING", where, validator=name, message=e.GetMessage())
+    try:
+        doc = stage_to_document(stage)
+    except MyosolidError as exc:
+        col.add("USD_NOT_MYOSOLID", "", reason=exc.args[0])
+        return _finish(col, str(path), None, strict, max_issues)
+    except Exception as exc:
+        col.add("USD_NOT_MYOSOLID", "", reason=f"{type(exc).__name__}: {exc}")
+        return _finish(col, str(path), None, strict, max_issues)
+    if not any(i.code == "USD_SCHEMA_CHECK" for i in col.items.values()):
+        sub, _ = validate_document(doc, path=str(path), strict=strict, max_issues=10_000)
+        root = str(stage.GetDefaultPrim().GetPath())
+        for i in sub.issues:
+            c = col.items.setdefault((i.code, f"{root}#{i.pointer}", i.message), i)
+            c.pointer = f"{root}#{i.pointer}"
+    return _finish(col, str(path), doc.get("format_version"), strict, max_issues)

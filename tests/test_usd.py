@@ -1,0 +1,246 @@
+"""USD: schema freshness, export with previews, lossless import, validation, untrusted files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import myosolid as ms
+from myosolid import _usd
+from myosolid._document import dumps, to_document
+from myosolid.cli import main
+from oracles import random_muscle
+
+ROOT = Path(__file__).resolve().parents[1]
+NESTED = ROOT / "tests" / "conformance" / "valid" / "nested.myosolid.json"
+
+
+def _doc_text(m):
+    return dumps(to_document(m))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("usd")
+    m = ms.load(NESTED)
+    moved = {1.0: {"whole": m["whole"].transformed(np.diag([1.0, 1.0, 1.2]))},
+             2.0: {"whole": m["whole"].transformed(np.diag([1.1, 1.1, 1.0]))}}
+    return m, ms.export_usd(m, d / "m.usda", sequence=moved), ms.export_usd(m, d / "m.usdc")
+
+
+class TestSchema:
+    def test_generated_files_are_fresh(self, tmp_path):
+        _usd.generate_schema(tmp_path)
+        for name in ("plugInfo.json", "generatedSchema.usda"):
+            assert (tmp_path / name).read_text() == (_usd.plugin_path() / name).read_text(), name
+
+    def test_plugin_path_imports_no_pxr(self):
+        code = "import sys, myosolid; p = myosolid.usd_plugin_path(); print('pxr' in sys.modules, p.is_dir())"
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        assert out.split() == ["False", "True"]
+
+    def test_register_too_late_is_a_clear_error(self):
+        code = textwrap.dedent("""
+            from pxr import Usd
+            Usd.Stage.CreateInMemory().DefinePrim('/x', 'Xform')
+            import myosolid
+            try:
+                myosolid.usd_register()
+            except myosolid.MyosolidError as exc:
+                print(exc.code)
+        """)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        assert out.strip() == "USD_REGISTER_TOO_LATE"
+
+
+class TestExport:
+    def test_with_plugin_prims_are_typed_and_valid(self, exported):
+        from pxr import Usd
+        _, usda, usdc = exported
+        for path in (usda, usdc):
+            stage = Usd.Stage.Open(str(path))
+            prim = stage.GetPrimAtPath("/synthetic/whole")
+            assert prim.GetTypeName() == "MyosolidBSplineSolid" and prim.IsA(Usd.Typed)
+            assert prim.GetPrimTypeInfo().GetSchemaType().typeName == "MyosolidSchemaBSplineSolid"
+            inner = stage.GetPrimAtPath("/synthetic/inner")
+            assert "MyosolidNestingAPI" in inner.GetAppliedSchemas()
+            report = ms.validate_usd(path)
+            assert report.counts["error"] == 0 and report.counts["warning"] == 0, report.to_json()
+
+    def test_without_plugin_everything_is_there(self, exported):
+        m, usda, usdc = exported
+        code = textwrap.dedent(f"""
+            import json, sys
+            from pxr import Usd, UsdGeom, Gf
+            out = {{}}
+            for path in {[str(usda), str(usdc)]!r}:
+                stage = Usd.Stage.Open(path)
+                root = stage.GetDefaultPrim()
+                solid = stage.GetPrimAtPath('/synthetic/whole')
+                cp = solid.GetAttribute('myosolid:controlPoints')
+                cache = UsdGeom.BBoxCache(Usd.TimeCode.Default(), ['default', 'render', 'proxy'])
+                box = cache.ComputeWorldBound(root).ComputeAlignedRange()
+                xf = UsdGeom.Xformable(root).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+                out[path] = dict(
+                    kind=Usd.ModelAPI(root).GetKind(), xform=solid.IsA(UsdGeom.Xformable), type=str(solid.GetTypeName()),
+                    mpu=UsdGeom.GetStageMetersPerUnit(stage), up=str(UsdGeom.GetStageUpAxis(stage)),
+                    n=len(cp.Get()), times=list(cp.GetTimeSamples()),
+                    authored=sorted(a.GetName() for a in solid.GetAuthoredAttributes()),
+                    preview=str(stage.GetPrimAtPath('/synthetic/whole/Preview').GetTypeName()),
+                    lods=stage.GetPrimAtPath('/synthetic/whole/Preview').GetVariantSets().GetVariantSet('lod').GetVariantNames(),
+                    fibres=len(UsdGeom.BasisCurves(stage.GetPrimAtPath('/synthetic/whole/Fibres')).GetCurveVertexCountsAttr().Get()),
+                    mesh_times=list(UsdGeom.Mesh(stage.GetPrimAtPath('/synthetic/whole/Preview')).GetPointsAttr().GetTimeSamples()),
+                    extent_times=list(UsdGeom.Boundable(solid).GetExtentAttr().GetTimeSamples()),
+                    empty=box.IsEmpty(), size=list(box.GetSize()), identity=xf == Gf.Matrix4d(1))
+            print(json.dumps(out))
+        """)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert r.stderr.strip() == "", r.stderr  # opens with no warnings
+        info = json.loads(r.stdout)
+        wanted = {"myosolid:" + a for a in ("id", "topology", "uCount", "vCount", "wCount", "uOrder", "vOrder",
+                                            "wOrder", "uForm", "vForm", "wForm", "uKnots", "vKnots", "wKnots",
+                                            "controlPoints", "sampleParameters", "samplePoints", "fibreDirection",
+                                            "fibreGroup", "name", "fitReport", "architectureReport", "extras")}
+        for path, i in info.items():
+            assert i["kind"] == "component" and i["mpu"] == 0.001 and i["up"] == "Z"
+            assert i["type"] == "MyosolidBSplineSolid" and i["xform"]  # the fallback type: an Xform
+            assert i["n"] == 96 and wanted <= set(i["authored"]) and "extent" in i["authored"]
+            assert i["preview"] == "Mesh" and sorted(i["lods"]) == ["high", "low", "medium"]
+            assert i["fibres"] == 64 and not i["empty"] and min(i["size"]) > 10.0 and i["identity"]
+        a = info[str(exported[1])]
+        assert a["times"] == [1.0, 2.0] and a["mesh_times"] == [1.0, 2.0] and a["extent_times"] == [1.0, 2.0]
+
+    def test_transform_on_the_root_is_preserved(self, tmp_path):
+        from pxr import Gf, Usd, UsdGeom
+        m = ms.load(NESTED)
+        p = ms.export_usd(m, tmp_path / "t.usda")
+        stage = Usd.Stage.Open(str(p))
+        UsdGeom.Xformable(stage.GetDefaultPrim()).AddTranslateOp().Set(Gf.Vec3d(10, 20, 30))
+        stage.GetRootLayer().Save()
+        code = (f"from pxr import Usd, UsdGeom; s = Usd.Stage.Open({str(p)!r}); "
+                "print(UsdGeom.Xformable(s.GetPrimAtPath('/synthetic/whole')).ComputeLocalToWorldTransform(0)"
+                ".ExtractTranslation())")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+        assert out.strip() == "(10, 20, 30)"
+
+    def test_atomic_and_extension_checked(self, tmp_path):
+        m = ms.load(NESTED)
+        with pytest.raises(ms.MyosolidError) as info:
+            ms.export_usd(m, tmp_path / "x.obj")
+        assert info.value.code == "USD_EXTENSION" and list(tmp_path.iterdir()) == []
+
+
+class TestRoundTrip:
+    def test_documents_come_back_the_same(self, exported):
+        m, usda, usdc = exported
+        for p in (usda, usdc):
+            back = ms.import_usd(p)
+            assert _doc_text(back) == _doc_text(m)
+            assert np.array_equal(back["whole"].control_points, m["whole"].control_points)
+
+    @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(seed=st.integers(0, 2**32 - 1), ext=st.sampled_from([".usda", ".usdc"]))
+    def test_random_documents(self, seed, ext, tmp_path_factory):
+        m = random_muscle(np.random.default_rng(seed))
+        p = ms.export_usd(m, tmp_path_factory.mktemp("rt") / f"r{ext}", lods={"low": (2, 8, 8)}, n_fibres=8)
+        assert _doc_text(ms.import_usd(p)) == _doc_text(m)
+
+    def test_cli_export_import(self, tmp_path, capsys):
+        usd = tmp_path / "m.usdc"
+        assert main(["export", str(NESTED), "--to", "usd", "-o", str(usd)]) == 0
+        back = tmp_path / "back.myosolid.json"
+        assert main(["import", str(usd), "-o", str(back)]) == 0
+        assert back.read_text() == NESTED.read_text().replace("myosolid conformance corpus", "myosolid conformance corpus")
+        assert main(["validate", str(usd)]) == 0
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["back.myosolid.json", "m.usdc"]
+
+
+def _broken(tmp_path, edit, name="b.usda"):
+    from pxr import Usd
+    p = ms.export_usd(ms.load(NESTED), tmp_path / name, lods={"low": (2, 8, 8)}, n_fibres=4)
+    stage = Usd.Stage.Open(str(p))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return p
+
+
+class TestValidation:
+    def test_broken_stages_give_codes(self, tmp_path):
+        from pxr import Sdf, Vt
+
+        def knots(stage):
+            a = stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:uKnots")
+            a.Set(Vt.DoubleArray(list(a.Get())[:-1]))
+
+        def target(stage):
+            stage.GetPrimAtPath("/synthetic/inner").GetRelationship("myosolid:nesting:parent").SetTargets(
+                [Sdf.Path("/synthetic/nobody")])
+
+        def axis(stage):
+            a = stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:controlPoints")
+            pts = np.array(a.Get())
+            pts[4] += 1.0  # control point (0, 1, 0)
+            a.Set(Vt.Vec3dArray.FromNumpy(pts))
+
+        for edit, check in ((knots, "KNOT_COUNT"), (target, "NESTING_TARGET_MISSING"), (axis, "AXIS_NOT_COLLAPSED")):
+            report = ms.validate_usd(_broken(tmp_path, edit, f"{check}.usda"))
+            codes = {(i.code, i.args.get("check")) for i in report.issues}
+            assert ("USD_SCHEMA_CHECK", check) in codes and not report.valid
+
+    def test_document_checks_run_on_stages(self, tmp_path):
+        def group(stage):
+            stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:fibreGroup").Set("deep")
+        report = ms.validate_usd(_broken(tmp_path, group))
+        assert [(i.code, i.pointer) for i in report.issues] == [("FIBRE_GROUP_UNKNOWN", "/synthetic#/solids/0/fibres/group")]
+
+    def test_untrusted_files_are_refused(self, tmp_path):
+        outside = tmp_path.parent / "outside_asset.usda"
+        outside.write_text("#usda 1.0\n")
+
+        def reference(stage):
+            stage.GetPrimAtPath("/synthetic/whole").GetReferences().AddReference(str(outside))
+
+        def asset(stage):
+            from pxr import Sdf
+            stage.GetPrimAtPath("/synthetic").CreateAttribute("texture", Sdf.ValueTypeNames.Asset).Set(
+                Sdf.AssetPath("../outside_asset.usda"))
+
+        for edit, code in ((reference, "USD_COMPOSITION_REFUSED"), (asset, "USD_ASSET_OUTSIDE")):
+            p = _broken(tmp_path, edit, f"{code}.usda")
+            assert ms.validate_usd(p).codes() == [code]
+            with pytest.raises(ms.MyosolidError) as info:
+                ms.import_usd(p)
+            assert info.value.code == code
+
+    def test_not_a_muscle(self, tmp_path):
+        p = tmp_path / "plain.usda"
+        p.write_text('#usda 1.0\ndef Xform "World" {}\n')
+        codes = ms.validate_usd(p).codes()
+        assert "USD_NOT_MYOSOLID" in codes and "USD_VALIDATOR" in codes  # and USD's own: no metersPerUnit...
+        q = tmp_path / "junk.usda"
+        q.write_text("not usd at all")
+        assert ms.validate_usd(q).codes() == ["USD_UNREADABLE"]
+
+    def test_validator_warnings_keep_their_severity(self, tmp_path):
+        from pxr import UsdValidation
+        reg = UsdValidation.ValidationRegistry()
+        name = "myosolidTest:AlwaysWarns"
+        if not reg.HasValidator(name):
+            md = UsdValidation.ValidatorMetadata(name=name, doc="test", keywords=["test"], schemaTypes=[],
+                                                 isTimeDependent=False, isSuite=False)
+            reg.RegisterStageValidator(md, lambda stage, *a: [UsdValidation.ValidationError(
+                "W", UsdValidation.ValidationErrorType.Warn,
+                [UsdValidation.ValidationErrorSite(stage, stage.GetPseudoRoot().GetPath())], "just a warning")])
+        p = ms.export_usd(ms.load(NESTED), tmp_path / "w.usda", lods={"low": (2, 8, 8)}, n_fibres=4)
+        report = ms.validate_usd(p)
+        assert report.codes() == ["USD_VALIDATOR_WARNING"] and report.valid
+        assert not ms.validate_usd(p, strict=True).valid
