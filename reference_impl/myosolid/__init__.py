@@ -29,6 +29,8 @@ Deformation, nesting, fibres
     :func:`link_common_points`, :class:`CommonPoints`,
     :func:`seed_fibres`, :func:`fibre_polylines`, :func:`fibre_direction`,
     :func:`architecture`.
+Exports
+    :func:`export` to every format of :data:`EXPORT_FORMATS`.
 USD
     :func:`usd_plugin_path` (no pxr import), :func:`usd_register`,
     :func:`export_usd`, :func:`import_usd`, :func:`validate_usd`.
@@ -47,6 +49,7 @@ from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
 from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
 from ._fibres import architecture, fibre_direction, fibre_polylines, seed_fibres
+from ._export import EXPORT_FORMATS, export
 from ._fit import Fit, fit_solid
 from ._nesting import CommonPoints, embed, invert, link_common_points, nested_solid, update_nested
 from ._reconstruct import Reconstruction, reconstruct_mesh
@@ -62,6 +65,7 @@ from ._validate import Issue, Report, validate_bytes, validate_document, validat
 from ._version import __version__
 
 __all__ = [
+    "EXPORT_FORMATS", "export",
     "export_usd", "import_usd", "usd_plugin_path", "usd_register", "validate_usd",
     "ViscoelasticNetwork", "VolumeProjection", "architecture", "embed", "fibre_direction", "fibre_polylines",
     "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",

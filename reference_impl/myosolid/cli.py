@@ -245,14 +245,22 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    """Export a muscle document to another format (usd: .usda or .usdc with previews)."""
+    """Export a muscle document: boundary meshes (obj stl ply glb), FE meshes with fibres (vtu msh inp),
+    FEBio (feb), OpenSim (osim), MuJoCo (mjcf), EXR bakes (exr), USD (usd, usd-tetmesh)."""
     from ._document import load
+    from ._export import export
 
     muscle = load(args.file)
-    if args.to == "usd":
-        from ._usd import export_usd, register
-        register()
-        out = export_usd(muscle, args.output)
+    kw = {}
+    if args.to in ("vtu", "msh", "inp", "feb"):
+        kw = {"kind": args.kind}
+        if args.resolution:
+            kw["resolution"] = tuple(args.resolution)
+    elif args.resolution and args.to in ("obj", "stl", "ply", "glb", "exr", "usd-tetmesh"):
+        kw = {"resolution": tuple(args.resolution)}
+    if args.to == "osim" and args.mtu_length is not None:
+        kw["reference_mtu_length_m"] = args.mtu_length
+    out = export(muscle, args.to, args.output, **kw)
     print(f"wrote {out}")
     return 0
 
@@ -323,8 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export", help="export a document (usd)", description=_cmd_export.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")
-    p.add_argument("--to", choices=("usd",), required=True, help="target format")
-    p.add_argument("-o", "--output", required=True, help="output file (.usda or .usdc for usd)")
+    from ._export import EXPORT_FORMATS
+    p.add_argument("--to", choices=EXPORT_FORMATS, required=True, help="target format")
+    p.add_argument("-o", "--output", required=True, help="output file")
+    p.add_argument("--resolution", type=int, nargs=3, metavar=("RU", "RV", "RW"),
+                   help="cells (or segments) along u, v, w")
+    p.add_argument("--kind", choices=("hex", "tet"), default="hex", help="volumetric cells (default hex)")
+    p.add_argument("--mtu-length", type=float, metavar="M",
+                   help="osim: reference muscle-tendon length (m), to set the tendon slack length")
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("import", help="import a Myosolid USD file as a JSON document", description=_cmd_import.__doc__)
