@@ -15,6 +15,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	@$(VENV)/bin/myosolid demo
+	@$(VENV)/bin/myosolid catalogue build
 
 test: $(STAMP)
 	@$(PY) -m pytest -q tests reference_impl/myosolid

@@ -137,7 +137,7 @@ class TestSpecAndSchema:
             assert f'<a id="{c.anchor}"></a>' in prose, c.code
 
     def test_schemas_are_valid_and_versioned(self):
-        for name in ("document", "strict", "report"):
+        for name in ("document", "strict", "report", "catalogue"):
             schema = json.loads(V.schema_path(name).read_text())
             jsonschema.Draft202012Validator.check_schema(schema)
             assert "/1.0/" in schema["$id"] and schema["$id"].startswith("https://")

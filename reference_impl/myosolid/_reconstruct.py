@@ -280,9 +280,10 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
             f" volume {100 * rep['volume']['relative_error']:+.2f} %; mid-plane area error (median) "
             f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}")
     rep_params = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape), "degree": list(solid.degree),
-                  "multi_loop": multi_loop, "radial": cvsf.radial, "seconds": round(time.perf_counter() - t0, 3)}
+                  "multi_loop": multi_loop, "radial": cvsf.radial}
     if report:
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
+    say(f"reconstructed in {time.perf_counter() - t0:.1f} s")
     return Reconstruction(solid, fit, samples, cvsf, stack, rep, mesh)
 
 

@@ -40,7 +40,7 @@ SPEC = "spec/1.0/format.md"
 
 
 def schema_path(name: str = "document") -> Path:
-    """Path of a bundled schema file of format 1.0 (``document``, ``strict`` or ``report``)."""
+    """Path of a bundled schema file of format 1.0 (``document``, ``strict``, ``report`` or ``catalogue``)."""
     return Path(__file__).parent / "schemas" / "1.0" / f"{name}.schema.json"
 
 

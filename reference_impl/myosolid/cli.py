@@ -277,6 +277,22 @@ def _cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_catalogue(args: argparse.Namespace) -> int:
+    """Rebuild the soleus catalogue (muscles/) from the bundled source meshes, entry by entry."""
+    from ._catalogue import build_catalogue
+
+    t0 = time.perf_counter()
+
+    def progress(msg):
+        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+
+    index = build_catalogue(Path(args.out) if args.out else None, only=args.only, progress=progress)
+    print(f"built {len(index['entries'])} entries"
+          + (f", refused {len(index['refused'])}: " + ", ".join(f"{r['id']} [{r['code']}]" for r in index["refused"])
+             if index["refused"] else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="myosolid",
@@ -345,6 +361,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="a .usda/.usdc/.usd file written by myosolid export")
     p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write (never implied)")
     p.set_defaults(func=_cmd_import)
+
+    p = sub.add_parser("catalogue", help="rebuild the soleus catalogue", description=_cmd_catalogue.__doc__)
+    csub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    b = csub.add_parser("build", help="rebuild every entry from the bundled sources", description=_cmd_catalogue.__doc__)
+    b.add_argument("--out", help="folder to write to (default: muscles/ of the checkout)")
+    b.add_argument("--only", nargs="+", metavar="ID", help="rebuild only these entries (index.json untouched)")
+    b.set_defaults(func=_cmd_catalogue)
 
     p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")
