@@ -18,6 +18,15 @@ from ._errors import MyosolidError
 __all__ = ["main", "build_parser"]
 
 
+def _progress():
+    """A printer that stamps each line with the seconds since it was made (progress on long work)."""
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:
+        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+    return say
+
+
 def _bundled_source(name: str) -> Path:
     """A mesh of the bundled catalogue sources (muscles/sources in a checkout)."""
     here = Path(__file__).resolve()
@@ -36,10 +45,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from ._reconstruct import reconstruct_mesh, reconstruction_muscle
 
     out = Path(args.output)
-    t0 = time.perf_counter()
-
-    def say(msg):
-        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+    say = _progress()
 
     src = _bundled_source("visible-human-du-soleus/VHF_Right_Muscle_Soleus_smooth.stl.xz")
     say(f"source: {src.name} (Visible Human Female right soleus, University of Denver, CC BY 4.0)")
@@ -201,10 +207,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from ._document import save
     from ._reconstruct import reconstruct_mesh, reconstruction_muscle
 
-    t0 = time.perf_counter()
-
-    def progress(msg):
-        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+    progress = _progress()
 
     rec = reconstruct_mesh(args.mesh, spacing=args.spacing, axis=args.axis,
                            shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
@@ -281,10 +284,7 @@ def _cmd_catalogue(args: argparse.Namespace) -> int:
     """Rebuild the soleus catalogue (muscles/) from the bundled source meshes, entry by entry."""
     from ._catalogue import build_catalogue
 
-    t0 = time.perf_counter()
-
-    def progress(msg):
-        print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", flush=True)
+    progress = _progress()
 
     index = build_catalogue(Path(args.out) if args.out else None, only=args.only, progress=progress)
     print(f"built {len(index['entries'])} entries"
