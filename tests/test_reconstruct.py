@@ -103,6 +103,16 @@ class TestContourCVSF:
         h, r0, r1 = 60.0, 10.0, 4.0
         assert solid.volume() == pytest.approx(np.pi * h / 3 * (r0 * r0 + r0 * r1 + r1 * r1), rel=0.01)
 
+    def test_several_contour_sets_give_one_solid_each(self):
+        rng = np.random.default_rng(2)
+        cone = self._cone_contours(rng, reverse_some=False)
+        beside = [c + [40.0, 0.0, 0.0] for c in self._cone_contours(rng)]
+        out = ms.fit_contour_sets({"posterior": cone, "anterior": beside}, shape=(4, 24, 8))
+        assert set(out) == {"posterior", "anterior"}
+        a, b = out["posterior"][0], out["anterior"][0]
+        assert a.volume() == pytest.approx(b.volume(), rel=0.01)
+        assert b.evaluate([[0.0, 0.0, 0.0]])[0, 0] > 30.0 > a.evaluate([[0.0, 0.0, 0.0]])[0, 0]
+
     def test_errors(self):
         with pytest.raises(ms.ReconstructionError) as info:
             ContourCVSF([np.eye(3)] * 2)

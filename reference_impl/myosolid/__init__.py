@@ -52,7 +52,7 @@ from ._fibres import architecture, fibre_direction, fibre_polylines, seed_fibres
 from ._export import EXPORT_FORMATS, export
 from ._fit import Fit, fit_solid
 from ._nesting import CommonPoints, embed, invert, link_common_points, nested_solid, update_nested
-from ._reconstruct import Reconstruction, reconstruct_mesh
+from ._reconstruct import Reconstruction, fit_contour_sets, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
 from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
 from ._surfaces import BSplineCurve, BSplineSurface
@@ -70,7 +70,7 @@ __all__ = [
     "ViscoelasticNetwork", "VolumeProjection", "architecture", "embed", "fibre_direction", "fibre_polylines",
     "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
-    "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
+    "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",

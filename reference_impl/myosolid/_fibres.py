@@ -122,21 +122,27 @@ def _stats(x: FloatArray) -> dict:
             "p5": float(np.percentile(x, 5)), "median": float(np.median(x)), "p95": float(np.percentile(x, 95))}
 
 
-def _architecture_of(solids: list[BSplineSolid], n_fibres: int, seed: int) -> dict:
+def _line_between_faces(solids: list[BSplineSolid]) -> np.ndarray:
+    """Unit line from the area centroid of the solids' origin faces to that of their insertion faces."""
+    o = np.zeros(3)
+    i = np.zeros(3)
+    ao = ai = 0.0
+    for s in solids:
+        c0, a0 = _face_centroid_normal(s, 0.0)
+        c1, a1 = _face_centroid_normal(s, 1.0)
+        o, i, ao, ai = o + c0 * a0, i + c1 * a1, ao + a0, ai + a1
+    line = i / ai - o / ao
+    return line / np.linalg.norm(line)
+
+
+def _architecture_of(solids: list[BSplineSolid], n_fibres: int, seed: int, line: np.ndarray | None = None) -> dict:
     areas = [_face_centroid_normal(s, 0.0)[1] for s in solids]
     total = sum(areas)
     counts = [max(1, int(round(n_fibres * a / total))) for a in areas]
     lengths, pen, ao, ai = [], [], [], []
-    origin = insertion = 0.0
-    for s, k in zip(solids, counts):
-        c0, a0 = _face_centroid_normal(s, 0.0)
-        c1, a1 = _face_centroid_normal(s, 1.0)
-        origin = origin + c0 * a0
-        insertion = insertion + c1 * a1
     a_origin = sum(areas)
-    a_insert = sum(_face_centroid_normal(s, 1.0)[1] for s in solids)
-    line = insertion / a_insert - origin / a_origin
-    line /= np.linalg.norm(line)
+    if line is None:
+        line = _line_between_faces(solids)
     for i, (s, k) in enumerate(zip(solids, counts)):
         uv = seed_fibres(s, k, seed=seed + i)
         m = _fibre_measures(s, uv)
@@ -178,7 +184,8 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
         ``{"solids": {id: measures}, "groups": {group: measures}, "definitions": ...}``.
     """
     defs = {"pennation_line_of_action_deg": "angle between a fibre's chord (origin end to insertion end) and "
-                                            "the line from the origin face's area centroid to the insertion face's",
+                                            "the line from the origin face's area centroid to the insertion face's "
+                                            "(for a nested solid: the faces of the muscle it sits in)",
             "attachment_angle_deg": "angle between the fibre at its end and the tangent plane of the attachment "
                                     "face (w = 0 origin, w = 1 insertion) there; after Agur et al. 2003",
             "pcsa_mm2": "volume / mean fibre length, and volume cos(mean pennation) / mean fibre length",
@@ -192,6 +199,29 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
     for i, rec in enumerate(muscle.solids.values()):
         out["solids"][rec.id] = _architecture_of([rec.solid], n_fibres, seed + 1000 * i)
         out["solids"][rec.id]["fibre_group"] = rec.fibre_group
+    parent = {n.child: n.parent for n in muscle.nesting}
+
+    def root(i):
+        while i in parent:
+            i = parent[i]
+        return i
+
     for group, ids in muscle.fibre_groups().items():
-        out["groups"][group] = _architecture_of([muscle.solids[i].solid for i in ids], n_fibres, seed)
+        # nested solids (compartments) are pennate against the line of action of the muscle they sit in
+        roots = {root(i) for i in ids}
+        line = None
+        if len(roots) == 1 and next(iter(roots)) not in ids:
+            line = _line_between_faces([muscle.solids[next(iter(roots))].solid])
+        out["groups"][group] = _architecture_of([muscle.solids[i].solid for i in ids], n_fibres, seed, line)
+        if line is not None:
+            out["groups"][group]["line_of_action_of"] = next(iter(roots))
+    for sid in out["solids"]:
+        r = root(sid)
+        if r != sid:
+            a = _architecture_of([muscle.solids[sid].solid], n_fibres, seed,
+                                 _line_between_faces([muscle.solids[r].solid]))
+            out["solids"][sid]["pennation_line_of_action_deg"] = a["pennation_line_of_action_deg"]
+            out["solids"][sid]["pcsa_mm2"] = a["pcsa_mm2"]
+            out["solids"][sid]["line_of_action"] = a["line_of_action"]
+            out["solids"][sid]["line_of_action_of"] = r
     return out

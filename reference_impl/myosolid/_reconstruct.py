@@ -25,7 +25,7 @@ from ._solid import BSplineSolid
 from ._tessellate import BoundaryTessellation
 from ._version import __version__
 
-__all__ = ["reconstruct_mesh", "fit_report", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
+__all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
            "DEFAULT_DEGREE"]
 
 DEFAULT_SHAPE_V = 24
@@ -285,6 +285,27 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
     say(f"reconstructed in {time.perf_counter() - t0:.1f} s")
     return Reconstruction(solid, fit, samples, cvsf, stack, rep, mesh)
+
+
+def fit_contour_sets(sets: dict, *, shape=None, degree=DEFAULT_DEGREE) -> dict:
+    """One solid per contour set: several sets traced at the same levels (e.g. posterior and anterior soleus).
+
+    Parameters
+    ----------
+    sets : dict of str to sequence of ndarray (M_i, 3)
+        Contour stacks by name.
+
+    Returns
+    -------
+    dict of str to (BSplineSolid, Fit, samples)
+    """
+    out = {}
+    for name, contours in sets.items():
+        cvsf = ContourCVSF(contours, ring_points=int(shape[1]) if shape else DEFAULT_SHAPE_V)
+        k = len(contours)
+        sh = shape or ((4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k))
+        out[name] = fit_solid(cvsf, shape=sh, degree=degree, topology="cylinder")
+    return out
 
 
 def sha256_of(path) -> str:
