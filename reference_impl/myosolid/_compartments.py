@@ -44,8 +44,6 @@ from ._solid import BSplineSolid
 __all__ = ["SoleusTargets", "soleus_compartments", "Compartment"]
 
 U_DEEP_MIN = 0.3  # the deep aponeurosis stays clear of the axis, where the radial parameter degenerates
-_DIRECTIONS = {"left": (0, 1), "right": (0, -1), "anterior": (1, 1), "posterior": (1, -1),
-               "superior": (2, 1), "inferior": (2, -1)}
 
 
 @dataclass(frozen=True)

@@ -123,7 +123,6 @@ class BoundaryTessellation:
             raise ParameterError(f"resolution in v (periodic): got {res[1]}; need at least 3")
         counts = [r if p else r + 1 for r, p in zip(res, per)]
         grids = [np.arange(c) / r for c, r in zip(counts, res)]
-        self._grids = grids
         node = np.full(counts, -1, dtype=np.int64)
         faces = solid.boundary_faces()
         on = np.zeros(counts, dtype=bool)

@@ -25,14 +25,11 @@ class Tolerances:
     transfer : float
         Largest residual accepted when expressing one spline space exactly in a
         refined one (knot insertion, degree elevation, sub-volume extraction).
-    newton : float
-        Parameter-space step under which an inversion iteration has converged.
     """
 
     knot: float = 1e-12
     collapse: float = 1e-9
     transfer: float = 1e-9
-    newton: float = 1e-13
 
 
 DEFAULT_TOLERANCES = Tolerances()
