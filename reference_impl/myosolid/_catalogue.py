@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write_bytes, atomic_write_text
-from ._compartments import SoleusTargets, soleus_compartments
+from ._compartments import SoleusTargets, frame_direction, soleus_compartments
 from ._document import Muscle, SolidRecord, dumps, save, to_document
 from ._errors import MyosolidError
 from ._fibres import SOLEUS_REFERENCES, architecture
@@ -53,22 +53,9 @@ def _render(muscle: Muscle, path: Path, frame: dict, view: str, title: str) -> N
     import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    axes = frame.get("axes", {})
-    names = {v: k for k, v in axes.items()}
-
-    def unit(direction):
-        for d, sgn in ((direction, 1.0), ({"anterior": "posterior", "posterior": "anterior", "left": "right",
-                                           "right": "left", "superior": "inferior", "inferior": "superior"}[direction],
-                                          -1.0)):
-            if d in names:
-                e = np.zeros(3)
-                e["xyz".index(names[d])] = sgn
-                return e
-        return None
-
-    up = unit("superior")
-    look = unit("anterior") if view == "posterior" else unit("left" if muscle.muscle.get("side") == "right"
-                                                            else "right")
+    up = frame_direction(frame, "superior")
+    side = "left" if muscle.muscle.get("side") == "right" else "right"
+    look = frame_direction(frame, "anterior" if view == "posterior" else side)
     right = np.cross(look, up)
     fig = plt.figure(figsize=(4.0, 6.0), dpi=100)
     ax = fig.add_axes((0, 0, 1, 0.93), projection="3d")

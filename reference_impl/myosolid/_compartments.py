@@ -41,7 +41,7 @@ from ._fibres import _architecture_of
 from ._fit import Fit
 from ._solid import BSplineSolid
 
-__all__ = ["SoleusTargets", "soleus_compartments", "Compartment"]
+__all__ = ["SoleusTargets", "soleus_compartments", "Compartment", "frame_direction"]
 
 U_DEEP_MIN = 0.3  # the deep aponeurosis stays clear of the axis, where the radial parameter degenerates
 
@@ -72,7 +72,8 @@ class Compartment:
     link: NestingLink
 
 
-def _axis_vector(frame: dict, name: str) -> np.ndarray | None:
+def frame_direction(frame: dict, name: str) -> np.ndarray | None:
+    """Unit vector of an anatomical direction in a document frame (from ``frame.axes``), or None."""
     axes = (frame or {}).get("axes") or {}
     for a, d in axes.items():
         for want, sign in ((name, 1.0), (_opposite(name), -1.0)):
@@ -141,8 +142,8 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
     """
     if parent.topology != "cylinder":
         raise ParameterError("soleus compartments need a cylinder solid (the whole muscle)")
-    ant = _axis_vector(frame, "anterior")
-    inf = _axis_vector(frame, "inferior")
+    ant = frame_direction(frame, "anterior")
+    inf = frame_direction(frame, "inferior")
     if ant is None or inf is None:
         raise ParameterError("the frame must name the anterior and inferior directions (frame.axes)")
     # where around the muscle is anterior: scan V at mid-length

@@ -188,9 +188,9 @@ def export_febio(muscle: Muscle, path, *, resolution=(4, 24, 16), kind: str = "h
 # --------------------------------------------------------------------- OpenSim
 def _line_of_action(solid, n: int = 5):
     """Origin and insertion face centroids and via points along the centre curve, mm."""
-    from ._fibres import _face_centroid_normal
-    c0, _ = _face_centroid_normal(solid, 0.0)
-    c1, _ = _face_centroid_normal(solid, 1.0)
+    from ._fibres import _face_centroid_area
+    c0, _ = _face_centroid_area(solid, 0.0)
+    c1, _ = _face_centroid_area(solid, 1.0)
     u = 0.0 if solid.topology == "cylinder" else 0.5
     via = solid.evaluate(np.column_stack([np.full(n, u), np.full(n, 0.5), np.linspace(0, 1, n + 2)[1:-1]]))
     return c0, via, c1
@@ -223,6 +223,7 @@ def export_opensim(muscle: Muscle, path, *, body: str = "ground", reference_mtu_
     line of action), else OpenSim's default stands.
     """
     rows = _muscle_numbers(muscle, n_fibres)
+    frame_path = "/ground" if body == "ground" else f"/bodyset/{body}"
     name = "".join(c if c.isalnum() else "_" for c in str(muscle.muscle.get("name", "muscle")))
     out = ['<?xml version="1.0" encoding="UTF-8" ?>', '<OpenSimDocument Version="40000">',
            f'\t<Model name="{name}">',
@@ -239,8 +240,7 @@ def export_opensim(muscle: Muscle, path, *, body: str = "ground", reference_mtu_
         out.append("\t\t\t\t\t\t\t<objects>")
         for pn, p in pts:
             out.append(f'\t\t\t\t\t\t\t\t<PathPoint name="{mname}-{pn}">')
-            out.append(f"\t\t\t\t\t\t\t\t\t<socket_parent_frame>/{body if body != 'ground' else 'ground'}"
-                       "</socket_parent_frame>")
+            out.append(f"\t\t\t\t\t\t\t\t\t<socket_parent_frame>{frame_path}</socket_parent_frame>")
             out.append(f"\t\t\t\t\t\t\t\t\t<location>{_f(p[0])} {_f(p[1])} {_f(p[2])}</location>")
             out.append("\t\t\t\t\t\t\t\t</PathPoint>")
         out += ["\t\t\t\t\t\t\t</objects>", "\t\t\t\t\t\t</PathPointSet>", "\t\t\t\t\t</GeometryPath>"]

@@ -79,7 +79,7 @@ def fibre_direction(solid: BSplineSolid, points: ArrayLike) -> tuple[FloatArray,
     return d / np.linalg.norm(d, axis=1, keepdims=True), ok
 
 
-def _face_centroid_normal(solid: BSplineSolid, w: float):
+def _face_centroid_area(solid: BSplineSolid, w: float):
     params, da, _ = _face_grid(solid, w)
     pts = solid.evaluate(params)
     return (pts * da[:, None]).sum(axis=0) / da.sum(), da.sum()
@@ -128,15 +128,15 @@ def _line_between_faces(solids: list[BSplineSolid]) -> np.ndarray:
     i = np.zeros(3)
     ao = ai = 0.0
     for s in solids:
-        c0, a0 = _face_centroid_normal(s, 0.0)
-        c1, a1 = _face_centroid_normal(s, 1.0)
+        c0, a0 = _face_centroid_area(s, 0.0)
+        c1, a1 = _face_centroid_area(s, 1.0)
         o, i, ao, ai = o + c0 * a0, i + c1 * a1, ao + a0, ai + a1
     line = i / ai - o / ao
     return line / np.linalg.norm(line)
 
 
 def _architecture_of(solids: list[BSplineSolid], n_fibres: int, seed: int, line: np.ndarray | None = None) -> dict:
-    areas = [_face_centroid_normal(s, 0.0)[1] for s in solids]
+    areas = [_face_centroid_area(s, 0.0)[1] for s in solids]
     total = sum(areas)
     counts = [max(1, int(round(n_fibres * a / total))) for a in areas]
     lengths, pen, ao, ai = [], [], [], []

@@ -193,6 +193,13 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
     return out
 
 
+def default_shape(cvsf: ContourCVSF) -> tuple[int, int, int]:
+    """The default lattice: 24 around; along w one more than the contours; 4 radial layers, or 5 (and one
+    fewer along w) where the harmonic radial map (crescent sections) bends the radial lines."""
+    k = cvsf.n_contours
+    return (4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k)
+
+
 @dataclass
 class Reconstruction:
     """What :func:`reconstruct_mesh` made: the solid, its fit, CVSF, contours and report."""
@@ -250,11 +257,7 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     say(f"contours: {len(stack.contours)} planes every {spacing:g} mm along {axis}"
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
     cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]) if shape else DEFAULT_SHAPE_V)
-    if shape is None:
-        # Default lattice: 24 around; along w one more than the contours; 4 radial layers, or 5 where the
-        # harmonic radial map (crescent sections) bends the radial lines and needs one more.
-        k = len(stack.contours)
-        shape = (4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k)
+    shape = shape or default_shape(cvsf)
     bad = np.flatnonzero(cvsf.star_margins < 0)
     how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
         f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
@@ -302,9 +305,7 @@ def fit_contour_sets(sets: dict, *, shape=None, degree=DEFAULT_DEGREE) -> dict:
     out = {}
     for name, contours in sets.items():
         cvsf = ContourCVSF(contours, ring_points=int(shape[1]) if shape else DEFAULT_SHAPE_V)
-        k = len(contours)
-        sh = shape or ((4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k))
-        out[name] = fit_solid(cvsf, shape=sh, degree=degree, topology="cylinder")
+        out[name] = fit_solid(cvsf, shape=shape or default_shape(cvsf), degree=degree, topology="cylinder")
     return out
 
 

@@ -26,6 +26,7 @@ import numpy as np
 
 from ._document import Muscle, NestingLink, SolidRecord, from_document, to_document
 from ._errors import MyosolidError
+from ._fit import Fit
 
 __all__ = ["plugin_path", "register", "export_usd", "import_usd", "validate_usd", "generate_schema",
            "USD_PRIM_TYPE"]
@@ -185,13 +186,14 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             paths[rec.id] = p
             prim = stage.DefinePrim(p, USD_PRIM_TYPE)
             _write_solid(prim, entry, rec)
-            _write_previews(stage, prim, rec.solid, lods, n_fibres, None)
+            sample_params = Fit.for_solid(rec.solid).sample_parameters
+            _write_previews(stage, prim, rec.solid, lods, n_fibres, None, sample_params)
             for t in times:
                 s_t = sequence[t].get(rec.id)
                 if s_t is not None:
                     _attr(prim, _NS + "controlPoints", Sdf.ValueTypeNames.Point3dArray, _vec3d(s_t.control_points),
                           time=t)
-                    _write_previews(stage, prim, s_t, lods, n_fibres, t)
+                    _write_previews(stage, prim, s_t, lods, n_fibres, t, sample_params)
         for n in doc.get("nesting", []):
             child = stage.GetPrimAtPath(paths[n["child"]])
             child.AddAppliedSchema(NESTING_API)
@@ -244,7 +246,7 @@ def _write_solid(prim, entry, rec: SolidRecord) -> None:
     _attr(prim, _NS + "present", T.String, _canonical(flags), uniform=True)
 
 
-def _write_previews(stage, prim, solid, lods, n_fibres, time) -> None:
+def _write_previews(stage, prim, solid, lods, n_fibres, time, sample_params) -> None:
     from pxr import UsdGeom, Vt
 
     meshes, fibres = _preview_data(solid, lods, n_fibres)
@@ -279,8 +281,7 @@ def _write_previews(stage, prim, solid, lods, n_fibres, time) -> None:
     _set(curves.CreatePointsAttr(), _vec3f(fibres), time)
     _set(curves.CreateExtentAttr(), Vt.Vec3fArray.FromNumpy(
         np.array([fibres.reshape(-1, 3).min(0), fibres.reshape(-1, 3).max(0)], dtype=np.float32)), time)
-    from ._fit import Fit
-    samples = solid.evaluate(Fit.for_solid(solid).sample_parameters)
+    samples = solid.evaluate(sample_params)
     points = UsdGeom.Points.Define(stage, base.AppendChild("Samples"))
     if time is None:
         points.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
@@ -327,7 +328,8 @@ def _untrusted_check(layer, folder: Path) -> None:
     if layer.subLayerPaths:
         raise MyosolidError(f"{layer.identifier}: sublayers are not accepted in a muscle file ({list(layer.subLayerPaths)})",
                             code="USD_COMPOSITION_REFUSED")
-    problems = []
+    arcs, outside = [], []
+    root = folder.resolve()
 
     def visit(path):
         spec = layer.GetObjectAtPath(path)
@@ -335,21 +337,22 @@ def _untrusted_check(layer, folder: Path) -> None:
             for kind, lst in (("references", spec.referenceList), ("payloads", spec.payloadList),
                               ("inherits", spec.inheritPathList), ("specializes", spec.specializesList)):
                 if lst.GetAddedOrExplicitItems():
-                    problems.append(f"{path} has {kind}")
+                    arcs.append(f"{path} has {kind}")
         elif isinstance(spec, Sdf.AttributeSpec) and spec.typeName in (Sdf.ValueTypeNames.Asset,
                                                                         Sdf.ValueTypeNames.AssetArray):
-            vals = spec.default if spec.default is not None else []
-            for v in (vals if isinstance(vals, (list, tuple)) or hasattr(vals, "__len__") and not
-                      hasattr(vals, "path") else [vals]):
-                p = Path(getattr(v, "path", str(v)))
-                target = (folder / p).resolve() if not p.is_absolute() else p.resolve()
-                if folder.resolve() not in target.parents and target != folder.resolve():
-                    problems.append(f"{path} points outside the folder ({p})")
+            value = spec.default
+            assets = [] if value is None else ([value] if isinstance(value, Sdf.AssetPath) else list(value))
+            for a in assets:
+                p = Path(a.path)
+                target = (p if p.is_absolute() else root / p).resolve()
+                if target != root and root not in target.parents:
+                    outside.append(f"{path} points outside the folder ({p})")
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
-    if problems:
-        code = "USD_ASSET_OUTSIDE" if any("outside" in p for p in problems) else "USD_COMPOSITION_REFUSED"
-        raise MyosolidError("; ".join(problems[:5]), code=code)
+    if arcs:
+        raise MyosolidError("; ".join(arcs[:5]), code="USD_COMPOSITION_REFUSED")
+    if outside:
+        raise MyosolidError("; ".join(outside[:5]), code="USD_ASSET_OUTSIDE")
 
 
 def stage_to_document(stage) -> dict:

@@ -481,7 +481,7 @@ def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
                 nodes=nodes, budget=budget)
 
 
-def _check_nesting(doc: dict, solids: dict, shapes: dict, col: _Collector) -> None:
+def _check_nesting(doc: dict, shapes: dict, col: _Collector) -> None:
     links = doc.get("nesting") or []
     parent_of: dict[str, tuple[str, int]] = {}
     for i, n in enumerate(links):
@@ -554,7 +554,7 @@ def _check_semantics(doc: dict, col: _Collector, certify: str) -> dict:
         if solid is not None:
             solids[sid] = solid
     if not col.has("/nesting"):
-        _check_nesting(doc, solids, shapes, col)
+        _check_nesting(doc, shapes, col)
     return solids
 
 
