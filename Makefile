@@ -18,7 +18,7 @@ demo: $(STAMP)
 	@$(VENV)/bin/myosolid catalogue build
 
 test: $(STAMP)
-	@$(PY) -m pytest -q tests reference_impl/myosolid
+	@$(PY) -m pytest -q -rs tests reference_impl/myosolid
 
 bench: $(STAMP)
 	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done

@@ -145,6 +145,9 @@ class TestCatalogue:
         for view in ("posterior", "lateral"):
             assert (d / f"{entry}_{view}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         scene = trimesh.load(d / f"{entry}.glb", force="scene")
-        assert len(scene.geometry) == len(ms.load(d / f"{entry}.myosolid.json").solids)
+        muscle = ms.load(d / f"{entry}.myosolid.json")
+        assert len(scene.geometry) == len(muscle.solids) - 1        # the compartments; they tile the whole
+        total = sum(g.volume for g in scene.geometry.values())
+        assert total == pytest.approx(muscle["whole"].volume() * 1e-9, rel=0.02)   # m^3: glTF is in metres
         report = ms.validate_usd(d / f"{entry}.usdc")
         assert report.counts["error"] == 0 and report.counts["warning"] == 0

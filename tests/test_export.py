@@ -1,9 +1,17 @@
-"""Exports, each read back by a real reader: trimesh, meshio, pyvista, febio-python, opensim, mujoco, OpenEXR, USD."""
+"""Exports, run by their consumers: gmsh, CalculiX, FEBio's element conventions, OpenSim and MuJoCo forward
+simulations, the Khronos glTF-Validator, meshio, pyvista, OpenEXR and USD.
+
+Muscles: both catalogue entries (one body with fibre-group regions) and a fresh reconstruction (one solid),
+as `make demo` makes it.
+"""
 
 from __future__ import annotations
 
 import json
-import xml.etree.ElementTree as ET
+import re
+import shlex
+import shutil
+import subprocess
 from pathlib import Path
 
 import meshio
@@ -13,226 +21,501 @@ import trimesh
 
 import myosolid as ms
 from myosolid import _export as E
-from myosolid._volmesh import muscle_volume_mesh, volume_mesh
+from myosolid._elements import element_quality
+from myosolid._volmesh import muscle_mesh, volume_mesh
 from myosolid.cli import main
+
+from . import solvers
 
 ROOT = Path(__file__).resolve().parents[1]
 NESTED = ROOT / "tests" / "conformance" / "valid" / "nested.myosolid.json"
+CATALOGUE = {e: ROOT / "muscles" / e / f"{e}.myosolid.json" for e in ("vhf-right-soleus", "vhm-right-soleus")}
+SOURCE = ROOT / "muscles" / "sources" / "visible-human-du-soleus" / "VHF_Right_Muscle_Soleus_smooth.stl.xz"
+FRAME = {"description": "Visible Human Female frame as released by the University of Denver (mm)",
+         "axes": {"x": "right", "y": "anterior", "z": "superior"}, "handedness": "right"}
 
 
 @pytest.fixture(scope="module")
-def muscle():
+def muscles():
+    """The two catalogue entries and a fresh reconstruction (one solid, no compartments) of the VHF soleus."""
+    out = {e: ms.load(p) for e, p in CATALOGUE.items()}
+    from myosolid._reconstruct import reconstruct_mesh, reconstruction_muscle
+    rec = reconstruct_mesh(SOURCE, spacing=10.0, frame=FRAME, origin="proximal")
+    out["fresh"] = reconstruction_muscle(rec, source_path=SOURCE, name="soleus", side="right", frame=FRAME,
+                                         license="CC-BY-4.0", attribution="University of Denver; NLM Visible Human")
+    return out
+
+
+@pytest.fixture(scope="module")
+def nested():
     return ms.load(NESTED)
 
 
-def _lumpy():
-    s = ms.cylinder(12.0, 90.0, shape=(4, 10, 6))
-    cp = s.control_points + np.random.default_rng(0).normal(scale=0.3, size=s.control_points.shape)
-    cp[0] = cp[0, :1]
-    return s.with_control_points(cp)
+def _cells(back: meshio.Mesh) -> dict:
+    out: dict = {}
+    for b in back.cells:
+        if b.type in ("hexahedron", "wedge", "tetra"):
+            out[b.type] = np.concatenate([out[b.type], b.data]) if b.type in out else b.data
+    return out
 
 
-class TestBoundary:
-    @pytest.mark.parametrize("ext", ["obj", "stl", "ply", "glb"])
-    def test_read_back_watertight_outward(self, muscle, tmp_path, ext):
-        p = E.export_boundary(muscle, tmp_path / f"m.{ext}")
-        loaded = trimesh.load(p, force="scene" if ext == "glb" else "mesh")
-        meshes = list(loaded.geometry.values()) if isinstance(loaded, trimesh.Scene) else [loaded]
-        if ext == "glb":
-            assert len(meshes) == 2  # one part per solid (fibre group)
-        if ext == "obj":
-            text = p.read_text()
-            assert "o whole" in text and "o inner" in text  # one named object per solid
-            meshes = meshes[0].split(only_watertight=False)
-            assert len(meshes) == 2
-        for m in meshes:
-            if ext in ("obj", "glb"):
-                m.merge_vertices()
-                assert m.is_watertight and m.volume > 0
-        if ext in ("stl", "ply"):
-            m = meshes[0]
-            m.merge_vertices()
-            exact = muscle["whole"].volume() + muscle["inner"].volume()
-            assert m.volume == pytest.approx(exact, rel=0.02)
+# ---------------------------------------------------------------- conventions
+class TestElementConventions:
+    """Reference elements from each format's published convention, built by hand here."""
+
+    # a unit cube and a unit right prism, positive in every format's own numbering
+    HEX = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], float)
+    PRISM_GMSH = np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1)], float)
+    # VTK: the base 0-1-2 has its right-hand normal pointing away from the top 3-4-5
+    PRISM_VTK = np.array([(0, 0, 0), (0, 1, 0), (1, 0, 0), (0, 0, 1), (0, 1, 1), (1, 0, 1)], float)
+    TET = np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)], float)
+
+    @pytest.mark.parametrize("fmt", ["vtk", "gmsh", "abaqus", "febio"])
+    def test_unit_elements_are_positive_with_exact_volume(self, fmt):
+        prism = self.PRISM_VTK if fmt == "vtk" else self.PRISM_GMSH
+        for t, pts, vol in (("hexahedron", self.HEX, 1.0), ("wedge", prism, 0.5), ("tetra", self.TET, 1 / 6)):
+            q = element_quality(pts, {t: np.arange(len(pts))[None]}, fmt)
+            assert q.positive and q.volume == pytest.approx(vol, rel=1e-12)
+            assert q.min_scaled_jacobian == pytest.approx(1.0)
+            mirrored = element_quality(pts * [1, 1, -1], {t: np.arange(len(pts))[None]}, fmt)
+            assert not mirrored.positive
+
+    def test_vtk_and_gmsh_wedges_differ(self):
+        assert not element_quality(self.PRISM_GMSH, {"wedge": np.arange(6)[None]}, "vtk").positive
+        assert not element_quality(self.PRISM_VTK, {"wedge": np.arange(6)[None]}, "gmsh").positive
+
+    def test_febio_penta6_shape_functions(self):
+        """FEBio's FEPenta6 shape functions, as FEBio writes them, give a positive Jacobian on our wedges."""
+        s = ms.cylinder(10.0, 40.0, shape=(4, 8, 4))
+        vm = volume_mesh(s, (2, 8, 3))
+        X = vm.points[E.in_format(vm.cells, "febio")["wedge"]]
+        for r, t_, z in ((1 / 6, 1 / 6, -0.577), (2 / 3, 1 / 6, 0.577), (1 / 6, 2 / 3, 0.0)):
+            dH = np.array([[-(1 - z), -(1 - z), -(1 - r - t_)], [1 - z, 0, -r], [0, 1 - z, -t_],
+                           [-(1 + z), -(1 + z), 1 - r - t_], [1 + z, 0, r], [0, 1 + z, t_]]) * 0.5
+            J = np.einsum("mnd,nk->mdk", X, dH)
+            assert np.linalg.det(J).min() > 0
+
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    def test_gmsh_opens_it_and_finds_no_nonpositive_jacobian(self, muscles, tmp_path, name):
+        gmsh = solvers.gmsh()
+        p = E.export_volume(muscles[name], tmp_path / "m.msh").path
+        gmsh.initialize(["-noenv"])
+        try:
+            gmsh.option.setNumber("General.Terminal", 0)
+            gmsh.open(str(p))
+            types = gmsh.model.mesh.getElementTypes(3)
+            assert len(types) > 0
+            for et in types:
+                pts, w = gmsh.model.mesh.getIntegrationPoints(et, "Gauss2")
+                _, det, _ = gmsh.model.mesh.getJacobians(et, pts)
+                assert np.min(det) > 0
+            names = {gmsh.model.getPhysicalName(d, t) for d, t in gmsh.model.getPhysicalGroups()}
+            assert {"origin", "insertion"} <= names and (name == "fresh" or "posterior" in names)
+        finally:
+            gmsh.finalize()
 
 
-class TestVolumeMesh:
-    @pytest.mark.parametrize("kind", ["hex", "tet"])
-    def test_positive_cells_converging_volume_unit_fibres(self, kind):
-        s = _lumpy()
-        errs = []
-        for r in (4, 8, 16):
-            vm = volume_mesh(s, (r, 2 * r, r), kind=kind)
+# ------------------------------------------------------- one body with regions
+class TestWholeMuscleMesh:
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    def test_one_positive_body_within_half_a_percent(self, muscles, name):
+        m = muscles[name]
+        vm, summary = muscle_mesh(m)
+        root = "whole"
+        assert vm.bodies == [root] and len(summary.bodies) == 1
+        q = element_quality(vm.points, vm.cells, "gmsh")
+        assert q.positive
+        exact = m[root].volume()      # the divergence-theorem volume of the solid, not the mesh's
+        assert abs(q.volume / exact - 1) <= 0.005
+        if name != "fresh":           # compartments become regions; every contractile group has cells
+            groups = set(g for g, n in summary.regions.items() if n)
+            assert {"posterior", "anterior", "marginal"} <= groups
+            # a region's cells carry the compartment's fibres: unit, and orthogonal to cross_fiber
+            for t in vm.cells:
+                f = vm.cell_data["fiber"][t]
+                assert np.allclose(np.linalg.norm(f, axis=1), 1)
+                assert np.allclose(np.einsum("nd,nd->n", f, vm.cell_data["cross_fiber"][t]), 0, atol=1e-9)
+            # region volumes follow the compartments' exact volumes (cells are assigned by their centre)
             vols = vm.cell_volumes()
-            assert all(v.min() > 0 for v in vols.values())
-            errs.append(abs(sum(v.sum() for v in vols.values()) - s.volume()) / s.volume())
-        assert errs[2] < errs[1] < errs[0] and errs[2] < 0.01
-        for t, f in vm.cell_data["fiber"].items():
-            assert np.allclose(np.linalg.norm(f, axis=1), 1.0)
-            assert np.allclose(np.einsum("nd,nd->n", f, vm.cell_data["cross_fiber"][t]), 0.0, atol=1e-12)
-        # fibres agree with direct evaluation at the nodes
-        d = s.jacobian(vm.point_data["uvw"])[:, :, 2]
-        assert np.allclose(vm.point_data["fiber"], d / np.linalg.norm(d, axis=1, keepdims=True))
-        assert np.all(vm.point_data["uvw"][vm.point_sets["origin"], 2] == 0.0)
+            for g in ("posterior", "anterior"):
+                gi = vm.groups.index(g)
+                got = sum(vols[t][vm.cell_data["fibre_group"][t] == gi].sum() for t in vols)
+                want = sum(m[i].volume() for i in m.fibre_groups()[g])
+                assert got == pytest.approx(want, rel=0.1)
 
-    @pytest.mark.parametrize("kind", ["hex", "tet"])
-    def test_meshio_and_pyvista_read_back(self, muscle, tmp_path, kind):
-        import pyvista as pv
-        vm = muscle_volume_mesh(muscle, (3, 12, 6), kind=kind)
-        for ext in ("vtu", "msh", "inp"):
-            p = E.export_volume(muscle, tmp_path / f"m.{ext}", resolution=(3, 12, 6), kind=kind)
-            back = meshio.read(p)
-            for t in vm.cells:  # element order (and each element's nodes) the same in every format
-                got = np.concatenate([back.points[b.data] for b in back.cells if b.type == t])
-                want = vm.points[vm.cells[t]]
-                if ext == "msh":  # Gmsh: one block per fibre group, groups in order
-                    order = np.argsort(vm.cell_data["fibre_group"][t], kind="stable")
-                    want = want[order]
-                assert np.allclose(got, want)
-            if ext == "vtu":
-                fib = np.concatenate(back.cell_data["fiber"])
-                assert np.allclose(np.linalg.norm(fib, axis=1), 1.0)
-                grid = pv.read(p)
-                sizes = grid.compute_cell_sizes(length=False, area=False)["Volume"]
-                assert sizes.min() > 0
-                # equal for tetrahedra; VTK integrates non-planar hexahedra a little differently from 6 tets
-                assert sizes.sum() == pytest.approx(sum(v.sum() for v in vm.cell_volumes().values()),
-                                                    rel=1e-9 if kind == "tet" else 1e-4)
-            if ext == "msh":
-                assert {int(t) for a in back.cell_data["gmsh:physical"] for t in a} == {1, 2}
-            side = json.loads((tmp_path / f"m.{ext}.json").read_text())
-            assert side["units"] == "mm" and side["fibre_groups"] == ["anterior", "whole"]
+    def test_region_fibres_come_from_the_compartment(self, muscles):
+        m = muscles["vhf-right-soleus"]
+        vm, summary = muscle_mesh(m)
+        ru, rv, rw = summary.bodies[0]["resolution"]
+        t = "hexahedron"
+        sid = vm.cell_data["solid_id"][t]
+        picks = [k for k in range(0, len(sid), 97) if vm.solids[sid[k]] != "whole"][:20]
+        assert len(picks) >= 10
+        for k in picks:
+            g = int(vm.cell_data["grid_cell"][t][k])
+            i, j, kk = g % ru, (g // ru) % rv, g // (ru * rv)
+            centre = m["whole"].evaluate(np.array([[(i + 0.5) / ru, (j + 0.5) / rv, (kk + 0.5) / rw]]))
+            comp = m[vm.solids[sid[k]]]
+            p, inside = comp.invert(centre)
+            assert inside[0]
+            d = comp.jacobian(p)[0][:, 2]
+            assert np.allclose(d / np.linalg.norm(d), vm.cell_data["fiber"][t][k], atol=1e-6)
+            assert vm.groups[vm.cell_data["fibre_group"][t][k]] == m.solids[vm.solids[sid[k]]].fibre_group
 
-    def test_mujoco_flexcomp_loads_the_gmsh_file(self, muscle, tmp_path):
-        mujoco = pytest.importorskip("mujoco")
-        # flexcomp reads one body whose nodes form one block: export one solid (one fibre group)
-        p = E.export_volume(muscle, tmp_path / "m.msh", resolution=(3, 12, 6), kind="tet", solids=["whole"])
-        xml = (f'<mujoco><worldbody><flexcomp name="muscle" type="gmsh" dim="3" file="{p}" '
-               'scale="0.001 0.001 0.001"><edge equality="true"/></flexcomp></worldbody></mujoco>')
-        m = mujoco.MjModel.from_xml_string(xml)
-        vm = muscle_volume_mesh(muscle, (3, 12, 6), kind="tet", solids=["whole"])
-        assert m.nflex == 1 and m.flex_elemnum[0] == len(vm.cells["tetra"])
+    def test_a_folded_solid_is_refused_naming_the_element(self):
+        s = ms.box((10.0, 10.0, 20.0), shape=(2, 2, 3), degree=1)
+        cp = s.control_points.copy()
+        cp[:, :, 1, 2] = 25.0                 # the middle layer above the top one: w folds back
+        m = ms.Muscle(solids={"b": ms.SolidRecord("b", s.with_control_points(cp))})
+        with pytest.raises(ms.MyosolidError) as info:
+            muscle_mesh(m, (2, 2, 2), max_cells=2000)
+        assert info.value.code == "EXPORT_ELEMENT_INVERTED"
+        assert "'b'" in str(info.value) and "grid cell" in str(info.value)
+
+
+# --------------------------------------------------------------- FE formats
+class TestFEFormats:
+    @pytest.mark.parametrize("ext,fmt", [("vtu", "vtk"), ("msh", "gmsh"), ("inp", "abaqus")])
+    def test_read_back_in_the_formats_own_convention(self, muscles, tmp_path, ext, fmt):
+        m = muscles["vhf-right-soleus"]
+        res = E.export_volume(m, tmp_path / f"m.{ext}")
+        back = meshio.read(res.path, file_format={"vtk": "vtu", "gmsh": "gmsh", "abaqus": "abaqus"}[fmt])
+        q = element_quality(back.points, _cells(back), fmt)
+        assert q.positive
+        assert abs(q.volume / m["whole"].volume() - 1) <= 0.005
+        side = json.loads((tmp_path / f"m.{ext}.json").read_text())
+        assert side["bodies"] == ["whole"] and side["node_order"] == fmt and side["units"] == "mm"
+        assert any("min scaled Jacobian" in line for line in res.summary)
+        if fmt == "gmsh":
+            names = set(back.field_data)
+            assert {"posterior", "anterior", "marginal", "origin", "insertion"} <= names
+        if fmt == "vtk":
+            import pyvista as pv
+            grid = pv.read(res.path)
+            sizes = grid.compute_cell_sizes(length=False, area=False)["Volume"]
+            assert sizes.min() > 0
+
+    def test_tetrahedra_too(self, muscles, tmp_path):
+        m = muscles["vhm-right-soleus"]
+        res = E.export_volume(m, tmp_path / "m.vtu", kind="tet")
+        back = meshio.read(res.path)
+        q = element_quality(back.points, _cells(back), "vtk")
+        assert q.positive and abs(q.volume / m["whole"].volume() - 1) <= 0.005
+
+    def test_abaqus_numbers_sets_and_orientations(self, muscles, tmp_path):
+        p = E.export_volume(muscles["vhf-right-soleus"], tmp_path / "m.inp").path
+        text = p.read_text()
+        types = set(re.findall(r"\*ELEMENT, TYPE=(\w+)", text))
+        assert types == {"C3D8", "C3D6"}                      # one family, no hybrid elements
+        for line in text.splitlines():
+            if line and line[0].isdigit():
+                assert all(len(f.strip()) <= 20 for f in line.split(","))
+        for s in ("ELSET=POSTERIOR", "ELSET=ANTERIOR", "ELSET=MARGINAL", "NSET=ORIGIN", "NSET=INSERTION",
+                  "*ORIENTATION", "*DISTRIBUTION", "ORIENTATION=FIBRE"):
+            assert s in text
+
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    def test_calculix_solves_a_pull_on_the_insertion(self, muscles, tmp_path, name):
+        exe = solvers.ccx()
+        m = muscles[name]
+        E.export_volume(m, tmp_path / "muscle.inp")
+        from myosolid._fibres import line_of_action
+        line = line_of_action([m["whole"]])
+        n = len(re.findall(r"^\d+", (tmp_path / "muscle.inp").read_text().split("*NSET, NSET=INSERTION")[1]
+                           .split("*")[0], flags=re.M))
+        deck = ["*INCLUDE, INPUT=muscle.inp", "*BOUNDARY", "ORIGIN, 1, 3, 0.", "*STEP", "*STATIC", "*CLOAD"]
+        per = 10.0 / max(n, 1)                                 # 10 N in all along the line of action
+        deck += [f"INSERTION, {a + 1}, {per * line[a]:.9g}" for a in range(3)]
+        deck += ["*NODE PRINT, NSET=INSERTION", "U", "*END STEP", ""]
+        (tmp_path / "job.inp").write_text("\n".join(deck))
+        out = subprocess.run([exe, "-i", "job"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0 and "Job finished" in out.stdout and "*ERROR" not in out.stdout, out.stdout[-2000:]
+        # the only card CalculiX skips is Abaqus's *DISTRIBUTION TABLE (CalculiX needs no table)
+        warned = re.findall(r"\*WARNING.*\n.*\n\s*(.*)", out.stdout)
+        assert all("COORD3D" in w for w in warned), warned
+        dat = (tmp_path / "job.dat").read_text()
+        u = np.array([[float(x) for x in ln.split()[1:4]] for ln in dat.splitlines()
+                      if re.match(r"^\s+\d+\s+[-\d.E+]+\s+[-\d.E+]+\s+[-\d.E+]+\s*$", ln)])
+        assert len(u) and np.all(np.isfinite(u))
+        assert (u @ line).mean() > 0                            # the insertion moves the way it is pulled
 
 
 class TestFEBio:
-    def test_read_back_and_structure(self, muscle, tmp_path):
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "fresh"])
+    def test_febio_conventions_and_axes(self, muscles, tmp_path, name):
         from febio_python.feb import Feb
-        p = E.export_febio(muscle, tmp_path / "m.feb", resolution=(3, 12, 6))
-        feb = Feb(filepath=p)
-        vm = muscle_volume_mesh(muscle, (3, 12, 6))
-        nodes = feb.get_nodes()
-        assert np.allclose(nodes[0].coordinates, vm.points, atol=1e-4)
-        parts = {e.name: e for e in feb.get_elements()}
-        assert set(parts) == {"anterior_hex8", "anterior_penta6", "whole_hex8", "whole_penta6"}
-        assert sum(len(e.connectivity) for e in parts.values()) == sum(len(c) for c in vm.cells.values())
-        sets = {s.name: s for s in feb.get_nodesets()}
-        assert len(sets["origin"].ids) == len(vm.point_sets["origin"])
-        assert {d.name for d in feb.get_mesh_domains()} == set(parts)
-        assert {m.type for m in feb.get_materials()} == {"muscle material"}
-        # mat_axis per element: a = fibre, d = cross-fibre, unit and orthogonal
-        root = ET.parse(p).getroot()
-        data = root.find("MeshData").findall("ElementData")
-        assert {d.get("type") for d in data} == {"mat_axis"}
-        for d in data:
-            for e in d.findall("elem"):
-                a = np.array(e.find("a").text.split(","), dtype=float)
-                b = np.array(e.find("d").text.split(","), dtype=float)
-                assert abs(np.linalg.norm(a) - 1) < 1e-12 and abs(a @ b) < 1e-12
-        assert sum(len(d.findall("elem")) for d in data) == sum(len(c) for c in vm.cells.values())
+        m = muscles[name]
+        res = E.export_febio(m, tmp_path / "m.feb")
+        pts, cells, axes = E.read_febio_mesh(res.path)
+        q = element_quality(pts, cells, "febio")
+        assert q.positive and abs(q.volume / m["whole"].volume() - 1) <= 0.005
+        for a, d in axes.values():
+            assert np.allclose(np.linalg.norm(a, axis=1), 1, atol=1e-12)
+            assert np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-12)
+            assert np.allclose(np.einsum("nd,nd->n", a, d), 0, atol=1e-12)
+        feb = Feb(filepath=res.path)
+        parts = {e.name for e in feb.get_elements()}
+        assert {d.name for d in feb.get_mesh_domains()} == parts
+        assert {s.name for s in feb.get_nodesets()} == {"origin", "insertion"}
+        if name != "fresh":
+            assert {"posterior_hex8", "anterior_hex8", "marginal_hex8"} <= parts
 
-    def test_golden_file(self, tmp_path):
-        box = ms.box((10.0, 10.0, 20.0), shape=(2, 2, 2), degree=1)
-        m = ms.Muscle(solids={"block": ms.SolidRecord("block", box, fibre_group="posterior")},
-                      muscle={"name": "golden"}, frame={"description": "test"})
-        p = E.export_febio(m, tmp_path / "g.feb", resolution=(1, 1, 2))
-        golden = ROOT / "tests" / "data" / "golden_block.feb"
-        assert p.read_text().replace(ms.__version__, "VERSION") == golden.read_text()
+
+# ---------------------------------------------------------------- boundaries
+class TestBoundary:
+    @pytest.mark.parametrize("ext", ["obj", "stl", "ply"])
+    def test_the_whole_muscle_by_default(self, muscles, tmp_path, ext):
+        m = muscles["vhm-right-soleus"]
+        p = E.export_boundary(m, tmp_path / f"m.{ext}").path
+        mesh = trimesh.load(p, force="mesh")
+        mesh.merge_vertices()
+        assert mesh.is_watertight
+        assert mesh.volume == pytest.approx(m["whole"].volume(), rel=0.01)   # not the sum of all solids
+
+    def test_solids_as_separate_bodies(self, nested, tmp_path):
+        res = E.export_boundary(nested, tmp_path / "m.obj", solids=["whole", "inner"])
+        assert "separate bodies" in res.summary[0]
+        text = res.path.read_text()
+        assert "o whole" in text and "o inner" in text
+
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "fresh"])
+    def test_glb_follows_gltf(self, muscles, tmp_path, name):
+        m = muscles[name]
+        p = E.export_boundary(m, tmp_path / "m.glb").path
+        report = solvers.gltf_validate(p)
+        assert report["errors"] == 0 and report["warnings"] == 0, report["messages"]
+        scene = trimesh.load(p, force="scene")
+        (g,) = scene.geometry.values()
+        size = g.bounds[1] - g.bounds[0]
+        assert 0.1 < size.max() < 0.6                         # metres: a soleus is ~30 cm long
+        # +Y superior: the origin (proximal) end is above the insertion end
+        from myosolid._fibres import face_centroid_area
+        c0 = face_centroid_area(m["whole"], 0.0)[0]
+        c1 = face_centroid_area(m["whole"], 1.0)[0]
+        R, how = E.gltf_rotation(m.frame, "right")
+        assert how == "declared" and (R @ c0)[1] > (R @ c1)[1]
+        assert abs(np.linalg.det(R) - 1) < 1e-12
+        assert g.vertex_normals.shape == g.vertices.shape
+        raw = json.loads(p.read_bytes()[20:20 + int.from_bytes(p.read_bytes()[12:16], "little")])
+        assert "NORMAL" in raw["meshes"][0]["primitives"][0]["attributes"]
+        assert [mt["name"] for mt in raw["materials"]] == ["whole"]
+
+    def test_glb_one_material_per_group(self, muscles, tmp_path):
+        m = muscles["vhf-right-soleus"]
+        comps = [i for i in m.solids if i != "whole"]
+        p = E.export_boundary(m, tmp_path / "m.glb", solids=comps, resolution=(2, 16, 16)).path
+        report = solvers.gltf_validate(p)
+        assert report["errors"] == 0 and report["warnings"] == 0, report["messages"]
+        raw = json.loads(p.read_bytes()[20:20 + int.from_bytes(p.read_bytes()[12:16], "little")])
+        assert sorted(mt["name"] for mt in raw["materials"]) == sorted({m.solids[i].fibre_group for i in comps})
+
+
+# ---------------------------------------------------------------- simulators
+def _osim_run(osim, path, excitation, t_end=0.3):
+    model = osim.Model(str(path))
+    ctrl = osim.PrescribedController()
+    muscles = model.getMuscles()
+    for i in range(muscles.getSize()):
+        ctrl.addActuator(muscles.get(i))
+        ctrl.prescribeControlForActuator(muscles.get(i).getName(), osim.Constant(float(excitation)))
+    model.addController(ctrl)
+    model.finalizeConnections()
+    state = model.initSystem()
+    for i in range(muscles.getSize()):
+        muscles.get(i).setActivation(state, excitation)
+    model.equilibrateMuscles(state)
+    q = model.getCoordinateSet().get("ankle_angle")
+    mu = model.getMuscles().get(0)
+    q0, l0 = q.getValue(state), mu.getLength(state)
+    manager = osim.Manager(model)
+    state.setTime(0.0)
+    manager.initialize(state)
+    state = manager.integrate(t_end)
+    model.realizePosition(state)
+    return q0, q.getValue(state), l0, mu.getLength(state)
 
 
 class TestOpenSim:
-    def test_loads_equilibrates_and_reads_back(self, muscle, tmp_path):
-        osim = pytest.importorskip("opensim")
-        p = E.export_opensim(muscle, tmp_path / "m.osim", reference_mtu_length_m=0.3)
-        arch = ms.architecture(muscle, n_fibres=1000)
-        model = osim.Model(str(p))
-        state = model.initSystem()
-        model.equilibrateMuscles(state)
-        model.realizePosition(state)
-        got = {model.getMuscles().get(i).getName(): model.getMuscles().get(i)
-               for i in range(model.getMuscles().getSize())}
-        assert set(got) == {"synthetic_whole", "synthetic_anterior"}
-        for g in ("whole", "anterior"):
-            mu = got[f"synthetic_{g}"]
-            a = arch["groups"][g]
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    def test_excitation_moves_the_ankle(self, muscles, tmp_path, name):
+        osim = solvers.module("opensim")
+        m = muscles[name]
+        res = E.export(m, "osim", tmp_path / "m.osim")
+        model = osim.Model(str(res.path))
+        model.initSystem()
+        names = {model.getMuscles().get(i).getName() for i in range(model.getMuscles().getSize())}
+        want = {"soleus_whole"} if name == "fresh" else {"soleus_posterior", "soleus_anterior", "soleus_marginal"}
+        assert names == want                                  # per group or whole, never both
+        assert model.getBodySet().contains("foot") and model.getJointSet().contains("ankle")
+        arch = ms.architecture(m, n_fibres=1000)
+        for i in range(model.getMuscles().getSize()):
+            mu = osim.Millard2012EquilibriumMuscle.safeDownCast(model.getMuscles().get(i))
+            g = mu.getName().split("_", 1)[1]
+            a = arch["solids"]["whole"] if g == "whole" else arch["groups"][g]
+            assert mu.getMaxIsometricForce() == pytest.approx(a["pcsa_mm2"]["volume_over_length"] * 0.6, rel=1e-9)
             assert mu.getOptimalFiberLength() == pytest.approx(a["fibre_length_mm"]["mean"] / 1000, rel=1e-9)
-            assert mu.getMaxIsometricForce() == pytest.approx(a["pcsa_mm2"]["with_pennation"] * 1e-6 * 0.6e6,
-                                                              rel=1e-9)
-            assert mu.getTendonSlackLength() == pytest.approx(0.3 - mu.getOptimalFiberLength() *
-                                                              np.cos(mu.getPennationAngleAtOptimalFiberLength()))
-            assert mu.getLength(state) > 0
+            assert 0 < mu.getPennationAngleAtOptimalFiberLength() < np.pi / 2
+        # at the neutral pose, fully active, every compartment pulls: no slack tendon
+        state = model.initSystem()
+        for i in range(model.getMuscles().getSize()):
+            model.getMuscles().get(i).setActivation(state, 1.0)
+        model.equilibrateMuscles(state)
+        model.realizeDynamics(state)
+        for i in range(model.getMuscles().getSize()):
+            mu = model.getMuscles().get(i)
+            assert mu.getTendonForce(state) > 0.3 * mu.getMaxIsometricForce()
+        q0, q1, l0, l1 = _osim_run(osim, res.path, 1.0)
+        r0, r1, _, _ = _osim_run(osim, res.path, 0.0)
+        assert l1 < l0 - 0.005                                # the muscle shortens by more than 5 mm
+        assert abs(q1 - q0) > 0.1 and abs(q1 - q0) > 5 * abs(r1 - r0)
+
+    def test_into_an_existing_model(self, muscles, tmp_path):
+        osim = solvers.module("opensim")
+        m = muscles["vhf-right-soleus"]
+        # someone else's model: a tibia welded to ground, a calcaneus on a pin, built here with the API
+        base = osim.Model()
+        tib = osim.Body("tibia", 3.0, osim.Vec3(0), osim.Inertia(0.04, 0.04, 0.003))
+        calc = osim.Body("calcn", 1.0, osim.Vec3(0), osim.Inertia(0.006, 0.002, 0.006))
+        base.addBody(tib)
+        base.addBody(calc)
+        base.addJoint(osim.WeldJoint("w", base.getGround(), osim.Vec3(0), osim.Vec3(0), tib, osim.Vec3(0),
+                                     osim.Vec3(0)))
+        pin = osim.PinJoint("ankle", tib, osim.Vec3(0.57, 0.42, 0.12), osim.Vec3(0, 1.5707963, 0), calc,
+                            osim.Vec3(0), osim.Vec3(0, 1.5707963, 0))
+        pin.upd_coordinates(0).setName("ankle_angle")
+        base.addJoint(pin)
+        base.finalizeConnections()
+        base.initSystem()
+        base.printToXML(str(tmp_path / "base.osim"))
+        res = E.export(m, "osim", tmp_path / "with.osim", into=tmp_path / "base.osim", origin_body="tibia",
+                       insertion_body="calcn")
+        model = osim.Model(str(res.path))
+        model.initSystem()
+        assert model.getBodySet().contains("tibia") and model.getMuscles().getSize() == 3
+        mu = model.getMuscles().get(0)
+        pps = mu.getGeometryPath().getPathPointSet()
+        assert pps.get(0).getParentFrame().getName() == "tibia"
+        assert pps.get(pps.getSize() - 1).getParentFrame().getName() == "calcn"
+        with pytest.raises(ms.MyosolidError):
+            E.export(m, "osim", tmp_path / "bad.osim", into=tmp_path / "base.osim", origin_body="femur")
+        assert not (tmp_path / "bad.osim").exists()
+
+    def test_mtu_length_in_metres_or_a_clear_error(self, muscles, tmp_path, capsys):
+        solvers.module("opensim")
+        doc = CATALOGUE["vhm-right-soleus"]
+        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "a.osim"), "--mtu-length", "32"]) == 1
+        err = capsys.readouterr().err
+        assert "EXPORT_MTU_LENGTH" in err and "centimetres" in err
+        assert not (tmp_path / "a.osim").exists()
+        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "b.osim"), "--mtu-length", "0.4"]) == 0
 
 
 class TestMuJoCo:
-    def test_model_loads_with_the_same_numbers(self, muscle, tmp_path):
-        mujoco = pytest.importorskip("mujoco")
-        p = E.export_mujoco(muscle, tmp_path / "m.xml")
-        m = mujoco.MjModel.from_xml_path(str(p))
-        arch = ms.architecture(muscle, n_fibres=1000)
-        assert m.ntendon == 2 and m.nu == 2
-        names = [m.numeric(i).name for i in range(m.nnumeric)]
-        i = names.index("synthetic_whole_optimal_fiber_length")
-        assert m.numeric_data[i] == pytest.approx(arch["groups"]["whole"]["fibre_length_mm"]["mean"] / 1000)
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-        assert np.all(d.ten_length > 0)
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    def test_full_control_moves_the_joint(self, muscles, tmp_path, name):
+        mujoco = solvers.module("mujoco")
+        res = E.export(muscles[name], "mjcf", tmp_path / "m.xml")
+        model = mujoco.MjModel.from_xml_path(str(res.path))
+        assert model.nu == (1 if name == "fresh" else 3) and model.njnt == 1
+        assert np.all(model.actuator_gainprm[:, 2] > 0) and np.all(model.actuator_biasprm[:, 2] > 0)
+        runs = {}
+        for ctrl in (0.0, 1.0):
+            d = mujoco.MjData(model)
+            mujoco.mj_forward(model, d)
+            q0, l0 = d.qpos[0], d.ten_length.copy()
+            d.ctrl[:] = ctrl
+            for _ in range(500):
+                mujoco.mj_step(model, d)
+            runs[ctrl] = (q0, d.qpos[0], l0, d.ten_length.copy())
+        q0, q1, l0, l1 = runs[1.0]
+        assert np.all(l1 < l0 - 0.005) and abs(q1 - q0) > 0.1
+        assert abs(runs[0.0][1] - runs[0.0][0]) < 1e-6
 
 
+# ---------------------------------------------------------- images and USD
 class TestEXR:
-    def test_bake_and_read_back(self, muscle, tmp_path):
+    def test_one_part_per_body(self, nested, tmp_path):
         import OpenEXR
-        p = E.export_exr(muscle, tmp_path / "m.exr", resolution=(5, 12, 7))
+        p = E.export_exr(nested, tmp_path / "m.exr", resolution=(5, 12, 7), solids=["whole", "inner"]).path
         with OpenEXR.File(str(p)) as f:
-            hdr = dict(f.header())
-            ch = {k: v for k, v in f.channels().items()}
+            parts = f.parts
+            assert [pt.name() for pt in parts] == ["whole", "inner"]
+            hdr = dict(parts[0].header)
+            px = parts[0].channels["P.X"].pixels
+            det = parts[0].channels["J"].pixels
         assert hdr["myosolid_grid"] == "5 12 7" and hdr["myosolid_units"] == "mm"
-        s = muscle["whole"]
+        s = nested["whole"]
         u, v, w = np.linspace(0, 1, 5), np.arange(12) / 12, np.linspace(0, 1, 7)
         g = np.stack(np.meshgrid(u, v, w, indexing="ij"), -1)
         x = s.evaluate(g.reshape(-1, 3)).reshape(5, 12, 7, 3)
-        px = ch["P.X"].pixels
         assert px.shape == (7 * 5, 12)
         for i, j, k in ((0, 0, 0), (4, 11, 6), (2, 5, 3)):
             assert px[k * 5 + i, j] == pytest.approx(x[i, j, k, 0], rel=1e-6)
-        det = ch["J"].pixels
-        axis_rows = det[0::5]  # rows y = k * n_u + 0: the axis, where det J vanishes
-        assert np.allclose(axis_rows, 0.0, atol=1e-6 * det.max())
+        assert np.allclose(det[0::5], 0.0, atol=1e-6 * det.max())   # the axis, where det J vanishes
         assert np.delete(det, np.s_[0::5], axis=0).min() > 0
+
+    def test_the_root_by_default(self, nested, tmp_path):
+        import OpenEXR
+        p = E.export_exr(nested, tmp_path / "m.exr").path
+        with OpenEXR.File(str(p)) as f:
+            assert [pt.name() for pt in f.parts] == ["whole"]
 
 
 class TestUSDTetMesh:
-    def test_tetmesh_with_primvars(self, muscle, tmp_path):
+    def test_one_tetmesh_with_group_subsets(self, muscles, tmp_path):
         from pxr import Usd, UsdGeom
-        p = E.export_usd_tetmesh(muscle, tmp_path / "t.usda", resolution=(3, 12, 6))
+        m = muscles["vhf-right-soleus"]
+        p = E.export_usd_tetmesh(m, tmp_path / "t.usda").path
         stage = Usd.Stage.Open(str(p))
         tm = UsdGeom.TetMesh(stage.GetPrimAtPath("/Muscle/whole"))
-        assert tm and len(tm.GetTetVertexIndicesAttr().Get()) > 0
+        tets = np.asarray(tm.GetTetVertexIndicesAttr().Get())
+        pts = np.asarray(tm.GetPointsAttr().Get(), dtype=float)
+        q = element_quality(pts, {"tetra": tets}, "vtk")
+        assert q.positive and abs(q.volume / m["whole"].volume() - 1) < 0.005
+        subsets = UsdGeom.Subset.GetGeomSubsets(tm, "tetrahedron", "fibreGroup")
+        assert {"posterior", "anterior", "marginal"} <= {s.GetPrim().GetName() for s in subsets}
+        assert UsdGeom.Subset.ValidateSubsets(subsets, len(tets), "partition")[0]
         pv = UsdGeom.PrimvarsAPI(tm)
-        assert pv.GetPrimvar("fiber").GetInterpolation() == "uniform"
-        assert len(pv.GetPrimvar("fiber").Get()) == len(tm.GetTetVertexIndicesAttr().Get())
-        assert pv.GetPrimvar("fiberPoint").GetInterpolation() == "vertex"
-        assert stage.GetPrimAtPath("/Muscle/whole_display").GetTypeName() == "Mesh"
+        assert len(pv.GetPrimvar("fiber").Get()) == len(tets)
 
 
+# ------------------------------------------------------------------- the CLI
 class TestCli:
-    @pytest.mark.parametrize("fmt,name", [("glb", "m.glb"), ("vtu", "m.vtu"), ("feb", "m.feb"), ("osim", "m.osim"),
-                                          ("mjcf", "m.xml"), ("exr", "m.exr"), ("usd", "m.usda"),
-                                          ("usd-tetmesh", "t.usdc")])
+    @pytest.mark.parametrize("fmt,name", [("glb", "m.glb"), ("vtu", "m.vtu"), ("msh", "m.msh"), ("inp", "m.inp"),
+                                          ("feb", "m.feb"), ("mjcf", "m.xml"), ("exr", "m.exr"), ("usd", "m.usda"),
+                                          ("usd-tetmesh", "t.usdc"), ("stl", "m.stl")])
     def test_export_every_format(self, tmp_path, fmt, name, capsys):
         assert main(["export", str(NESTED), "--to", fmt, "-o", str(tmp_path / name)]) == 0
         assert (tmp_path / name).stat().st_size > 0
         assert "wrote" in capsys.readouterr().out
 
+    def test_to_and_suffix_must_agree(self, tmp_path, capsys):
+        assert main(["export", str(NESTED), "--to", "vtu", "-o", str(tmp_path / "x.msh")]) == 2
+        err = capsys.readouterr().err
+        assert "EXPORT_SUFFIX_MISMATCH" in err and "--to msh" in err
+        assert not (tmp_path / "x.msh").exists()
+
+    def test_solids_say_they_are_separate(self, tmp_path, capsys):
+        assert main(["export", str(NESTED), "--to", "vtu", "-o", str(tmp_path / "s.vtu"), "--solids", "whole,inner",
+                     "--resolution", "3", "12", "6"]) == 0
+        assert "separate bodies" in capsys.readouterr().out
+        side = json.loads((tmp_path / "s.vtu.json").read_text())
+        assert side["bodies"] == ["whole", "inner"] and side["mesh"]["separate_bodies"]
+
     def test_unknown_format_is_a_usage_error(self, tmp_path):
         with pytest.raises(SystemExit) as info:
             main(["export", str(NESTED), "--to", "dxf", "-o", str(tmp_path / "x")])
         assert info.value.code == 2
+
+    def test_readme_export_examples_run_as_written(self, tmp_path):
+        text = (ROOT / "README.md").read_text()
+        block = text.split("### Exports", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+        lines = [ln.split("#", 1)[0].strip() for ln in block.splitlines() if ln.strip().startswith("myosolid export")]
+        assert len(lines) >= 5
+        shutil.copy(CATALOGUE["vhf-right-soleus"], tmp_path / "muscle.myosolid.json")
+        exe = Path(shutil.which("myosolid") or Path(__import__("sys").executable).parent / "myosolid")
+        for ln in lines:
+            args = shlex.split(ln)
+            out = subprocess.run([str(exe), *args[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+            assert out.returncode == 0, (ln, out.stderr)
+            assert (tmp_path / args[args.index("-o") + 1]).exists()

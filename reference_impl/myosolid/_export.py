@@ -1,37 +1,76 @@
-"""Exports for simulators and tools: boundary meshes, FE meshes with fibres, FEBio, OpenSim, MuJoCo, EXR, USD TetMesh.
+"""Exports for simulators and tools: boundary meshes, FE meshes with fibres, FEBio, EXR, USD TetMesh.
 
-Every export states its units and frame: meshes, FEBio and EXR stay in the
-document's millimetres and frame; OpenSim and MuJoCo are written in metres (the
-document's frame, scaled by 0.001). Fibre groups are separate parts
-everywhere; volumetric exports carry the ``origin`` (w = 0) and ``insertion``
-(w = 1) node sets; cell order is the same in every format (``_volmesh``).
+What is exported. By default the muscle is its root solid(s) (those nested in
+no other): a volumetric export is one conforming mesh of the whole muscle
+whose elements carry the fibre group and direction of the compartment that
+holds them (:func:`._volmesh.muscle_mesh`); a boundary export is the whole
+muscle's surface. ``solids=[...]`` (``--solids`` on the command line) exports
+the named solids as separate bodies instead, and the file says so.
+
+Elements. Every cell is written in the node numbering of the target format
+(:mod:`._elements`), refined until it is positive at its corners and
+integration points and the mesh volume is within 0.5 % of the exact volume,
+and read back from the written file through that format's convention before
+the file takes its name; the summary gives the volume error and the minimum
+scaled Jacobian.
+
+Units and frames. Meshes, FE files and EXR stay in the document's millimetres
+and frame; GLB is in metres with +Y up (glTF 2.0), turned from the document's
+declared anatomical frame; OpenSim and MuJoCo (:mod:`._simulators`) are in
+metres.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
 from pathlib import Path
-from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
-from ._atomic import atomic_write_bytes, atomic_write_text
+from ._atomic import atomic_write_bytes, atomic_write_text, replacing
 from ._document import Muscle
+from ._elements import element_quality
 from ._errors import MyosolidError, ParameterError
-from ._fibres import architecture
+from ._frames import frame_direction
 from ._version import __version__
-from ._volmesh import muscle_volume_mesh
+from ._volmesh import DEFAULT_RESOLUTION, VOLUME_TOLERANCE, MeshSummary, VolumeMesh, in_format, muscle_mesh
 
-__all__ = ["EXPORT_FORMATS", "export", "export_boundary", "export_volume", "export_febio", "export_opensim",
-           "export_mujoco", "export_exr", "export_usd_tetmesh", "MUSCLE_MATERIAL_DEFAULTS", "SPECIFIC_TENSION_PA"]
+__all__ = ["EXPORT_FORMATS", "SUFFIXES", "ExportResult", "export", "export_boundary", "export_volume",
+           "export_febio", "export_exr", "export_usd_tetmesh", "check_suffix", "MUSCLE_MATERIAL_DEFAULTS",
+           "ELASTIC_DEFAULTS", "gltf_rotation", "boundary_faces", "adequate_boundary", "read_febio_mesh"]
 
 EXPORT_FORMATS = ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "osim", "mjcf", "exr", "usd",
                   "usd-tetmesh")
-SPECIFIC_TENSION_PA = 0.6e6  # 60 N/cm^2, the value of Rajagopal et al. 2016
+SUFFIXES = {"obj": (".obj",), "stl": (".stl",), "ply": (".ply",), "glb": (".glb",), "vtu": (".vtu",),
+            "msh": (".msh",), "inp": (".inp",), "feb": (".feb",), "osim": (".osim",), "mjcf": (".xml", ".mjcf"),
+            "exr": (".exr",), "usd": (".usda", ".usdc", ".usd"), "usd-tetmesh": (".usda", ".usdc", ".usd")}
 # FEBio "muscle material" (Blemker et al. 2005), in MPa with mm: Blemker's values
 MUSCLE_MATERIAL_DEFAULTS = {"g1": 5.0e-4, "g2": 5.0e-4, "p1": 0.05, "p2": 6.6, "Lofl": 1.4, "smax": 0.3,
                             "lam_max": 1.4, "k": 0.5}
+# Abaqus / CalculiX: a linear, transversely isotropic stand-in (MPa; axis 1 along the fibre); a user replaces it
+ELASTIC_DEFAULTS = {"E_fibre": 0.5, "E_cross": 0.25, "nu_fibre": 0.4, "nu_cross": 0.45, "G_fibre": 0.1}
 _UNITS_NOTE = "units: mm; frame: the document's"
+_FEB_TYPE = {"hexahedron": "hex8", "wedge": "penta6", "tetra": "tet4"}
+_INP_TYPE = {"hexahedron": "C3D8", "wedge": "C3D6", "tetra": "C3D4"}
+# faces of the canonical cells, outward for a positive cell (to find the origin and insertion faces)
+_FACES = {"hexahedron": [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)],
+          "wedge": [(0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)],
+          "tetra": [(0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)]}
+
+
+@dataclass
+class ExportResult:
+    """What an export wrote: the file, lines for a person and the numbers behind them."""
+
+    path: Path
+    summary: list = field(default_factory=list)
+    details: dict = field(default_factory=dict)
+
+    def __fspath__(self) -> str:
+        return str(self.path)
 
 
 def _f(x) -> str:
@@ -39,329 +78,525 @@ def _f(x) -> str:
     return repr(float(x))
 
 
-def _header(muscle: Muscle) -> str:
-    return (f"Myosolid {__version__} export of '{muscle.muscle.get('name')}'; {_UNITS_NOTE} "
+def _header(muscle: Muscle, units: str = _UNITS_NOTE) -> str:
+    return (f"Myosolid {__version__} export of '{muscle.muscle.get('name')}'; {units} "
             f"({muscle.frame.get('description', '')})")
 
 
+def _safe(name: str) -> str:
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in str(name))
+    return out if out and out[0].isalpha() else f"g_{out}"
+
+
+def check_suffix(fmt: str, path) -> None:
+    """Refuse an output name whose suffix says another format than ``fmt`` (code ``EXPORT_SUFFIX_MISMATCH``)."""
+    if fmt not in EXPORT_FORMATS:
+        raise ParameterError(f"format: got {fmt!r}; need one of {', '.join(EXPORT_FORMATS)}")
+    suffix = Path(path).suffix.lower()
+    if suffix not in SUFFIXES[fmt]:
+        others = [f for f, sx in SUFFIXES.items() if suffix in sx]
+        hint = f" ({suffix} is {' or '.join(others)}: pass --to {others[0]})" if others else ""
+        raise MyosolidError(f"{path}: --to {fmt} writes {' or '.join(SUFFIXES[fmt])}, not {suffix or 'no suffix'}"
+                            f"{hint}", code="EXPORT_SUFFIX_MISMATCH")
+
+
+def _bodies(muscle: Muscle, solids) -> list[str]:
+    if solids is None:
+        children = {link.child for link in muscle.nesting}
+        return [i for i in muscle.solids if i not in children]
+    ids = [solids] if isinstance(solids, str) else list(solids)
+    for i in ids:
+        if i not in muscle.solids:
+            raise ParameterError(f"solids: no solid {i!r}; the document has {', '.join(muscle.solids)}")
+    if not ids:
+        raise ParameterError("solids: need at least one solid id")
+    return ids
+
+
 # -------------------------------------------------------------------- boundary
-def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64)) -> Path:
-    """Boundary meshes through trimesh: OBJ and GLB keep one named part per solid; STL and PLY merge them
-    (PLY with a per-face ``solid`` index). Watertight, outward normals, mm."""
+def gltf_rotation(frame: dict, side: str | None = None) -> tuple[np.ndarray, str]:
+    """Rotation from the document frame to glTF's (+Y up = superior, +Z = anterior, +X = the subject's left).
+
+    Returns ``(R, how)``: rows of R are the document-frame vectors of glTF's X, Y and Z; ``how`` says
+    whether the frame declared them. Two declared directions are enough; with fewer, document +z is taken
+    as superior and +y as anterior, and ``how`` says so.
+    """
+    d = {n: frame_direction(frame, n, side) for n in ("left", "superior", "anterior")}
+    known = [n for n, v in d.items() if v is not None]
+    if len(known) < 2:
+        return (np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]]),
+                "assumed (+z superior, +y anterior: the frame declares too little)")
+    L, S, A = d["left"], d["superior"], d["anterior"]
+    if L is None:
+        L = np.cross(S, A)
+    if S is None:
+        S = np.cross(A, L)
+    if A is None:
+        A = np.cross(L, S)
+    return np.array([L, S, A], dtype=float), "declared"
+
+
+def adequate_boundary(solid, resolution, *, tol: float = VOLUME_TOLERANCE, max_faces: int = 2_000_000, name="solid"):
+    """The boundary mesh of a solid, refined per direction (1.5 times the segments along u, v or w, the one
+    that helps most) until its enclosed volume is within ``tol`` of the solid's exact volume.
+
+    Returns ``(trimesh.Trimesh, info)``; ``EXPORT_VOLUME_UNRESOLVED`` past ``max_faces``.
+    """
+    res = [int(r) for r in (resolution if isinstance(resolution, (list, tuple)) else (resolution,) * 3)]
+    exact = solid.volume()
+    mesh = solid.boundary_mesh(tuple(res))
+    err = mesh.volume / exact - 1.0
+    start = list(res)
+    while abs(err) > tol:
+        best = None
+        for a in range(3):
+            r = list(res)
+            r[a] = max(r[a] + 1, math.ceil(1.5 * r[a]))
+            cand = solid.boundary_mesh(tuple(r))
+            if len(cand.faces) > max_faces:
+                continue
+            e = cand.volume / exact - 1.0
+            if best is None or (abs(e), len(cand.faces)) < best[0]:
+                best = ((abs(e), len(cand.faces)), r, cand, e)
+        if best is None:
+            raise MyosolidError(f"solid {name!r}: the boundary mesh stays {100 * err:+.2f} % off the exact volume at "
+                                f"{max_faces} faces (need within {100 * tol:.2f} %)", code="EXPORT_VOLUME_UNRESOLVED")
+        _, res, mesh, err = best
+    return mesh, {"solid": name, "resolution": res, "faces": int(len(mesh.faces)), "volume_error": float(err),
+                  "refined": res != start}
+
+
+def _boundary_meshes(muscle: Muscle, ids: list[str], resolution):
+    out, infos = [], []
+    for sid in ids:
+        rec = muscle.solids[sid]
+        m, info = adequate_boundary(rec.solid, resolution, name=sid)
+        m.metadata.update({"solid": sid, "fibre_group": rec.fibre_group or "whole"})
+        out.append(m)
+        infos.append(info)
+    return out, infos
+
+
+_GROUP_COLOURS = {"whole": (0.72, 0.25, 0.22), "posterior": (0.80, 0.30, 0.25), "anterior": (0.30, 0.45, 0.80),
+                  "marginal": (0.35, 0.70, 0.40), "aponeurosis": (0.90, 0.88, 0.80)}
+
+
+def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None) -> ExportResult:
+    """Boundary meshes through trimesh: the whole muscle's surface, or the named solids as separate bodies.
+
+    OBJ keeps one named object per body; STL and PLY merge the bodies (PLY with a per-face ``solid``
+    index); mm and the document's frame. GLB follows glTF 2.0: metres, +Y up (:func:`gltf_rotation`),
+    vertex normals, one material per fibre group, one node per body.
+    """
     import trimesh
 
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower()
     if fmt not in ("obj", "stl", "ply", "glb"):
         raise ParameterError(f"{path}: boundary formats are .obj, .stl, .ply, .glb")
-    meshes = {}
-    for rec in muscle.solids.values():
-        m = rec.solid.boundary_mesh(resolution)
-        m.metadata.update({"solid": rec.id, "fibre_group": rec.fibre_group or "", "units": "mm"})
-        meshes[rec.id] = m
-    if fmt in ("obj", "glb"):
+    ids = _bodies(muscle, solids)
+    meshes, infos = _boundary_meshes(muscle, ids, resolution)
+    summary = [f"{len(ids)} {'bodies' if len(ids) > 1 else 'body'}: {', '.join(ids)}"
+               + (" (separate bodies, as asked; they may overlap)" if solids is not None and len(ids) > 1 else "")]
+    worst = max(infos, key=lambda i: abs(i["volume_error"]))
+    summary.append(f"{sum(i['faces'] for i in infos)} triangles; worst enclosed volume {100 * worst['volume_error']:+.2f} "
+                   f"% of exact ({worst['solid']})")
+    details: dict = {"bodies": ids, "separate_bodies": solids is not None, "meshes": infos}
+    if fmt == "glb":
+        R, how = gltf_rotation(muscle.frame, muscle.muscle.get("side"))
+        mirror = np.linalg.det(R) < 0
         scene = trimesh.Scene()
-        for sid, m in meshes.items():
+        materials = {}
+        for sid, m in zip(ids, meshes):
+            g = m.metadata["fibre_group"]
+            if g not in materials:
+                rgb = _GROUP_COLOURS.get(g, (0.6, 0.6, 0.6))
+                materials[g] = trimesh.visual.material.PBRMaterial(
+                    name=g, baseColorFactor=[*rgb, 1.0], metallicFactor=0.0, roughnessFactor=0.8)
+            faces = m.faces[:, ::-1] if mirror else m.faces
+            gm = trimesh.Trimesh(m.vertices @ R.T * 1e-3, faces, process=False)
+            gm.visual = trimesh.visual.TextureVisuals(material=materials[g])
+            scene.add_geometry(gm, geom_name=sid, node_name=sid)
+        scene.metadata["myosolid"] = {"units": "m (document mm x 0.001)", "up": "+Y superior",
+                                      "forward": "+Z anterior", "frame": how, "generator": f"myosolid {__version__}"}
+        data = scene.export(file_type="glb", include_normals=True)
+        summary.append(f"glTF: metres, +Y superior, +Z anterior, frame {how}; materials: {', '.join(materials)}")
+        details.update({"frame": how, "materials": list(materials)})
+    elif fmt == "obj":
+        scene = trimesh.Scene()
+        for sid, m in zip(ids, meshes):
             scene.add_geometry(m, geom_name=sid, node_name=sid)
-        scene.metadata["units"] = "mm"
-        data = scene.export(file_type=fmt)
+        data = scene.export(file_type="obj")
     else:
-        merged = trimesh.util.concatenate(list(meshes.values()))
+        merged = trimesh.util.concatenate(meshes)
         if fmt == "ply":
             merged.face_attributes["solid"] = np.concatenate(
-                [np.full(len(m.faces), i, dtype=np.int32) for i, m in enumerate(meshes.values())])
+                [np.full(len(m.faces), i, dtype=np.int32) for i, m in enumerate(meshes)])
         data = merged.export(file_type=fmt)
-    return atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+    atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+    return ExportResult(path, summary, details)
 
 
 # ------------------------------------------------------------------ volumetric
-def export_volume(muscle: Muscle, path, *, resolution=(4, 24, 16), kind: str = "hex", solids=None) -> Path:
-    """Volumetric mesh with fibres through meshio: ``.vtu``, ``.msh`` (Gmsh 4.1) or ``.inp`` (Abaqus).
+def boundary_faces(vm: VolumeMesh, node_set: str) -> dict:
+    """Faces (outward, canonical numbering) of the cells whose nodes all lie in a node set: ``{"quad": ..,
+    "triangle": ..}``."""
+    inset = np.zeros(len(vm.points), dtype=bool)
+    inset[vm.point_sets[node_set]] = True
+    quads, tris = [], []
+    for t, c in vm.cells.items():
+        for f in _FACES[t]:
+            nodes = c[:, list(f)]
+            keep = inset[nodes].all(axis=1)
+            (quads if len(f) == 4 else tris).append(nodes[keep])
+    out = {}
+    if quads and sum(len(q) for q in quads):
+        out["quad"] = np.concatenate(quads)
+    if tris and sum(len(q) for q in tris):
+        out["triangle"] = np.concatenate(tris)
+    return out
 
-    A JSON sidecar ``<file>.json`` names the fibre groups and solids of the
-    integer cell data and states units and frame (VTU drops field data).
+
+def _check_read_back(points, cells: dict, fmt: str, summary: MeshSummary, path: Path) -> None:
+    """The written file, read through its format's own convention: no non-positive element, same volume."""
+    q = element_quality(points, cells, fmt)
+    if not q.positive:
+        t, i = q.first_nonpositive
+        raise MyosolidError(f"{path}: read back as {fmt}, {q.n_nonpositive} elements are not positive (first: {t} "
+                            f"{i}); nothing was written", code="EXPORT_ELEMENT_INVERTED")
+    want = sum(b["mesh_volume_mm3"] for b in summary.bodies)
+    if abs(q.volume - want) > 1e-6 * want:
+        raise MyosolidError(f"{path}: read back as {fmt}, the mesh volume is {q.volume} mm^3, not {want}",
+                            code="EXPORT_ELEMENT_INVERTED")
+
+
+def _sidecar(muscle: Muscle, vm: VolumeMesh, summary: MeshSummary, kind: str, resolution, fmt: str) -> dict:
+    return {"generator": f"myosolid {__version__}", "units": "mm", "frame": muscle.frame, "node_order": fmt,
+            "fibre_groups": vm.groups, "solids": vm.solids, "bodies": vm.bodies, "kind": kind,
+            "resolution": list(resolution), "mesh": summary.as_dict(),
+            "cell_data": {"fiber": "unit fibre direction of the region's solid at the cell's centre",
+                          "cross_fiber": "unit, the region's dV/du made orthogonal to the fibre",
+                          "fibre_group": "index in fibre_groups", "solid_id": "index in solids (the region's solid)",
+                          "body": "index in bodies", "grid_cell": "index of the (i, j, k) grid cell of the body, "
+                          "k slowest"},
+            "point_data": {"uvw": "parameters of the node in its body", "fiber": "unit dV/dw of the body at the node"},
+            "point_sets": {k: len(v) for k, v in vm.point_sets.items()}}
+
+
+def _summary_lines(summary: MeshSummary, vm: VolumeMesh) -> list[str]:
+    lines = summary.lines()
+    if summary.separate_bodies and len(vm.bodies) > 1:
+        lines.append("separate bodies, as asked: " + ", ".join(vm.bodies) + " (they may overlap)")
+    return lines
+
+
+def _write_gmsh(vm: VolumeMesh, tmp: Path) -> None:
+    import meshio
+
+    cells = in_format(vm.cells, "gmsh")
+    blocks, phys, geo, fib, cross = [], [], [], [], []
+    for t in cells:
+        for gi in range(len(vm.groups)):
+            sel = vm.cell_data["fibre_group"][t] == gi
+            if sel.any():
+                blocks.append((t, cells[t][sel]))
+                fib.append(vm.cell_data["fiber"][t][sel])
+                cross.append(vm.cell_data["cross_fiber"][t][sel])
+                phys.append(np.full(int(sel.sum()), gi + 1, dtype=np.int32))
+    n3 = len(blocks)
+    field_data = {g: np.array([i + 1, 3]) for i, g in enumerate(vm.groups)}
+    entity = [(3, i + 1) for i in range(n3)]
+    for k, name in enumerate(("origin", "insertion")):
+        tag = len(vm.groups) + 1 + k
+        for t, f in boundary_faces(vm, name).items():
+            blocks.append((t, f))
+            entity.append((2, len(blocks) - n3))   # a surface entity per face set and cell type
+            phys.append(np.full(len(f), tag, dtype=np.int32))
+            fib.append(np.zeros((len(f), 3)))
+            cross.append(np.zeros((len(f), 3)))
+        field_data[name] = np.array([tag, 2])
+    # Gmsh lists nodes by the entity they are classified on: a face node on its surface, any other node on the
+    # first volume using it; every entity keeps at least one node (meshio builds $Entities from the nodes)
+    dim_tags = np.zeros((len(vm.points), 2), dtype=np.int64)
+    for i in reversed(range(len(blocks))):
+        if entity[i][0] == 3:
+            dim_tags[blocks[i][1].ravel()] = entity[i]
+    for i in range(n3, len(blocks)):
+        dim_tags[blocks[i][1].ravel()] = entity[i]
+    key = dim_tags[:, 0] * (len(blocks) + 1) + dim_tags[:, 1]
+    count = dict(zip(*np.unique(key, return_counts=True)))
+    for i, (t, c) in enumerate(blocks):
+        mine = entity[i][0] * (len(blocks) + 1) + entity[i][1]
+        if count.get(mine, 0):
+            continue
+        for node in np.unique(c):
+            if count[key[node]] > 1:
+                count[key[node]] -= 1
+                key[node], dim_tags[node] = mine, entity[i]
+                count[mine] = 1
+                break
+    geo = [np.full(len(c), entity[i][1], dtype=np.int32) for i, (t, c) in enumerate(blocks)]
+    mesh = meshio.Mesh(vm.points, blocks, point_data={"gmsh:dim_tags": dim_tags},
+                       cell_data={"gmsh:physical": phys, "gmsh:geometrical": geo, "fiber": fib, "cross_fiber": cross},
+                       field_data=field_data)
+    meshio.write(str(tmp), mesh, file_format="gmsh", binary=True)  # Gmsh 4.1 (binary: exact floats)
+
+
+def _inp_number(x: float) -> str:
+    return f"{float(x):.12g}"
+
+
+def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> None:
+    """Abaqus / CalculiX input: nodes, elements by type, element sets per fibre group, origin and insertion
+    node sets, per-element fibre axes (a *DISTRIBUTION behind one *ORIENTATION), one material per group."""
+    cells = in_format(vm.cells, "abaqus")
+    out = [f"** {_header(muscle)}", "** node order: Abaqus (C3D8, C3D6, C3D4); local axis 1 = fibre, 2 = cross-fibre",
+           "*HEADING", f"Myosolid export of {_safe(muscle.muscle.get('name', 'muscle'))}", "*NODE, NSET=NALL"]
+    out += [f"{i + 1}, {_inp_number(p[0])}, {_inp_number(p[1])}, {_inp_number(p[2])}"
+            for i, p in enumerate(vm.points)]
+    eid = 0
+    ids_by_group: dict = {g: [] for g in vm.groups}
+    axes = []
+    for t, c in cells.items():
+        out.append(f"*ELEMENT, TYPE={_INP_TYPE[t]}, ELSET=E{_INP_TYPE[t]}")
+        grp = vm.cell_data["fibre_group"][t]
+        for row, g in zip(c, grp):
+            eid += 1
+            out.append(", ".join([str(eid)] + [str(int(n) + 1) for n in row]))
+            ids_by_group[vm.groups[g]].append(eid)
+        axes.append(np.hstack([vm.cell_data["fiber"][t], vm.cell_data["cross_fiber"][t]]))
+    axes = np.concatenate(axes)
+
+    def id_lines(ids):
+        return [", ".join(str(int(i)) for i in ids[k:k + 16]) for k in range(0, len(ids), 16)]
+
+    for g, ids in ids_by_group.items():
+        if ids:
+            out.append(f"*ELSET, ELSET={_safe(g).upper()}")
+            out += id_lines(ids)
+    for name in ("origin", "insertion"):
+        out.append(f"*NSET, NSET={name.upper()}")
+        out += id_lines(np.sort(vm.point_sets[name]) + 1)
+    # per-element local axes: point a on axis 1 (the fibre), point b in the 1-2 plane (cross-fibre); Abaqus
+    # reads the table's layout, CalculiX skips that card (with a warning) and reads the same data lines
+    out += ["*DISTRIBUTION TABLE, NAME=FIBRE_AXES_TABLE", "COORD3D, COORD3D",
+            "*DISTRIBUTION, NAME=FIBRE_AXES, LOCATION=ELEMENT, TABLE=FIBRE_AXES_TABLE",
+            ", 1., 0., 0., 0., 1., 0."]
+    out += [f"{i + 1}, " + ", ".join(_inp_number(x) for x in a) for i, a in enumerate(axes)]
+    out += ["*ORIENTATION, NAME=FIBRE, SYSTEM=RECTANGULAR", "FIBRE_AXES"]
+    e = elastic
+    for g, ids in ids_by_group.items():
+        if not ids:
+            continue
+        name = _safe(g).upper()
+        # E1 E2 E3 nu12 nu13 nu23 G12 G13 / G23 (1 = fibre); G23 from the isotropic cross-section
+        out += [f"*MATERIAL, NAME=M_{name}", "*ELASTIC, TYPE=ENGINEERING CONSTANTS",
+                ", ".join(_inp_number(x) for x in (e["E_fibre"], e["E_cross"], e["E_cross"], e["nu_fibre"],
+                                                   e["nu_fibre"], e["nu_cross"], e["G_fibre"], e["G_fibre"])),
+                _inp_number(e["E_cross"] / (2 * (1 + e["nu_cross"]))),
+                f"*SOLID SECTION, ELSET={name}, MATERIAL=M_{name}, ORIENTATION=FIBRE", ""]
+    atomic_write_text(tmp, "\n".join(out) + "\n")
+
+
+def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: str = "hex", solids=None,
+                  elastic: dict | None = None) -> ExportResult:
+    """Volumetric mesh with fibres: ``.vtu`` (VTK), ``.msh`` (Gmsh 4.1) or ``.inp`` (Abaqus / CalculiX).
+
+    One conforming body with fibre-group regions by default (``solids`` for separate bodies). Gmsh: a
+    physical volume per fibre group and physical surfaces ``origin`` and ``insertion``. Abaqus: element
+    sets per group, ``ORIGIN`` and ``INSERTION`` node sets, fibre axes per element and a linear
+    transversely isotropic material per group (:data:`ELASTIC_DEFAULTS`, MPa). A JSON sidecar
+    ``<file>.json`` names the groups and solids of the integer cell data and gives the mesh summary.
     """
     import meshio
 
     path = Path(path)
-    fmt = {".vtu": "vtu", ".msh": "gmsh", ".inp": "abaqus"}.get(path.suffix.lower())
+    fmt = {".vtu": "vtk", ".msh": "gmsh", ".inp": "abaqus"}.get(path.suffix.lower())
     if fmt is None:
         raise ParameterError(f"{path}: volumetric formats are .vtu, .msh, .inp")
-    vm = muscle_volume_mesh(muscle, resolution, kind=kind, solids=solids)
-    mesh = vm.to_meshio()
-    if fmt == "gmsh":
-        # Gmsh tags physical groups per entity: one block (entity) per cell type and fibre group, physical
-        # tag = group + 1; a node belongs to the first block using it, so Gmsh lists nodes block by block
-        blocks, fib, cross, phys = [], [], [], []
-        for t in vm.cells:
-            for gi in range(len(vm.groups)):
-                sel = vm.cell_data["fibre_group"][t] == gi
-                if sel.any():
-                    blocks.append((t, vm.cells[t][sel]))
-                    fib.append(vm.cell_data["fiber"][t][sel])
-                    cross.append(vm.cell_data["cross_fiber"][t][sel])
-                    phys.append(np.full(int(sel.sum()), gi + 1, dtype=np.int32))
-        owner = np.zeros(len(vm.points), dtype=np.int64)
-        for i, (t, c) in reversed(list(enumerate(blocks))):
-            owner[c.ravel()] = i + 1
-        mesh = meshio.Mesh(vm.points, blocks,
-                           point_data={"gmsh:dim_tags": np.column_stack([np.full(len(owner), 3), owner])},
-                           cell_data={"gmsh:physical": phys,
-                                      "gmsh:geometrical": [np.full(len(c), i + 1, dtype=np.int32)
-                                                           for i, (t, c) in enumerate(blocks)],
-                                      "fiber": fib, "cross_fiber": cross},
-                           field_data={g: np.array([i + 1, 3]) for i, g in enumerate(vm.groups)})
-    if fmt == "abaqus":
-        mesh.point_data = {}
-        mesh.cell_data = {}
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
-    try:
+    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None)
+    with replacing(path) as tmp:
         if fmt == "gmsh":
-            meshio.write(tmp, mesh, file_format="gmsh", binary=True)  # Gmsh 4.1 (binary: exact floats)
+            _write_gmsh(vm, tmp)
+        elif fmt == "abaqus":
+            _write_abaqus(muscle, vm, tmp, dict(ELASTIC_DEFAULTS, **(elastic or {})))
         else:
-            meshio.write(tmp, mesh, file_format=fmt)
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    side = {"generator": f"myosolid {__version__}", "units": "mm", "frame": muscle.frame,
-            "fibre_groups": vm.groups, "solids": vm.solids, "kind": kind, "resolution": list(resolution),
-            "cell_data": {"fiber": "unit dV/dw at the cell's parametric centre",
-                          "cross_fiber": "unit, dV/du made orthogonal to the fibre", "fibre_group": "index in fibre_groups",
-                          "solid_id": "index in solids", "grid_cell": "index of the (i, j, k) grid cell, k slowest"},
-            "point_data": {"uvw": "parameters of the node in its solid", "fiber": "unit dV/dw at the node"},
-            "point_sets": {k: len(v) for k, v in vm.point_sets.items()}}
-    atomic_write_text(path.with_name(path.name + ".json"), json.dumps(side, indent=2) + "\n")
-    return path
+            mesh = vm.to_meshio("vtk")
+            mesh.point_sets = {}
+            meshio.write(str(tmp), mesh, file_format="vtu")
+        back = meshio.read(str(tmp), file_format={"vtk": "vtu", "gmsh": "gmsh", "abaqus": "abaqus"}[fmt])
+        cells = {}
+        for block in back.cells:
+            if block.type in ("hexahedron", "wedge", "tetra"):
+                cells[block.type] = np.concatenate([cells[block.type], block.data]) if block.type in cells \
+                    else block.data
+        _check_read_back(back.points, cells, fmt, summary, path)
+    atomic_write_text(path.with_name(path.name + ".json"),
+                      json.dumps(_sidecar(muscle, vm, summary, kind, resolution, fmt), indent=2) + "\n")
+    return ExportResult(path, _summary_lines(summary, vm), summary.as_dict())
 
 
 # ----------------------------------------------------------------------- FEBio
-def export_febio(muscle: Muscle, path, *, resolution=(4, 24, 16), kind: str = "hex", solids=None,
-                 material: dict | None = None) -> Path:
-    """FEBio 4.0 model: nodes, one Elements part per fibre group, solid domains, per-element ``mat_axis``
-    (a = fibre, d = cross-fibre), origin and insertion node sets, a ``muscle material`` per group (mm, MPa)."""
-    vm = muscle_volume_mesh(muscle, resolution, kind=kind, solids=solids)
+def read_febio_mesh(path) -> tuple[np.ndarray, dict, dict]:
+    """Nodes, elements ``{meshio type: (n, k) zero-based}`` and ``mat_axis`` ``{elem_set: (a, d)}`` of a .feb."""
+    root = ET.parse(path).getroot()
+    mesh = root.find("Mesh")
+    nodes = mesh.find("Nodes")
+    ids = [int(n.get("id")) for n in nodes]
+    pts = np.array([[float(x) for x in n.text.split(",")] for n in nodes])
+    index = np.full(max(ids) + 1, -1)
+    index[ids] = np.arange(len(ids))
+    back = {v: k for k, v in _FEB_TYPE.items()}
+    cells: dict = {}
+    for part in mesh.findall("Elements"):
+        t = back[part.get("type")]
+        c = np.array([[index[int(x)] for x in e.text.split(",")] for e in part])
+        cells[t] = np.concatenate([cells[t], c]) if t in cells else c
+    axes = {}
+    data = root.find("MeshData")
+    for ed in (data.findall("ElementData") if data is not None else []):
+        if ed.get("type") == "mat_axis":
+            a = np.array([[float(x) for x in e.find("a").text.split(",")] for e in ed])
+            d = np.array([[float(x) for x in e.find("d").text.split(",")] for e in ed])
+            axes[ed.get("elem_set")] = (a, d)
+    return pts, cells, axes
+
+
+def export_febio(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: str = "hex", solids=None,
+                 material: dict | None = None) -> ExportResult:
+    """FEBio 4.0 model: nodes, one ``Elements`` part per fibre group and cell type, solid domains,
+    per-element ``mat_axis`` (a = fibre, d = cross-fibre), origin and insertion node sets, a ``muscle
+    material`` per group (mm, MPa). Built as an XML tree; read back and checked before it takes its name."""
+    path = Path(path)
+    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None)
     mat = dict(MUSCLE_MATERIAL_DEFAULTS, **(material or {}))
-    febtype = {"hexahedron": "hex8", "wedge": "penta6", "tetra": "tet4"}
-    lines = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
-             f"<!-- {escape(_header(muscle))} -->", '<febio_spec version="4.0">', '\t<Module type="solid"/>',
-             "\t<Material>"]
+    cells = in_format(vm.cells, "febio")
+    root = ET.Element("febio_spec", version="4.0")
+    root.append(ET.Comment(f" {_header(muscle)}; node order: FEBio ({', '.join(_FEB_TYPE.values())}) "))
+    ET.SubElement(root, "Module", type="solid")
+    materials = ET.SubElement(root, "Material")
     for i, g in enumerate(vm.groups):
-        lines.append(f'\t\t<material id="{i + 1}" name={quoteattr(g)} type="muscle material">')
+        m = ET.SubElement(materials, "material", id=str(i + 1), name=g, type="muscle material")
         for k, v in mat.items():
-            lines.append(f"\t\t\t<{k}>{_f(v)}</{k}>")
-        lines.append("\t\t</material>")
-    lines += ["\t</Material>", "\t<Mesh>", '\t\t<Nodes name="all">']
-    lines += [f'\t\t\t<node id="{n + 1}">{p[0]!r},{p[1]!r},{p[2]!r}</node>' for n, p in enumerate(vm.points.tolist())]
-    lines.append("\t\t</Nodes>")
+            ET.SubElement(m, k).text = _f(v)
+    mesh = ET.SubElement(root, "Mesh")
+    nodes = ET.SubElement(mesh, "Nodes", name="all")
+    for n, p in enumerate(vm.points.tolist()):
+        ET.SubElement(nodes, "node", id=str(n + 1)).text = f"{p[0]!r},{p[1]!r},{p[2]!r}"
     eid = 1
     parts = []
     for gi, g in enumerate(vm.groups):
-        for t, cells in vm.cells.items():
+        for t, c in cells.items():
             sel = np.flatnonzero(vm.cell_data["fibre_group"][t] == gi)
             if not sel.size:
                 continue
-            name = g if len(vm.cells) == 1 else f"{g}_{febtype[t]}"
-            lines.append(f'\t\t<Elements type="{febtype[t]}" name={quoteattr(name)}>')
-            for c in cells[sel]:
-                lines.append(f'\t\t\t<elem id="{eid}">{",".join(str(int(x) + 1) for x in c)}</elem>')
+            name = g if len(cells) == 1 else f"{g}_{_FEB_TYPE[t]}"
+            part = ET.SubElement(mesh, "Elements", type=_FEB_TYPE[t], name=name)
+            for row in c[sel]:
+                ET.SubElement(part, "elem", id=str(eid)).text = ",".join(str(int(x) + 1) for x in row)
                 eid += 1
-            lines.append("\t\t</Elements>")
             parts.append((name, g, t, sel))
     for name in ("origin", "insertion"):
-        ids = vm.point_sets[name]
-        lines.append(f'\t\t<NodeSet name="{name}">{",".join(str(int(i) + 1) for i in ids)}</NodeSet>')
-    lines += ["\t</Mesh>", "\t<MeshDomains>"]
+        ET.SubElement(mesh, "NodeSet", name=name).text = ",".join(str(int(i) + 1) for i in vm.point_sets[name])
+    domains = ET.SubElement(root, "MeshDomains")
     for name, g, t, sel in parts:
-        lines.append(f'\t\t<SolidDomain name={quoteattr(name)} mat={quoteattr(g)}/>')
-    lines += ["\t</MeshDomains>", "\t<MeshData>"]
+        ET.SubElement(domains, "SolidDomain", name=name, mat=g)
+    data = ET.SubElement(root, "MeshData")
     for name, g, t, sel in parts:
-        lines.append(f'\t\t<ElementData type="mat_axis" elem_set={quoteattr(name)}>')
+        ed = ET.SubElement(data, "ElementData", type="mat_axis", elem_set=name)
         a, d = vm.cell_data["fiber"][t][sel], vm.cell_data["cross_fiber"][t][sel]
         for lid, (x, y) in enumerate(zip(a.tolist(), d.tolist()), 1):
-            lines.append(f'\t\t\t<elem lid="{lid}"><a>{x[0]!r},{x[1]!r},{x[2]!r}</a><d>{y[0]!r},{y[1]!r},{y[2]!r}</d></elem>')
-        lines.append("\t\t</ElementData>")
-    lines += ["\t</MeshData>", "</febio_spec>", ""]
-    return atomic_write_text(path, "\n".join(lines))
-
-
-# --------------------------------------------------------------------- OpenSim
-def _line_of_action(solid, n: int = 5):
-    """Origin and insertion face centroids and via points along the centre curve, mm."""
-    from ._fibres import face_centroid_area
-    c0, _ = face_centroid_area(solid, 0.0)
-    c1, _ = face_centroid_area(solid, 1.0)
-    u = 0.0 if solid.topology == "cylinder" else 0.5
-    via = solid.evaluate(np.column_stack([np.full(n, u), np.full(n, 0.5), np.linspace(0, 1, n + 2)[1:-1]]))
-    return c0, via, c1
-
-
-def _muscle_numbers(muscle: Muscle, n_fibres: int):
-    arch = architecture(muscle, n_fibres=n_fibres)
-    rows = []
-    for g, a in arch["groups"].items():
-        ids = muscle.fibre_groups()[g]
-        solid = max((muscle.solids[i].solid for i in ids), key=lambda s: s.volume())
-        c0, via, c1 = _line_of_action(solid)
-        pcsa_m2 = a["pcsa_mm2"]["with_pennation"] * 1e-6
-        rows.append({"group": g, "optimal_fiber_length_m": a["fibre_length_mm"]["mean"] * 1e-3,
-                     "pennation_rad": float(np.radians(a["pennation_line_of_action_deg"]["mean"])),
-                     "max_force_N": pcsa_m2 * SPECIFIC_TENSION_PA, "origin_m": c0 * 1e-3, "via_m": via * 1e-3,
-                     "insertion_m": c1 * 1e-3})
-    return rows
-
-
-def export_opensim(muscle: Muscle, path, *, body: str = "ground", reference_mtu_length_m: float | None = None,
-                   n_fibres: int = 1000) -> Path:
-    """OpenSim 4 model: one ``Millard2012EquilibriumMuscle`` per fibre group, metres.
-
-    Path points: the origin face centroid, via points on the centre curve, the
-    insertion face centroid, in ``body``'s frame (the document's frame scaled to
-    m). Optimal fibre length and pennation from the architecture; maximum force
-    from PCSA times a specific tension of 60 N/cm^2; tendon slack length only when
-    ``reference_mtu_length_m`` is given (minus the fibre length projected on the
-    line of action), else OpenSim's default stands.
-    """
-    rows = _muscle_numbers(muscle, n_fibres)
-    frame_path = "/ground" if body == "ground" else f"/bodyset/{body}"
-    name = "".join(c if c.isalnum() else "_" for c in str(muscle.muscle.get("name", "muscle")))
-    out = ['<?xml version="1.0" encoding="UTF-8" ?>', '<OpenSimDocument Version="40000">',
-           f'\t<Model name="{name}">',
-           f"\t\t<credits>{escape(_header(muscle).replace('units: mm', 'units: m (document mm x 0.001)'))}</credits>",
-           "\t\t<length_units>meters</length_units>", "\t\t<force_units>N</force_units>",
-           "\t\t<ForceSet>", "\t\t\t<objects>"]
-    for r in rows:
-        mname = f"{name}_{r['group']}"
-        pts = [("origin", r["origin_m"])] + [(f"via{i + 1}", p) for i, p in enumerate(r["via_m"])] + \
-              [("insertion", r["insertion_m"])]
-        out.append(f'\t\t\t\t<Millard2012EquilibriumMuscle name="{mname}">')
-        out.append("\t\t\t\t\t<GeometryPath name=\"path\">")
-        out.append("\t\t\t\t\t\t<PathPointSet>")
-        out.append("\t\t\t\t\t\t\t<objects>")
-        for pn, p in pts:
-            out.append(f'\t\t\t\t\t\t\t\t<PathPoint name="{mname}-{pn}">')
-            out.append(f"\t\t\t\t\t\t\t\t\t<socket_parent_frame>{frame_path}</socket_parent_frame>")
-            out.append(f"\t\t\t\t\t\t\t\t\t<location>{_f(p[0])} {_f(p[1])} {_f(p[2])}</location>")
-            out.append("\t\t\t\t\t\t\t\t</PathPoint>")
-        out += ["\t\t\t\t\t\t\t</objects>", "\t\t\t\t\t\t</PathPointSet>", "\t\t\t\t\t</GeometryPath>"]
-        out.append(f"\t\t\t\t\t<max_isometric_force>{_f(r['max_force_N'])}</max_isometric_force>")
-        out.append(f"\t\t\t\t\t<optimal_fiber_length>{_f(r['optimal_fiber_length_m'])}</optimal_fiber_length>")
-        if reference_mtu_length_m is not None:
-            ts = reference_mtu_length_m - r["optimal_fiber_length_m"] * np.cos(r["pennation_rad"])
-            if ts <= 0:
-                raise ParameterError("reference muscle-tendon length is shorter than the fibres")
-            out.append(f"\t\t\t\t\t<tendon_slack_length>{_f(ts)}</tendon_slack_length>")
-        out.append(f"\t\t\t\t\t<pennation_angle_at_optimal>{_f(r['pennation_rad'])}</pennation_angle_at_optimal>")
-        out.append("\t\t\t\t</Millard2012EquilibriumMuscle>")
-    out += ["\t\t\t</objects>", "\t\t</ForceSet>", "\t</Model>", "</OpenSimDocument>", ""]
-    return atomic_write_text(path, "\n".join(out))
-
-
-# ---------------------------------------------------------------------- MuJoCo
-def export_mujoco(muscle: Muscle, path, *, n_fibres: int = 1000) -> Path:
-    """MJCF model (or fragment to include): sites along each group's path, a spatial tendon, and a
-    ``<muscle>`` with force from PCSA and range from the optimal fibre length, stated in ``<custom>``; metres."""
-    rows = _muscle_numbers(muscle, n_fibres)
-    name = "".join(c if c.isalnum() else "_" for c in str(muscle.muscle.get("name", "muscle")))
-    sites, tendons, acts, custom = [], [], [], []
-    for r in rows:
-        mname = f"{name}_{r['group']}"
-        pts = [r["origin_m"], *r["via_m"], r["insertion_m"]]
-        names = [f"{mname}_s{i}" for i in range(len(pts))]
-        sites += [f'    <site name="{n}" pos="{_f(p[0])} {_f(p[1])} {_f(p[2])}" size="0.002"/>' for n, p in zip(names, pts)]
-        tendons.append(f'    <spatial name="{mname}_tendon">' + "".join(f'<site site="{n}"/>' for n in names)
-                       + "</spatial>")
-        length = float(sum(np.linalg.norm(np.diff(np.array(pts), axis=0), axis=1)))
-        l0 = r["optimal_fiber_length_m"]
-        # tendon length at optimum: the path less the fibre; lengthrange spans range 0.75..1.05 of the fibre
-        tl = length - l0
-        acts.append(f'    <muscle name="{mname}" tendon="{mname}_tendon" force="{_f(r["max_force_N"])}" '
-                    f'range="0.75 1.05" lengthrange="{_f(tl + 0.75 * l0)} {_f(tl + 1.05 * l0)}"/>')
-        custom += [f'    <numeric name="{mname}_optimal_fiber_length" data="{_f(l0)}"/>',
-                   f'    <numeric name="{mname}_pennation_at_optimal" data="{_f(r["pennation_rad"])}"/>']
-    text = "\n".join([f"<!-- {escape(_header(muscle).replace('units: mm', 'units: m'))} -->",
-                      f'<mujoco model="{name}">', '  <compiler angle="radian"/>', "  <custom>", *custom, "  </custom>",
-                      "  <worldbody>", *sites, "  </worldbody>", "  <tendon>", *tendons, "  </tendon>",
-                      "  <actuator>", *acts, "  </actuator>", "</mujoco>", ""])
-    return atomic_write_text(path, text)
+            e = ET.SubElement(ed, "elem", lid=str(lid))
+            ET.SubElement(e, "a").text = f"{x[0]!r},{x[1]!r},{x[2]!r}"
+            ET.SubElement(e, "d").text = f"{y[0]!r},{y[1]!r},{y[2]!r}"
+    ET.indent(root, space="\t")
+    with replacing(path) as tmp:
+        ET.ElementTree(root).write(tmp, encoding="ISO-8859-1", xml_declaration=True)
+        pts, back, axes = read_febio_mesh(tmp)
+        _check_read_back(pts, back, "febio", summary, path)
+        for name, (a, d) in axes.items():
+            if not (np.allclose(np.linalg.norm(a, axis=1), 1, atol=1e-9)
+                    and np.allclose(np.einsum("nd,nd->n", a, d), 0, atol=1e-9)):
+                raise MyosolidError(f"{path}: mat_axis of {name} is not unit and orthogonal", code="EXPORT_AXES")
+    return ExportResult(path, _summary_lines(summary, vm), summary.as_dict())
 
 
 # ------------------------------------------------------------------------- EXR
-def export_exr(muscle: Muscle, path, *, resolution=(9, 32, 17), solid_id: str | None = None) -> Path:
-    """Bake position (mm), unit fibre direction and det J of one solid on a (u, v, w) grid into an EXR image.
+def export_exr(muscle: Muscle, path, *, resolution=(9, 32, 17), solids=None) -> ExportResult:
+    """Bake position (mm), unit fibre direction and det J of solids on a (u, v, w) grid into an EXR image.
 
-    Layout (documented in the spec): width n_v, height n_u * n_w; pixel (x = j, y = k n_u + i) holds the
-    node (u_i, v_j, w_k) of uniform grids (v excludes 1 when periodic). Channels, 32-bit float:
-    ``P.X P.Y P.Z``, ``F.X F.Y F.Z``, ``J``. Header attributes give the grid and units.
+    One part per body (the root solids by default; ``solids`` names others), named by solid id. Layout
+    (documented in the spec): width n_v, height n_u * n_w; pixel (x = j, y = k n_u + i) holds the node
+    (u_i, v_j, w_k) of uniform grids (v excludes 1 when periodic). Channels, 32-bit float: ``P.X P.Y P.Z``,
+    ``F.X F.Y F.Z``, ``J``. Header attributes give the grid, units and solid.
     """
     import OpenEXR
 
-    rec = muscle.solids[solid_id or next(iter(muscle.solids))]
-    s = rec.solid
+    path = Path(path)
+    ids = _bodies(muscle, solids)
     nu, nv, nw = (int(r) for r in resolution)
-    u = np.linspace(0, 1, nu)
-    v = np.arange(nv) / nv if s.periodic[1] else np.linspace(0, 1, nv)
-    w = np.linspace(0, 1, nw)
-    g = np.stack(np.meshgrid(u, v, w, indexing="ij"), -1)           # (nu, nv, nw, 3)
-    x, J = s.position_and_jacobian(g.reshape(-1, 3))
-    det = np.linalg.det(J)
-    f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
-    f[~np.all(np.isfinite(f), axis=1)] = 0.0
+    parts = []
+    for sid in ids:
+        s = muscle.solids[sid].solid
+        u = np.linspace(0, 1, nu)
+        v = np.arange(nv) / nv if s.periodic[1] else np.linspace(0, 1, nv)
+        w = np.linspace(0, 1, nw)
+        g = np.stack(np.meshgrid(u, v, w, indexing="ij"), -1)
+        x, J = s.position_and_jacobian(g.reshape(-1, 3))
+        det = np.linalg.det(J)
+        f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
+        f[~np.all(np.isfinite(f), axis=1)] = 0.0
 
-    def img(a):  # (nu, nv, nw) -> (nw * nu, nv) rows y = k nu + i
-        return np.ascontiguousarray(a.reshape(nu, nv, nw).transpose(2, 0, 1).reshape(nw * nu, nv), dtype=np.float32)
+        def img(a):  # (nu, nv, nw) -> (nw * nu, nv) rows y = k nu + i
+            return np.ascontiguousarray(a.reshape(nu, nv, nw).transpose(2, 0, 1).reshape(nw * nu, nv),
+                                        dtype=np.float32)
 
-    chans = {f"P.{c}": img(x[:, a]) for a, c in enumerate("XYZ")}
-    chans |= {f"F.{c}": img(f[:, a]) for a, c in enumerate("XYZ")}
-    chans["J"] = img(det)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
-              "myosolid_grid": f"{nu} {nv} {nw}", "myosolid_units": "mm", "myosolid_solid": rec.id,
-              "myosolid_layout": "x = v index, y = w index * n_u + u index"}
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp.exr")
-    try:
-        with OpenEXR.File(header, chans) as out:
-            out.write(str(tmp))
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return Path(path)
+        chans = {f"P.{c}": img(x[:, a]) for a, c in enumerate("XYZ")}
+        chans |= {f"F.{c}": img(f[:, a]) for a, c in enumerate("XYZ")}
+        chans["J"] = img(det)
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+                  "myosolid_grid": f"{nu} {nv} {nw}", "myosolid_units": "mm", "myosolid_solid": sid,
+                  "myosolid_layout": "x = v index, y = w index * n_u + u index"}
+        parts.append(OpenEXR.Part(header, chans, name=sid))
+    with replacing(path) as tmp, OpenEXR.File(parts) as out:
+        out.write(str(tmp))
+    return ExportResult(path, [f"{len(ids)} part{'s' if len(ids) > 1 else ''}: {', '.join(ids)}; grid {nu}x{nv}x{nw}"],
+                        {"bodies": ids})
 
 
 # ------------------------------------------------------------------- USD tets
-def export_usd_tetmesh(muscle: Muscle, path, *, resolution=(4, 24, 16)) -> Path:
-    """A USD stage with a ``TetMesh`` per fibre group (per-tet ``fiber`` and per-point ``fiber`` primvars,
-    ``fibreGroup`` and ``solidId``) beside a display ``Mesh`` of its surface; mm, metersPerUnit 0.001."""
-    import os
-    import tempfile
-
+def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, solids=None) -> ExportResult:
+    """A USD stage with one ``TetMesh`` per body: a ``GeomSubset`` (family ``fibreGroup``) per fibre group,
+    per-tet ``fiber`` and per-point ``fiberPoint`` primvars, ``solidId``; beside it a display ``Mesh`` of its
+    surface; mm, metersPerUnit 0.001, the document's frame."""
     from pxr import Kind, Sdf, Usd, UsdGeom, Vt
 
-    vm = muscle_volume_mesh(muscle, resolution, kind="tet")
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)
-    try:
-        stage = Usd.Stage.CreateNew(tmp)
+    vm, summary = muscle_mesh(muscle, resolution, kind="tet", solids=_bodies(muscle, solids) if solids else None)
+    q = element_quality(vm.points, vm.cells, "gmsh")
+    if not q.positive:  # USD tets have no convention of their own beyond the right-handed one checked here
+        raise MyosolidError(f"{path}: {q.n_nonpositive} tetrahedra are not positive", code="EXPORT_ELEMENT_INVERTED")
+    with replacing(path, exists=False) as tmp:
+        stage = Usd.Stage.CreateNew(str(tmp))
         UsdGeom.SetStageMetersPerUnit(stage, 0.001)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
         root = UsdGeom.Xform.Define(stage, "/Muscle")
         stage.SetDefaultPrim(root.GetPrim())
         Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
         tets = vm.cells["tetra"]
-        for gi, g in enumerate(vm.groups):
-            sel = np.flatnonzero(vm.cell_data["fibre_group"]["tetra"] == gi)
+        body = vm.cell_data["body"]["tetra"]
+        for bi, bid in enumerate(vm.bodies):
+            sel = np.flatnonzero(body == bi)
             used, local = np.unique(tets[sel], return_inverse=True)
             t = local.reshape(-1, 4)
-            safe = "".join(c if c.isalnum() else "_" for c in g)
-            tm = UsdGeom.TetMesh.Define(stage, f"/Muscle/{safe}")
+            tm = UsdGeom.TetMesh.Define(stage, f"/Muscle/{_safe(bid)}")
             pts = vm.points[used]
             tm.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
             tm.CreateTetVertexIndicesAttr().Set(Vt.Vec4iArray.FromNumpy(t.astype(np.int32)))
             surf = UsdGeom.TetMesh.ComputeSurfaceFaces(tm, Usd.TimeCode.Default())
             tm.CreateSurfaceFaceVertexIndicesAttr().Set(surf)
-            tm.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([pts.min(0), pts.max(0)], dtype=np.float32)))
+            ext = Vt.Vec3fArray.FromNumpy(np.array([pts.min(0), pts.max(0)], dtype=np.float32))
+            tm.CreateExtentAttr().Set(ext)
             pv = UsdGeom.PrimvarsAPI(tm)
             pv.CreatePrimvar("fiber", Sdf.ValueTypeNames.Float3Array, UsdGeom.Tokens.uniform).Set(
                 Vt.Vec3fArray.FromNumpy(vm.cell_data["fiber"]["tetra"][sel].astype(np.float32)))
@@ -369,27 +604,29 @@ def export_usd_tetmesh(muscle: Muscle, path, *, resolution=(4, 24, 16)) -> Path:
                 Vt.Vec3fArray.FromNumpy(vm.point_data["fiber"][used].astype(np.float32)))
             pv.CreatePrimvar("solidId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
                 Vt.IntArray.FromNumpy(vm.cell_data["solid_id"]["tetra"][sel].astype(np.int32)))
-            tm.GetPrim().CreateAttribute("myosolid:fibreGroup", Sdf.ValueTypeNames.Token, False,
-                                         Sdf.VariabilityUniform).Set(g)
-            disp = UsdGeom.Mesh.Define(stage, f"/Muscle/{safe}_display")
+            grp = vm.cell_data["fibre_group"]["tetra"][sel]
+            for gi, g in enumerate(vm.groups):
+                members = np.flatnonzero(grp == gi)
+                if members.size:
+                    UsdGeom.Subset.CreateGeomSubset(tm, _safe(g), UsdGeom.Tokens.tetrahedron,
+                                                    Vt.IntArray.FromNumpy(members.astype(np.int32)), "fibreGroup",
+                                                    UsdGeom.Tokens.partition)
+            UsdGeom.Subset.SetFamilyType(tm, "fibreGroup", UsdGeom.Tokens.partition)
+            disp = UsdGeom.Mesh.Define(stage, f"/Muscle/{_safe(bid)}_display")
             disp.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
             faces = np.asarray(surf).reshape(-1, 3)
             disp.CreateFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(faces)))
             disp.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(faces.astype(np.int32).ravel()))
-            disp.CreateExtentAttr().Set(Vt.Vec3fArray.FromNumpy(np.array([pts.min(0), pts.max(0)], dtype=np.float32)))
+            disp.CreateExtentAttr().Set(ext)
         stage.GetRootLayer().Save()
         del stage
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return ExportResult(path, _summary_lines(summary, vm), summary.as_dict())
 
 
-def export(muscle: Muscle, fmt: str, path, **kw) -> Path:
-    """Dispatch to the exporter of a format (see :data:`EXPORT_FORMATS`)."""
-    if fmt not in EXPORT_FORMATS:
-        raise ParameterError(f"format: got {fmt!r}; need one of {', '.join(EXPORT_FORMATS)}")
+# -------------------------------------------------------------------- dispatch
+def export(muscle: Muscle, fmt: str, path, **kw) -> ExportResult:
+    """Write ``muscle`` as format ``fmt`` (see :data:`EXPORT_FORMATS`) to ``path``, whose suffix must agree."""
+    check_suffix(fmt, path)
     if fmt in ("obj", "stl", "ply", "glb"):
         return export_boundary(muscle, path, **kw)
     if fmt in ("vtu", "msh", "inp"):
@@ -397,6 +634,8 @@ def export(muscle: Muscle, fmt: str, path, **kw) -> Path:
     if fmt == "usd":
         from ._usd import export_usd, register
         register()
-        return export_usd(muscle, path, **kw)
-    return {"feb": export_febio, "osim": export_opensim, "mjcf": export_mujoco, "exr": export_exr,
-            "usd-tetmesh": export_usd_tetmesh}[fmt](muscle, path, **kw)
+        return ExportResult(Path(export_usd(muscle, path, **kw)), [], {})
+    if fmt in ("osim", "mjcf"):
+        from ._simulators import export_mujoco, export_opensim
+        return (export_opensim if fmt == "osim" else export_mujoco)(muscle, path, **kw)
+    return {"feb": export_febio, "exr": export_exr, "usd-tetmesh": export_usd_tetmesh}[fmt](muscle, path, **kw)

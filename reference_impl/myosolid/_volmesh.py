@@ -4,75 +4,141 @@ The grid of a solid at resolution (r_u, r_v, r_w) is a structured mesh aligned
 with the fibres: cell (i, j, k) spans [u_i, u_i+1] x [v_j, v_j+1] x [w_k, w_k+1].
 On a cylinder the cells touching the axis are wedges (their axis edge is one
 node per w). The tetrahedral version splits every hexahedron into six and every
-wedge into three, with positive volume. Cell data: ``fiber`` (unit dV/dw at the
-cell's parametric centre), ``cross_fiber`` (unit, the part of dV/du orthogonal to
-the fibre), ``fibre_group`` and ``solid_id`` (integers, names in ``groups`` and
-``solids``); point data: ``uvw`` and ``fiber``. Node sets ``origin`` (w = 0) and
-``insertion`` (w = 1). Cells are ordered solid by solid, then k, j, i (w slowest),
-the same in every format.
+wedge into three, with positive volume.
+
+Cells are held in one canonical, positive numbering (that of Gmsh, Abaqus and
+FEBio; :data:`NODE_ORDER` gives the permutation into each format's own, VTK's
+wedge being the one that differs) and checked with :mod:`._elements`.
+
+:func:`muscle_mesh` is what exports write. By default it meshes each root solid
+(one that is nested in no other) as one conforming body, refined per solid and
+per direction until every element is positive and the mesh volume is within
+``tol`` of the solid's exact volume. Each element carries the fibre group and
+fibre direction of the nested compartment that holds its centre (found by
+inverting the centre into the compartments, deepest first); elements in no
+compartment carry the body's own direction and group (``whole`` if it has none).
+With ``solids=[...]`` the named solids are meshed as separate bodies, each with
+its own group and direction (they may overlap: the caller asked for them).
+
+Cell data: ``fiber`` (unit), ``cross_fiber`` (unit, orthogonal to the fibre),
+``fibre_group`` and ``solid_id`` (integers, names in ``groups`` and ``solids``:
+``solid_id`` is the region's solid), ``body`` (index in ``bodies``) and
+``grid_cell``. Point data: ``uvw`` and ``fiber`` (of the body). Node sets
+``origin`` (w = 0) and ``insertion`` (w = 1), and ``<body>_origin``,
+``<body>_insertion``. Cells are ordered body by body, then k, j, i (w slowest).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._errors import ParameterError
+from ._elements import element_quality
+from ._errors import MyosolidError, ParameterError
 from ._solid import BSplineSolid
 
-__all__ = ["VolumeMesh", "volume_mesh", "muscle_volume_mesh"]
+__all__ = ["VolumeMesh", "volume_mesh", "muscle_mesh", "MeshSummary", "NODE_ORDER", "in_format",
+           "DEFAULT_RESOLUTION", "VOLUME_TOLERANCE"]
 
-# Hexahedron (VTK / Gmsh / Abaqus order): bottom quad at w_k counter-clockwise seen from +w, then top.
+DEFAULT_RESOLUTION = (4, 24, 16)
+VOLUME_TOLERANCE = 0.005          # |mesh volume / exact volume - 1| an export accepts
+MAX_CELLS = 400_000               # per body, while refining
+
+# Hexahedron: bottom quad at w_k counter-clockwise seen from +w, then the top one.
 _HEX = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]
 # six tetrahedra of a hexahedron around its diagonal 0-6, each positively oriented
 _HEX_TETS = [(0, 1, 2, 6), (0, 2, 3, 6), (0, 3, 7, 6), (0, 7, 4, 6), (0, 4, 5, 6), (0, 5, 1, 6)]
-# a wedge at the axis: nodes (axis k, (1,j,k), (1,j+1,k), axis k+1, (1,j,k+1), (1,j+1,k+1))
+# a wedge at the axis: nodes (axis k, (1,j,k), (1,j+1,k), axis k+1, (1,j,k+1), (1,j+1,k+1)): the base is
+# counter-clockwise seen from the top, as Gmsh, Abaqus and FEBio number it
 _WEDGE_TETS = [(0, 1, 2, 5), (0, 1, 5, 4), (0, 4, 5, 3)]
+
+# canonical numbering -> each format's: cells_in_format = cells[:, NODE_ORDER[fmt][type]]
+NODE_ORDER = {
+    "gmsh": {"hexahedron": list(range(8)), "wedge": list(range(6)), "tetra": list(range(4))},
+    "abaqus": {"hexahedron": list(range(8)), "wedge": list(range(6)), "tetra": list(range(4))},
+    "febio": {"hexahedron": list(range(8)), "wedge": list(range(6)), "tetra": list(range(4))},
+    "vtk": {"hexahedron": list(range(8)), "wedge": [0, 2, 1, 3, 5, 4], "tetra": list(range(4))},
+}
+
+
+def in_format(cells: dict, fmt: str) -> dict:
+    """Cells renumbered from the canonical order into format ``fmt``'s own."""
+    return {t: np.asarray(c)[:, NODE_ORDER[fmt][t]] for t, c in cells.items()}
 
 
 @dataclass
 class VolumeMesh:
     points: np.ndarray
-    cells: dict                        # cell type -> (n, k) int array (meshio names)
+    cells: dict                        # cell type -> (n, k) int array (meshio names), canonical numbering
     cell_data: dict = field(default_factory=dict)   # name -> {cell type: array}
     point_data: dict = field(default_factory=dict)
     point_sets: dict = field(default_factory=dict)   # name -> int array of nodes
     groups: list = field(default_factory=list)
     solids: list = field(default_factory=list)
+    bodies: list = field(default_factory=list)
 
-    def to_meshio(self):
+    def to_meshio(self, fmt: str = "vtk"):
+        """A meshio mesh with cells numbered as format ``fmt`` wants them."""
         import meshio
-        types = list(self.cells)
-        return meshio.Mesh(self.points, [(t, self.cells[t]) for t in types],
+        cells = in_format(self.cells, fmt)
+        types = list(cells)
+        return meshio.Mesh(self.points, [(t, cells[t]) for t in types],
                            point_data=self.point_data,
                            cell_data={k: [v[t] for t in types] for k, v in self.cell_data.items()},
                            point_sets=self.point_sets)
 
     def cell_volumes(self) -> dict:
-        """Volume of every cell (tetra exactly; hexahedra and wedges by their tetrahedra)."""
+        """Volume of every cell (the integral of det J of its shape functions)."""
+        from ._elements import element_jacobians
         out = {}
         for t, c in self.cells.items():
-            split = {"tetra": [(0, 1, 2, 3)], "hexahedron": _HEX_TETS, "wedge": _WEDGE_TETS}[t]
-            if t == "wedge":
-                c = c[:, [0, 2, 1, 3, 5, 4]]  # back from the VTK winding to the one of _WEDGE_TETS
-            vol = 0.0
-            for a, b, cc, d in split:
-                p = self.points
-                vol = vol + np.einsum("ij,ij->i", np.cross(p[c[:, b]] - p[c[:, a]], p[c[:, cc]] - p[c[:, a]]),
-                                      p[c[:, d]] - p[c[:, a]]) / 6.0
-            out[t] = vol
+            J, w = element_jacobians(self.points, c, t, "gmsh")
+            out[t] = np.einsum("mq,q->m", np.linalg.det(J), w)
+        return out
+
+    def select(self, cell_type: str, mask: np.ndarray) -> np.ndarray:
+        return self.cells[cell_type][mask]
+
+
+@dataclass
+class MeshSummary:
+    """What an export's mesh is: per body its resolution, volume error and worst element."""
+
+    bodies: list                      # dicts: solid, resolution, cells, exact_volume_mm3, mesh_volume_mm3,
+    #                                   volume_error, min_scaled_jacobian, refined
+    regions: dict                     # fibre group -> number of cells
+    separate_bodies: bool             # True when solids were asked for by name (they may overlap)
+
+    def as_dict(self) -> dict:
+        return {"bodies": self.bodies, "regions": self.regions, "separate_bodies": self.separate_bodies}
+
+    def lines(self) -> list[str]:
+        out = []
+        for b in self.bodies:
+            out.append(f"body {b['solid']}: {b['cells']} cells at {'x'.join(map(str, b['resolution']))}"
+                       f"{' (refined)' if b['refined'] else ''}, volume {b['mesh_volume_mm3']:.1f} mm^3 "
+                       f"({100 * b['volume_error']:+.2f} % of exact), min scaled Jacobian "
+                       f"{b['min_scaled_jacobian']:.3f}")
+        if self.regions:
+            out.append("regions: " + ", ".join(f"{g} {n}" for g, n in self.regions.items()))
         return out
 
 
-def volume_mesh(solid: BSplineSolid, resolution=(4, 24, 16), *, kind: str = "hex", solid_id: int = 0,
-                group_id: int = 0) -> VolumeMesh:
-    """The fibre-aligned volumetric mesh of one solid (see the module notes)."""
-    if kind not in ("hex", "tet"):
-        raise ParameterError(f"kind: got {kind!r}; need 'hex' or 'tet'")
+def _resolution(resolution) -> tuple[int, int, int]:
     res = tuple(int(r) for r in (resolution if isinstance(resolution, (list, tuple)) else (resolution,) * 3))
     if len(res) != 3 or min(res) < 1:
         raise ParameterError(f"resolution: got {resolution!r}; need three positive integers")
+    return res
+
+
+def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", solid_id: int = 0,
+                group_id: int = 0) -> VolumeMesh:
+    """The fibre-aligned volumetric mesh of one solid at one resolution (see the module notes)."""
+    if kind not in ("hex", "tet"):
+        raise ParameterError(f"kind: got {kind!r}; need 'hex' or 'tet'")
+    res = _resolution(resolution)
     per = solid.periodic
     counts = [r if p else r + 1 for r, p in zip(res, per)]
     grids = [np.arange(c) / r for c, r in zip(counts, res)]
@@ -104,8 +170,7 @@ def volume_mesh(solid: BSplineSolid, resolution=(4, 24, 16), *, kind: str = "hex
     fib = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
     cross = J[:, :, 0] - np.einsum("nd,nd->n", J[:, :, 0], fib)[:, None] * fib
     cross /= np.linalg.norm(cross, axis=1, keepdims=True)
-    sign = 1.0 if solid.signed_volume() > 0 else -1.0
-    if sign < 0:  # left-handed: mirror the node order so every cell has positive volume
+    if solid.signed_volume() < 0:  # left-handed: mirror the node order so every cell has positive volume
         hex_cells = hex_cells[:, [0, 3, 2, 1, 4, 7, 6, 5]]
         wedge_cells = wedge_cells[:, [0, 2, 1, 3, 5, 4]]
     cells, data_f, data_c = {}, {}, {}
@@ -114,10 +179,8 @@ def volume_mesh(solid: BSplineSolid, resolution=(4, 24, 16), *, kind: str = "hex
             cells["hexahedron"] = hex_cells
             data_f["hexahedron"], data_c["hexahedron"] = fib[hexes], cross[hexes]
         if wedge.any():
-            # meshio (VTK) wedge: the base triangle is wound the other way round from its top
-            cells["wedge"] = wedge_cells[:, [0, 2, 1, 3, 5, 4]]
+            cells["wedge"] = wedge_cells
             data_f["wedge"], data_c["wedge"] = fib[wedge], cross[wedge]
-        # keep one cell order: hexahedra and wedges are interleaved by k; record the global index
         cell_index = {"hexahedron": np.flatnonzero(hexes), "wedge": np.flatnonzero(wedge)}
     else:
         tets, owner = [], []
@@ -140,27 +203,183 @@ def volume_mesh(solid: BSplineSolid, resolution=(4, 24, 16), *, kind: str = "hex
     bad = ~np.all(np.isfinite(pfib), axis=1)
     if np.any(bad):  # nodes where dV/dw vanishes: none on a valid solid, but never write NaN
         pfib[bad] = 0.0
-    mesh = VolumeMesh(points, cells,
+    return VolumeMesh(points, cells,
                       cell_data={"fiber": data_f, "cross_fiber": data_c,
                                  "fibre_group": {t: np.full(len(c), group_id, dtype=np.int32) for t, c in cells.items()},
                                  "solid_id": {t: np.full(len(c), solid_id, dtype=np.int32) for t, c in cells.items()},
+                                 "body": {t: np.zeros(len(c), dtype=np.int32) for t, c in cells.items()},
                                  "grid_cell": {t: cell_index[t].astype(np.int32) for t in cells}},
                       point_data={"uvw": params, "fiber": pfib},
                       point_sets={"origin": np.flatnonzero(params[:, 2] == 0.0),
-                                  "insertion": np.flatnonzero(params[:, 2] == 1.0)})
-    return mesh
+                                  "insertion": np.flatnonzero(params[:, 2] == 1.0)},
+                      bodies=[])
 
 
-def muscle_volume_mesh(muscle, resolution=(4, 24, 16), *, kind: str = "hex", solids=None) -> VolumeMesh:
-    """One mesh with every (or the named) solids of a muscle, fibre groups as integer parts."""
-    ids = list(solids) if solids is not None else list(muscle.solids)
-    groups = sorted({muscle.solids[i].fibre_group or "whole" for i in ids})
-    parts = []
+def _cell_count(solid: BSplineSolid, res, kind: str) -> int:
+    n = res[0] * res[1] * res[2]
+    return 6 * n if kind == "tet" else n
+
+
+def _grid_cell(solid: BSplineSolid, res, index: int) -> tuple[int, int, int]:
+    ru, rv, _ = res
+    return index % ru, (index // ru) % rv, index // (ru * rv)
+
+
+def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex",
+                  tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS, name: str = "solid"):
+    """The mesh of a solid at ``resolution``, refined per direction until every element is positive (at its
+    corners and integration points) and its volume is within ``tol`` of the exact one.
+
+    Each step tries 1.5 times the cells along u, v and w and keeps the one with the fewest non-positive
+    elements, then the smallest volume error. Returns ``(mesh, info)``.
+
+    Raises
+    ------
+    MyosolidError
+        ``EXPORT_ELEMENT_INVERTED`` (naming the first bad element) or ``EXPORT_VOLUME_UNRESOLVED`` when
+        ``max_cells`` is reached first.
+    """
+    res = _resolution(resolution)
+    exact = solid.volume()
+
+    def measure(r):
+        m = volume_mesh(solid, r, kind=kind)
+        q = element_quality(m.points, m.cells, "gmsh")
+        return m, q, q.volume / exact - 1.0
+
+    mesh, q, err = measure(res)
+    start = res
+    while not (q.positive and abs(err) <= tol):
+        best = None
+        for a in range(3):
+            r = list(res)
+            r[a] = max(r[a] + 1, math.ceil(1.5 * r[a]))
+            if _cell_count(solid, r, kind) > max_cells:
+                continue
+            cand = measure(tuple(r))
+            key = (cand[1].n_nonpositive, abs(cand[2]), _cell_count(solid, r, kind))
+            if best is None or key < best[0]:
+                best = (key, tuple(r), cand)
+        if best is None:
+            if not q.positive:
+                t, i = q.first_nonpositive
+                g = mesh.cell_data["grid_cell"][t][i]
+                ijk = _grid_cell(solid, res, int(g))
+                raise MyosolidError(
+                    f"solid {name!r}: {q.n_nonpositive} elements stay inverted at {max_cells} cells; the first is "
+                    f"{t} {i} (grid cell i, j, k = {ijk} at resolution {res}); the solid may fold there "
+                    "(run `myosolid validate`)", code="EXPORT_ELEMENT_INVERTED")
+            raise MyosolidError(f"solid {name!r}: the mesh volume stays {100 * err:+.2f} % off the exact volume at "
+                                f"{max_cells} cells (need within {100 * tol:.2f} %)", code="EXPORT_VOLUME_UNRESOLVED")
+        res = best[1]
+        mesh, q, err = best[2]
+    info = {"solid": name, "resolution": list(res), "cells": int(sum(len(c) for c in mesh.cells.values())),
+            "exact_volume_mm3": float(exact), "mesh_volume_mm3": float(q.volume), "volume_error": float(err),
+            "min_scaled_jacobian": float(q.min_scaled_jacobian), "refined": res != start}
+    return mesh, info
+
+
+def _roots(muscle) -> list[str]:
+    children = {link.child for link in muscle.nesting}
+    return [i for i in muscle.solids if i not in children]
+
+
+def _descendants(muscle, root: str) -> list[tuple[int, str]]:
+    """Solids nested (directly or not) in ``root``, with their depth below it."""
+    kids: dict = {}
+    for link in muscle.nesting:
+        kids.setdefault(link.parent, []).append(link.child)
+    out, frontier, depth = [], [root], 0
+    while frontier:
+        depth += 1
+        frontier = [c for p in frontier for c in kids.get(p, [])]
+        out += [(depth, c) for c in frontier]
+    return out
+
+
+def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id: str, res, groups: list,
+                    solids: list) -> None:
+    """Group, fibre direction and region solid of each cell from the compartment holding its centre."""
+    from ._nesting import invert
+
+    # deepest first (a compartment inside a compartment wins), then big ones first: each claims its cells, so
+    # fewer points are tried on the next; two starts and 30 damped Newton steps decide inside or outside
+    nested = [(d, c) for d, c in _descendants(muscle, body_id) if muscle.solids[c].fibre_group]
+    if not nested:
+        return
+    comps = [c for d, c in sorted(nested, key=lambda dc: (-dc[0], -muscle.solids[dc[1]].solid.volume()))]
+    ru, rv, rw = res
+    for t in mesh.cells:
+        g = mesh.cell_data["grid_cell"][t]
+        i, j, k = g % ru, (g // ru) % rv, g // (ru * rv)
+        uvw = np.stack([(i + 0.5) / ru, (j + 0.5) / rv, (k + 0.5) / rw], -1)
+        uniq, back = np.unique(uvw, axis=0, return_inverse=True)
+        back = back.ravel()
+        x = body_solid.evaluate(uniq)
+        owner = np.full(len(uniq), -1)
+        fib = np.zeros((len(uniq), 3))
+        cross = np.zeros((len(uniq), 3))
+        for cid in comps:
+            todo = np.flatnonzero(owner < 0)
+            if not todo.size:
+                break
+            child = muscle.solids[cid].solid
+            p, inside = invert(child, x[todo], candidates=2, max_iter=30)
+            hit = todo[inside]
+            if not hit.size:
+                continue
+            J = child.jacobian(p[inside])
+            f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
+            c = J[:, :, 0] - np.einsum("nd,nd->n", J[:, :, 0], f)[:, None] * f
+            c /= np.linalg.norm(c, axis=1, keepdims=True)
+            owner[hit] = solids.index(cid) if cid in solids else len(solids)
+            if cid not in solids:
+                solids.append(cid)
+            fib[hit], cross[hit] = f, c
+        have = owner[back] >= 0
+        sel = np.flatnonzero(have)
+        grp = mesh.cell_data["fibre_group"][t]
+        sid = mesh.cell_data["solid_id"][t]
+        for s in np.unique(owner[back][sel]):
+            rows = sel[owner[back][sel] == s]
+            gname = muscle.solids[solids[s]].fibre_group
+            if gname not in groups:
+                groups.append(gname)
+            grp[rows] = groups.index(gname)
+            sid[rows] = s
+        mesh.cell_data["fiber"][t][sel] = fib[back][sel]
+        mesh.cell_data["cross_fiber"][t][sel] = cross[back][sel]
+
+
+def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", solids=None,
+                tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS):
+    """The volumetric mesh an export writes: one body per root solid with compartments as regions, or the
+    named ``solids`` as separate bodies (see the module notes). Returns ``(VolumeMesh, MeshSummary)``."""
+    separate = solids is not None
+    ids = list(solids) if separate else _roots(muscle)
+    for i in ids:
+        if i not in muscle.solids:
+            raise ParameterError(f"solids: no solid {i!r}; the document has {', '.join(muscle.solids)}")
+    if not ids:
+        raise ParameterError("solids: need at least one solid id")
+    groups: list = []
+    region_solids: list = list(ids)
+    parts, infos = [], []
     offset = 0
-    for sid, i in enumerate(ids):
-        rec = muscle.solids[i]
-        m = volume_mesh(rec.solid, resolution, kind=kind, solid_id=sid, group_id=groups.index(rec.fibre_group or "whole"))
+    for b, sid in enumerate(ids):
+        rec = muscle.solids[sid]
+        g = rec.fibre_group or "whole"
+        if g not in groups:
+            groups.append(g)
+        m, info = adequate_mesh(rec.solid, resolution, kind=kind, tol=tol, max_cells=max_cells, name=sid)
+        for t in m.cells:
+            m.cell_data["fibre_group"][t][:] = groups.index(g)
+            m.cell_data["solid_id"][t][:] = b
+            m.cell_data["body"][t][:] = b
+        if not separate:
+            _assign_regions(muscle, m, rec.solid, sid, tuple(info["resolution"]), groups, region_solids)
         parts.append((m, offset))
+        infos.append(info)
         offset += len(m.points)
     points = np.concatenate([m.points for m, _ in parts])
     types = sorted({t for m, _ in parts for t in m.cells}, key=["hexahedron", "wedge", "tetra"].index)
@@ -172,6 +391,11 @@ def muscle_volume_mesh(muscle, resolution=(4, 24, 16), *, kind: str = "hex", sol
     sets = {}
     for name in ("origin", "insertion"):
         sets[name] = np.concatenate([m.point_sets[name] + off for m, off in parts])
-        for (m, off), i in zip(parts, ids):
-            sets[f"{i}_{name}"] = m.point_sets[name] + off
-    return VolumeMesh(points, cells, cell_data, point_data, sets, groups, ids)
+        if len(ids) > 1:
+            for (m, off), i in zip(parts, ids):
+                sets[f"{i}_{name}"] = m.point_sets[name] + off
+    vm = VolumeMesh(points, cells, cell_data, point_data, sets, groups, region_solids, list(ids))
+    regions = {}
+    for gi, gname in enumerate(groups):
+        regions[gname] = int(sum(int(np.sum(cell_data["fibre_group"][t] == gi)) for t in types))
+    return vm, MeshSummary(infos, regions, separate)

@@ -264,22 +264,44 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     """Export a muscle document: boundary meshes (obj stl ply glb), FE meshes with fibres (vtu msh inp),
-    FEBio (feb), OpenSim (osim), MuJoCo (mjcf), EXR bakes (exr), USD (usd, usd-tetmesh)."""
-    from ._document import load
-    from ._export import export
+    FEBio (feb), OpenSim (osim), MuJoCo (mjcf), EXR bakes (exr), USD (usd, usd-tetmesh).
 
+    By default the whole muscle is one body (volumetric formats: its elements carry the fibre group and
+    direction of the compartment holding them); --solids exports the named solids as separate bodies.
+    The output's suffix must agree with --to."""
+    from ._document import load
+    from ._export import check_suffix, export
+
+    try:
+        check_suffix(args.to, args.output)
+    except MyosolidError as exc:
+        print(f"myosolid: error [{exc.code}]: {exc.args[0]}", file=sys.stderr)
+        return 2
     muscle = load(args.file)
-    kw = {}
+    kw: dict = {}
+    solids = [s for s in args.solids.split(",") if s] if args.solids else None
     if args.to in ("vtu", "msh", "inp", "feb"):
         kw = {"kind": args.kind}
-        if args.resolution:
-            kw["resolution"] = tuple(args.resolution)
-    elif args.resolution and args.to in ("obj", "stl", "ply", "glb", "exr", "usd-tetmesh"):
-        kw = {"resolution": tuple(args.resolution)}
-    if args.to == "osim" and args.mtu_length is not None:
-        kw["reference_mtu_length_m"] = args.mtu_length
+    if args.resolution and args.to in ("vtu", "msh", "inp", "feb", "obj", "stl", "ply", "glb", "exr", "usd-tetmesh"):
+        kw["resolution"] = tuple(args.resolution)
+    if solids is not None:
+        if args.to in ("osim", "mjcf", "usd"):
+            print(f"myosolid: error [PARAMETER_INVALID]: --solids does not apply to --to {args.to}", file=sys.stderr)
+            return 2
+        kw["solids"] = solids
+    if args.to in ("osim", "mjcf"):
+        kw["mtu_length_m"] = args.mtu_length
+        kw["actuators"] = args.actuators
+        if args.to == "osim" and args.into:
+            kw.update(into=args.into, origin_body=args.origin_body, insertion_body=args.insertion_body)
+    elif args.into or args.mtu_length is not None:
+        print("myosolid: error [PARAMETER_INVALID]: --into and --mtu-length apply to --to osim (and mjcf for "
+              "--mtu-length)", file=sys.stderr)
+        return 2
     out = export(muscle, args.to, args.output, **kw)
-    print(f"wrote {out}")
+    for line in out.summary:
+        print(f"  {line}")
+    print(f"wrote {out.path}")
     return 0
 
 
@@ -367,16 +389,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fibres", type=int, default=2000, help="fibres per solid (default 2000)")
     p.set_defaults(func=_cmd_architecture)
 
-    p = sub.add_parser("export", help="export a document (usd)", description=_cmd_export.__doc__)
+    p = sub.add_parser("export", help="export a document (meshes, FE, simulators, images, USD)",
+                       description=_cmd_export.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")
     from ._export import EXPORT_FORMATS
     p.add_argument("--to", choices=EXPORT_FORMATS, required=True, help="target format")
-    p.add_argument("-o", "--output", required=True, help="output file")
+    p.add_argument("-o", "--output", required=True, help="output file (its suffix must agree with --to)")
+    p.add_argument("--solids", metavar="ID,...", help="export these solids as separate bodies instead of the whole "
+                   "muscle (meshes, FE, EXR, usd-tetmesh)")
     p.add_argument("--resolution", type=int, nargs=3, metavar=("RU", "RV", "RW"),
-                   help="cells (or segments) along u, v, w")
+                   help="cells (or segments) along u, v, w to start from (volumetric meshes refine until positive "
+                        "and within 0.5 %% of the exact volume)")
     p.add_argument("--kind", choices=("hex", "tet"), default="hex", help="volumetric cells (default hex)")
     p.add_argument("--mtu-length", type=float, metavar="M",
-                   help="osim: reference muscle-tendon length (m), to set the tendon slack length")
+                   help="osim, mjcf: muscle-tendon length at the neutral ankle, in metres (default: the belly + "
+                        "0.06 m); sets the tendon slack length")
+    p.add_argument("--actuators", choices=("groups", "whole"), default="groups",
+                   help="osim, mjcf: one actuator per fibre group (default) or one for the whole muscle")
+    p.add_argument("--into", metavar="MODEL.osim", help="osim: add the muscle(s) to this model instead of the "
+                   "minimal ankle model (the document's frame, in metres, is taken as the model's ground)")
+    p.add_argument("--origin-body", default="shank", help="osim --into: body of the origin and via points")
+    p.add_argument("--insertion-body", default="foot", help="osim --into: body of the heel (insertion) point")
     p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("import", help="import a Myosolid USD file as a JSON document", description=_cmd_import.__doc__)
