@@ -137,7 +137,7 @@ class TestWholeMuscleMesh:
                 assert np.allclose(np.einsum("nd,nd->n", f, vm.cell_data["cross_fiber"][t]), 0, atol=1e-9)
             # region volumes follow the compartments' exact volumes (cells are assigned by their centre)
             vols = vm.cell_volumes()
-            for g in ("posterior", "anterior"):
+            for g in ("posterior", "anterior", "aponeurosis"):   # the thin septum too: a grid line at its radius
                 gi = vm.groups.index(g)
                 got = sum(vols[t][vm.cell_data["fibre_group"][t] == gi].sum() for t in vols)
                 want = sum(m[i].volume() for i in m.fibre_groups()[g])
@@ -146,7 +146,8 @@ class TestWholeMuscleMesh:
     def test_region_fibres_come_from_the_compartment(self, muscles):
         m = muscles["vhf-right-soleus"]
         vm, summary = muscle_mesh(m)
-        ru, rv, rw = summary.bodies[0]["resolution"]
+        u, v, w = vm.grids[0]                                  # cell boundaries along u, v, w
+        ru, rv = len(u) - 1, len(v) - 1
         t = "hexahedron"
         sid = vm.cell_data["solid_id"][t]
         picks = [k for k in range(0, len(sid), 97) if vm.solids[sid[k]] != "whole"][:20]
@@ -154,13 +155,18 @@ class TestWholeMuscleMesh:
         for k in picks:
             g = int(vm.cell_data["grid_cell"][t][k])
             i, j, kk = g % ru, (g // ru) % rv, g // (ru * rv)
-            centre = m["whole"].evaluate(np.array([[(i + 0.5) / ru, (j + 0.5) / rv, (kk + 0.5) / rw]]))
+            centre = m["whole"].evaluate(np.array([[(u[i] + u[i + 1]) / 2, (v[j] + v[j + 1]) / 2,
+                                                    (w[kk] + w[kk + 1]) / 2]]))
             comp = m[vm.solids[sid[k]]]
             p, inside = comp.invert(centre)
             assert inside[0]
             d = comp.jacobian(p)[0][:, 2]
             assert np.allclose(d / np.linalg.norm(d), vm.cell_data["fiber"][t][k], atol=1e-6)
             assert vm.groups[vm.cell_data["fibre_group"][t][k]] == m.solids[vm.solids[sid[k]]].fibre_group
+
+    def test_too_few_cells_around_is_refused_before_work(self, nested):
+        with pytest.raises(ms.ParameterError, match="at least 3"):
+            muscle_mesh(nested, (1, 1, 1))
 
     def test_a_folded_solid_is_refused_naming_the_element(self):
         s = ms.box((10.0, 10.0, 20.0), shape=(2, 2, 3), degree=1)
@@ -364,10 +370,25 @@ class TestOpenSim:
         for i in range(model.getMuscles().getSize()):
             mu = model.getMuscles().get(i)
             assert mu.getTendonForce(state) > 0.3 * mu.getMaxIsometricForce()
+        for a in res.details["actuators"]:      # each path runs down the belly: no segment doubles back
+            d = np.diff(np.array([*a["shank_points_m"]]), axis=0)
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            assert np.all(np.einsum("nd,nd->n", d[1:], d[:-1]) > 0.9)
         q0, q1, l0, l1 = _osim_run(osim, res.path, 1.0)
         r0, r1, _, _ = _osim_run(osim, res.path, 0.0)
         assert l1 < l0 - 0.005                                # the muscle shortens by more than 5 mm
         assert abs(q1 - q0) > 0.1 and abs(q1 - q0) > 5 * abs(r1 - r0)
+
+    def test_one_actuator_for_the_whole_muscle_lumps_the_groups(self, muscles, tmp_path):
+        solvers.module("opensim")
+        m = muscles["vhf-right-soleus"]
+        groups = E.export(m, "osim", tmp_path / "g.osim").details["actuators"]
+        (whole,) = E.export(m, "osim", tmp_path / "w.osim", actuators="whole").details["actuators"]
+        f = np.array([a["max_force_N"] for a in groups])
+        assert whole["max_force_N"] == pytest.approx(f.sum(), rel=1e-12)
+        lo = min(a["optimal_fibre_length_m"] for a in groups)
+        hi = max(a["optimal_fibre_length_m"] for a in groups)
+        assert lo <= whole["optimal_fibre_length_m"] <= hi        # not the solid's 30 cm long w-lines
 
     def test_into_an_existing_model(self, muscles, tmp_path):
         osim = solvers.module("opensim")
@@ -403,10 +424,14 @@ class TestOpenSim:
     def test_mtu_length_in_metres_or_a_clear_error(self, muscles, tmp_path, capsys):
         solvers.module("opensim")
         doc = CATALOGUE["vhm-right-soleus"]
-        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "a.osim"), "--mtu-length", "32"]) == 1
+        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "a.osim"), "--mtu-length", "40"]) == 1
         err = capsys.readouterr().err
-        assert "EXPORT_MTU_LENGTH" in err and "centimetres" in err
+        assert "EXPORT_MTU_LENGTH" in err and "centimetres: try 0.4" in err
+        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "a.osim"), "--mtu-length", "320"]) == 1
+        assert "millimetres (0.32 m), but that is shorter than the belly" in capsys.readouterr().err
         assert not (tmp_path / "a.osim").exists()
+        assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "c.osim"), "--mtu-length", "1.5"]) == 1
+        assert "try" not in capsys.readouterr().err               # no conversion lands in range: no guess
         assert main(["export", str(doc), "--to", "osim", "-o", str(tmp_path / "b.osim"), "--mtu-length", "0.4"]) == 0
 
 
@@ -501,6 +526,25 @@ class TestCli:
         assert "separate bodies" in capsys.readouterr().out
         side = json.loads((tmp_path / "s.vtu.json").read_text())
         assert side["bodies"] == ["whole", "inner"] and side["mesh"]["separate_bodies"]
+
+    @pytest.mark.parametrize("extra", [["--to", "mjcf", "-o", "m.xml", "--into", "x.osim"],
+                                       ["--to", "glb", "-o", "m.glb", "--kind", "tet"],
+                                       ["--to", "osim", "-o", "m.osim", "--solids", "whole"],
+                                       ["--to", "osim", "-o", "m.osim", "--origin-body", "tibia"],
+                                       ["--to", "vtu", "-o", "m.vtu", "--solids", "whole,whole"],
+                                       ["--to", "vtu", "-o", "m.vtu", "--solids", ""]])
+    def test_options_that_do_not_apply_are_refused(self, tmp_path, extra, capsys, monkeypatch):
+        monkeypatch.chdir(tmp_path)
+        assert main(["export", str(NESTED), *extra]) == 2
+        assert "PARAMETER_INVALID" in capsys.readouterr().err
+        assert not any(tmp_path.iterdir())
+
+    def test_an_output_that_cannot_be_written_is_named(self, tmp_path, capsys):
+        (tmp_path / "d.stl").mkdir()
+        assert main(["export", str(NESTED), "--to", "stl", "-o", str(tmp_path / "d.stl")]) == 1
+        err = capsys.readouterr().err
+        assert "FILE_UNWRITABLE" in err and "d.stl:" in err and ".tmp" not in err
+        assert [p.name for p in tmp_path.iterdir()] == ["d.stl"]
 
     def test_unknown_format_is_a_usage_error(self, tmp_path):
         with pytest.raises(SystemExit) as info:

@@ -117,6 +117,15 @@ class TestConformance:
         r = V.validate_file(tmp_path / "missing.myosolid.json")
         assert r.codes() == ["FILE_UNREADABLE"] and not r.valid
 
+    @pytest.mark.parametrize("data,line,column", [(b'{\n  "format": "myosolid",\n  "units" "mm"\n}', 3, 11),
+                                                  (b"\x89PNG\r\n", 1, 1)])
+    def test_parse_errors_say_where(self, tmp_path, data, line, column):
+        p = tmp_path / "bad.myosolid.json"
+        p.write_bytes(data)
+        (issue,) = V.validate_file(p).issues
+        assert issue.code == "JSON_PARSE_ERROR" and issue.line == line
+        assert f"(line {line}, column {column})" in issue.message and "{" not in issue.message
+
     def test_internal_error(self, monkeypatch):
         def boom(*a, **k):
             raise RuntimeError("deliberate")

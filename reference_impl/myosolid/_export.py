@@ -283,8 +283,16 @@ def _sidecar(muscle: Muscle, vm: VolumeMesh, summary: MeshSummary, kind: str, re
             "point_sets": {k: len(v) for k, v in vm.point_sets.items()}}
 
 
+POOR_SCALED_JACOBIAN = 0.05
+
+
 def _summary_lines(summary: MeshSummary, vm: VolumeMesh) -> list[str]:
     lines = summary.lines()
+    worst = min(b["min_scaled_jacobian"] for b in summary.bodies)
+    if worst < POOR_SCALED_JACOBIAN:
+        lines.append(f"warning: the worst element has a scaled Jacobian of {worst:.2g} (positive, but poorly shaped: "
+                     "the thin wedges around the axis, and for tetrahedra the slivers of their split; hexahedra "
+                     "are the better choice for analysis)")
     if summary.separate_bodies and len(vm.bodies) > 1:
         lines.append("separate bodies, as asked: " + ", ".join(vm.bodies) + " (they may overlap)")
     return lines
@@ -343,6 +351,7 @@ def _write_gmsh(vm: VolumeMesh, tmp: Path) -> None:
 
 
 def _inp_number(x: float) -> str:
+    """At most 19 characters: CalculiX reads a real from 20 and silently truncates longer ones."""
     return f"{float(x):.12g}"
 
 
@@ -379,7 +388,8 @@ def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> N
         out += id_lines(np.sort(vm.point_sets[name]) + 1)
     # per-element local axes: point a on axis 1 (the fibre), point b in the 1-2 plane (cross-fibre); Abaqus
     # reads the table's layout, CalculiX skips that card (with a warning) and reads the same data lines
-    out += ["*DISTRIBUTION TABLE, NAME=FIBRE_AXES_TABLE", "COORD3D, COORD3D",
+    out += ["** *DISTRIBUTION TABLE is for Abaqus; CalculiX skips it with a warning and reads the same axes",
+            "*DISTRIBUTION TABLE, NAME=FIBRE_AXES_TABLE", "COORD3D, COORD3D",
             "*DISTRIBUTION, NAME=FIBRE_AXES, LOCATION=ELEMENT, TABLE=FIBRE_AXES_TABLE",
             ", 1., 0., 0., 0., 1., 0."]
     out += [f"{i + 1}, " + ", ".join(_inp_number(x) for x in a) for i, a in enumerate(axes)]
@@ -518,6 +528,8 @@ def export_febio(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: s
             if not (np.allclose(np.linalg.norm(a, axis=1), 1, atol=1e-9)
                     and np.allclose(np.einsum("nd,nd->n", a, d), 0, atol=1e-9)):
                 raise MyosolidError(f"{path}: mat_axis of {name} is not unit and orthogonal", code="EXPORT_AXES")
+    atomic_write_text(path.with_name(path.name + ".json"),
+                      json.dumps(_sidecar(muscle, vm, summary, kind, resolution, "febio"), indent=2) + "\n")
     return ExportResult(path, _summary_lines(summary, vm), summary.as_dict())
 
 

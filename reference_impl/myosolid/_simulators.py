@@ -100,14 +100,6 @@ def _unit(x):
     return np.asarray(x, dtype=float) / np.linalg.norm(x)
 
 
-def _centroids(solids, w: float) -> np.ndarray:
-    tot, acc = 0.0, np.zeros(3)
-    for s in solids:
-        c, a = face_centroid_area(s, w)
-        acc, tot = acc + c * a, tot + a
-    return acc / tot
-
-
 def _centre_curve(solid, n: int = 3) -> np.ndarray:
     u = 0.0 if solid.topology == "cylinder" else 0.5
     return solid.evaluate(np.column_stack([np.full(n, u), np.full(n, 0.5), np.linspace(0, 1, n + 2)[1:-1]]))
@@ -134,7 +126,7 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
     roots = [i for i in muscle.solids if i not in children]
     root = max(roots, key=lambda i: muscle.solids[i].solid.volume())
     whole = muscle.solids[root].solid
-    c0, c1 = _centroids([whole], 0.0) * 1e-3, _centroids([whole], 1.0) * 1e-3
+    c0, c1 = face_centroid_area(whole, 0.0)[0] * 1e-3, face_centroid_area(whole, 1.0)[0] * 1e-3
     belly = [c0, *(_centre_curve(whole) * 1e-3), c1]
     belly_length = _polyline(belly)
     if mtu_length_m is None:
@@ -143,9 +135,12 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
         mtu = float(mtu_length_m)
         if not (np.isfinite(mtu) and belly_length < mtu <= 3.0 * belly_length):
             guess = ""
-            if np.isfinite(mtu) and mtu > 3.0 * belly_length:
-                guess = (f"; {mtu:g} looks like {'millimetres' if mtu / 1000 > belly_length else 'centimetres'}: "
-                         f"try {mtu / (1000 if mtu / 1000 > belly_length else 100):g}")
+            for unit, scale in (("millimetres", 1000.0), ("centimetres", 100.0)):
+                x = mtu / scale
+                if np.isfinite(mtu) and 0.5 * belly_length < x <= 3.0 * belly_length:
+                    guess = (f"; {mtu:g} looks like {unit}: try {x:g}" if x > belly_length else
+                             f"; {mtu:g} looks like {unit} ({x:g} m), but that is shorter than the belly")
+                    break
             raise MyosolidError(f"--mtu-length {mtu:g} m: the belly runs {belly_length:.3f} m from origin to insertion, "
                                 f"so the muscle-tendon length (metres) must be more than that and at most "
                                 f"{3 * belly_length:.3f} m{guess}", code="EXPORT_MTU_LENGTH")
@@ -168,25 +163,52 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
 
     arch = architecture(muscle, n_fibres=n_fibres)
     groups = {g: ids for g, ids in muscle.fibre_groups().items() if g not in CONTRACTILE_EXCLUDED}
-    if actuators == "whole" or not groups:
-        rows = [("whole", [root], arch["solids"][root])]
-    else:
-        rows = [(g, ids, arch["groups"][g]) for g, ids in groups.items()]
-    for g, ids, a in rows:
-        solids = [muscle.solids[i].solid for i in ids]
-        biggest = max(solids, key=lambda s: s.volume())
-        pts = [_centroids(solids, 0.0) * 1e-3, *(_centre_curve(biggest) * 1e-3), _centroids(solids, 1.0) * 1e-3]
+    rows = []
+    for g, ids in groups.items():
+        a = arch["groups"][g]
+        rows.append({"group": g, "ids": ids, "lopt": a["fibre_length_mm"]["mean"] * 1e-3,
+                     "pen": float(np.radians(a["pennation_line_of_action_deg"]["mean"])),
+                     "fmax": a["pcsa_mm2"]["volume_over_length"] * 1e-6 * SPECIFIC_TENSION_PA})
+    if not rows:          # no compartments: the solid's own fibres (along w, the whole length) make the muscle
+        a = arch["solids"][root]
+        rows = [{"group": "whole", "ids": [root], "lopt": a["fibre_length_mm"]["mean"] * 1e-3,
+                 "pen": float(np.radians(a["pennation_line_of_action_deg"]["mean"])),
+                 "fmax": a["pcsa_mm2"]["volume_over_length"] * 1e-6 * SPECIFIC_TENSION_PA}]
+        model.frame += "; no compartments: fibres run the solid's whole length"
+    elif actuators == "whole":  # the compartments lumped: forces add, lengths and angles weighted by force
+        f = np.array([r["fmax"] for r in rows])
+        rows = [{"group": "whole", "ids": [root], "fmax": float(f.sum()),
+                 "lopt": float(np.dot(f, [r["lopt"] for r in rows]) / f.sum()),
+                 "pen": float(np.dot(f, [r["pen"] for r in rows]) / f.sum())}]
+    # every actuator follows the belly (origin face, centre curve, insertion face of the whole muscle), moved
+    # across the line of action to where its compartments lie, then the shared tendon to the heel
+    line = _unit(c1 - c0)
+    centre = _volume_centroid([whole]) * 1e-3
+    for r in rows:
+        shift = _volume_centroid([muscle.solids[i].solid for i in r["ids"]]) * 1e-3 - centre
+        shift -= (shift @ line) * line
+        pts = [np.asarray(p, dtype=float) + shift for p in belly]
         length = _polyline([*pts, heel])
-        lopt = a["fibre_length_mm"]["mean"] * 1e-3
-        pen = float(np.radians(a["pennation_line_of_action_deg"]["mean"]))
-        fmax = a["pcsa_mm2"]["volume_over_length"] * 1e-6 * SPECIFIC_TENSION_PA
-        slack = length - lopt * np.cos(pen)
-        if not (fmax > 0 and lopt > 0 and 0 <= pen < np.pi / 2 and slack > 0):
-            raise MyosolidError(f"group {g!r}: no valid muscle parameters (force {fmax:.4g} N, fibre {lopt:.4g} m, "
-                                f"pennation {pen:.4g} rad, tendon slack {slack:.4g} m)", code="EXPORT_MUSCLE_INVALID")
-        model.actuators.append(Actuator(f"{name}_{g}", g, [np.asarray(p, dtype=float) for p in pts], float(lopt), pen,
-                                        float(fmax), float(length), float(slack)))
+        slack = length - r["lopt"] * np.cos(r["pen"])
+        if not (r["fmax"] > 0 and r["lopt"] > 0 and 0 <= r["pen"] < np.pi / 2 and slack > 0):
+            raise MyosolidError(f"group {r['group']!r}: no valid muscle parameters (force {r['fmax']:.4g} N, fibre "
+                                f"{r['lopt']:.4g} m, pennation {r['pen']:.4g} rad, tendon slack {slack:.4g} m)",
+                                code="EXPORT_MUSCLE_INVALID")
+        model.actuators.append(Actuator(f"{name}_{r['group']}", r["group"], pts, float(r["lopt"]), float(r["pen"]),
+                                        float(r["fmax"]), float(length), float(slack)))
     return model
+
+
+def _volume_centroid(solids) -> np.ndarray:
+    """Centroid (mm) of solids taken together: midpoint rule on a 6 x 16 x 16 parameter grid, det J weights."""
+    acc, tot = np.zeros(3), 0.0
+    g = [(np.arange(n) + 0.5) / n for n in (6, 16, 16)]
+    p = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
+    for s in solids:
+        x, J = s.position_and_jacobian(p)
+        d = np.abs(np.linalg.det(J))
+        acc, tot = acc + (x * d[:, None]).sum(0), tot + d.sum()
+    return acc / tot
 
 
 def _row(a: Actuator) -> dict:
@@ -240,10 +262,10 @@ def _osim_ankle(osim, model: AnkleModel):
 def _osim_add_muscles(osim, m, model: AnkleModel, origin_body: str, insertion_body: str) -> None:
     V = lambda p: osim.Vec3(*map(float, p))  # noqa: E731
     bodies = m.getBodySet()
-    for b in (origin_body, insertion_body):
+    for b, flag in ((origin_body, "--origin-body"), (insertion_body, "--insertion-body")):
         if not bodies.contains(b):
             names = [bodies.get(i).getName() for i in range(bodies.getSize())]
-            raise ParameterError(f"no body {b!r} in the model; it has {', '.join(names) or 'none'}")
+            raise ParameterError(f"{flag} {b}: no such body in the model; it has {', '.join(names) or 'none'}")
     state = m.initSystem()
     ground = m.getGround()
     ob, ib = bodies.get(origin_body), bodies.get(insertion_body)
@@ -306,7 +328,9 @@ def export_mujoco(muscle: Muscle, path, *, mtu_length_m: float | None = None, ac
     """MJCF built with ``mujoco.MjSpec``: the minimal ankle model of the module notes, sites along each
     actuator's path, a spatial tendon and a ``muscle`` actuator per fibre group (force = PCSA x specific
     tension x cos(pennation), along the tendon), optimal fibre length, pennation and tendon slack length as
-    ``numeric`` fields; the compiler computes the muscles' length ranges. Compiled, written, and read back
+    ``numeric`` fields. The compiler computes each muscle's length range over the joint's range; its
+    force-length range is set so that the neutral pose is at the optimal length (MuJoCo's muscle has a rigid
+    tendon, so it moves the joint further than OpenSim's compliant one). Compiled, written, and read back
     from the file before it takes its name."""
     import mujoco
 
@@ -350,6 +374,20 @@ def export_mujoco(muscle: Muscle, path, *, mtu_length_m: float | None = None, ac
         spec.add_numeric(name=f"{a.name}_optimal_fiber_length", data=[a.optimal_fibre_length_m])
         spec.add_numeric(name=f"{a.name}_pennation_at_optimal", data=[a.pennation_rad])
         spec.add_numeric(name=f"{a.name}_tendon_slack_length", data=[a.tendon_slack_length_m])
+    # MuJoCo's muscle is scale-free with a rigid tendon: its length range comes from the joint's range, and
+    # its force-length range is placed so that the neutral pose sits at the optimal length, as in OpenSim
+    compiled = spec.compile()
+    data = mujoco.MjData(compiled)
+    mujoco.mj_forward(compiled, data)
+    width = 0.3
+    for k, act in enumerate(spec.actuators):
+        lo, hi = (float(x) for x in compiled.actuator_lengthrange[k])
+        neutral = float(data.ten_length[k])
+        r0 = float(np.clip(1.0 - width * (neutral - lo) / (hi - lo), 0.55, 0.99))
+        act.lengthrange = [lo, hi]
+        act.gainprm[0:2] = [r0, r0 + width]
+        act.biasprm[0:2] = [r0, r0 + width]
+    spec.compiler.LRopt.useexisting = True
     spec.compile()
     with replacing(path) as tmp:
         tmp.write_text(spec.to_xml())

@@ -104,8 +104,8 @@ class _Collector:
 
     def add(self, code: str, pointer: str = "", *, line: int | None = None, **args) -> None:
         c = CODES[code]
-        try:
-            message = c.template.format(**args)
+        try:  # ``line`` is both where the issue is and, for some templates, part of the message
+            message = c.template.format(**({"line": line} if line is not None else {}), **args)
         except (KeyError, IndexError, ValueError):  # pragma: no cover - registry and callers kept in step
             message = c.template
         key = (code, pointer, message)

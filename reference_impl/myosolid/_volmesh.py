@@ -78,6 +78,7 @@ class VolumeMesh:
     groups: list = field(default_factory=list)
     solids: list = field(default_factory=list)
     bodies: list = field(default_factory=list)
+    grids: list = field(default_factory=list)      # per body: cell boundaries along u, v, w (grid_cell's)
 
     def to_meshio(self, fmt: str = "vtk"):
         """A meshio mesh with cells numbered as format ``fmt`` wants them."""
@@ -126,22 +127,39 @@ class MeshSummary:
         return out
 
 
-def _resolution(resolution) -> tuple[int, int, int]:
+def _resolution(resolution, periodic=(False, False, False)) -> tuple[int, int, int]:
     res = tuple(int(r) for r in (resolution if isinstance(resolution, (list, tuple)) else (resolution,) * 3))
     if len(res) != 3 or min(res) < 1:
         raise ParameterError(f"resolution: got {resolution!r}; need three positive integers")
+    for a, (r, p) in enumerate(zip(res, periodic)):
+        if p and r < 3:
+            raise ParameterError(f"resolution: got {r} cells around the periodic direction {'uvw'[a]}; need at least 3")
     return res
 
 
+def _grids(res, periodic, u_lines=()) -> list[np.ndarray]:
+    """Node parameters along u, v, w: uniform, plus the extra u lines (nested solids' radii)."""
+    grids = [np.arange(r if p else r + 1) / r for r, p in zip(res, periodic)]
+    if len(u_lines) and not periodic[0]:
+        extra = [x for x in u_lines if 0 < x < 1 and np.min(np.abs(grids[0] - x)) > 0.25 / res[0]]
+        grids[0] = np.unique(np.concatenate([grids[0], extra]))
+    return grids
+
+
 def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", solid_id: int = 0,
-                group_id: int = 0) -> VolumeMesh:
-    """The fibre-aligned volumetric mesh of one solid at one resolution (see the module notes)."""
+                group_id: int = 0, u_lines=()) -> VolumeMesh:
+    """The fibre-aligned volumetric mesh of one solid at one resolution (see the module notes).
+
+    ``u_lines`` adds grid lines at those u (the radius of a nested solid around the axis, so that it gets
+    cells of its own).
+    """
     if kind not in ("hex", "tet"):
         raise ParameterError(f"kind: got {kind!r}; need 'hex' or 'tet'")
-    res = _resolution(resolution)
     per = solid.periodic
-    counts = [r if p else r + 1 for r, p in zip(res, per)]
-    grids = [np.arange(c) / r for c, r in zip(counts, res)]
+    res = _resolution(resolution, per)
+    grids = _grids(res, per, u_lines)
+    res = tuple(len(g) - (0 if p else 1) for g, p in zip(grids, per))
+    counts = [len(g) for g in grids]
     node = np.arange(int(np.prod(counts))).reshape(counts)
     cyl = solid.topology == "cylinder"
     if cyl:
@@ -165,7 +183,9 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
     hex_cells = np.stack([n(*o, hexes) for o in _HEX], -1)
     wedge_cells = np.stack([n(0, 0, 0, wedge), n(1, 0, 0, wedge), n(1, 1, 0, wedge),
                             n(0, 0, 1, wedge), n(1, 0, 1, wedge), n(1, 1, 1, wedge)], -1)
-    centre = np.stack([(ii + 0.5) / ru, (jj + 0.5) / rv, (kk + 0.5) / rw], -1)
+    ends = [np.append(g, 1.0) if p else g for g, p in zip(grids, per)]
+    centre = np.stack([(ends[0][ii] + ends[0][ii + 1]) / 2, (ends[1][jj] + ends[1][jj + 1]) / 2,
+                       (ends[2][kk] + ends[2][kk + 1]) / 2], -1)
     J = solid.jacobian(centre)
     fib = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
     cross = J[:, :, 0] - np.einsum("nd,nd->n", J[:, :, 0], fib)[:, None] * fib
@@ -212,7 +232,7 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
                       point_data={"uvw": params, "fiber": pfib},
                       point_sets={"origin": np.flatnonzero(params[:, 2] == 0.0),
                                   "insertion": np.flatnonzero(params[:, 2] == 1.0)},
-                      bodies=[])
+                      bodies=[], grids=[ends])
 
 
 def _cell_count(solid: BSplineSolid, res, kind: str) -> int:
@@ -220,13 +240,23 @@ def _cell_count(solid: BSplineSolid, res, kind: str) -> int:
     return 6 * n if kind == "tet" else n
 
 
-def _grid_cell(solid: BSplineSolid, res, index: int) -> tuple[int, int, int]:
-    ru, rv, _ = res
+def grid_index(mesh: VolumeMesh, index, body: int = 0):
+    """(i, j, k) of ``grid_cell`` values of a body."""
+    ends = mesh.grids[body]
+    ru, rv = len(ends[0]) - 1, len(ends[1]) - 1
+    index = np.asarray(index)
     return index % ru, (index // ru) % rv, index // (ru * rv)
 
 
+def cell_centres(mesh: VolumeMesh, index, body: int = 0) -> np.ndarray:
+    """Parametric centres of grid cells of a body (what regions are decided at)."""
+    i, j, k = grid_index(mesh, index, body)
+    e = mesh.grids[body]
+    return np.stack([(e[0][i] + e[0][i + 1]) / 2, (e[1][j] + e[1][j + 1]) / 2, (e[2][k] + e[2][k + 1]) / 2], -1)
+
+
 def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex",
-                  tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS, name: str = "solid"):
+                  tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS, name: str = "solid", u_lines=()):
     """The mesh of a solid at ``resolution``, refined per direction until every element is positive (at its
     corners and integration points) and its volume is within ``tol`` of the exact one.
 
@@ -239,11 +269,11 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
         ``EXPORT_ELEMENT_INVERTED`` (naming the first bad element) or ``EXPORT_VOLUME_UNRESOLVED`` when
         ``max_cells`` is reached first.
     """
-    res = _resolution(resolution)
+    res = _resolution(resolution, solid.periodic)
     exact = solid.volume()
 
     def measure(r):
-        m = volume_mesh(solid, r, kind=kind)
+        m = volume_mesh(solid, r, kind=kind, u_lines=u_lines)
         q = element_quality(m.points, m.cells, "gmsh")
         return m, q, q.volume / exact - 1.0
 
@@ -264,7 +294,7 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
             if not q.positive:
                 t, i = q.first_nonpositive
                 g = mesh.cell_data["grid_cell"][t][i]
-                ijk = _grid_cell(solid, res, int(g))
+                ijk = tuple(int(x) for x in grid_index(mesh, int(g)))
                 raise MyosolidError(
                     f"solid {name!r}: {q.n_nonpositive} elements stay inverted at {max_cells} cells; the first is "
                     f"{t} {i} (grid cell i, j, k = {ijk} at resolution {res}); the solid may fold there "
@@ -274,6 +304,8 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
         res = best[1]
         mesh, q, err = best[2]
     info = {"solid": name, "resolution": list(res), "cells": int(sum(len(c) for c in mesh.cells.values())),
+            "u_lines": [float(x) for x in sorted(set(np.round(mesh.grids[0][0], 12))
+                                                - set(np.round(np.arange(res[0] + 1) / res[0], 12)))],
             "exact_volume_mm3": float(exact), "mesh_volume_mm3": float(q.volume), "volume_error": float(err),
             "min_scaled_jacobian": float(q.min_scaled_jacobian), "refined": res != start}
     return mesh, info
@@ -297,7 +329,19 @@ def _descendants(muscle, root: str) -> list[tuple[int, str]]:
     return out
 
 
-def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id: str, res, groups: list,
+def _nested_radii(muscle, body_id: str) -> list[float]:
+    """u of the outer surface of solids nested around the body's axis (a septum): a grid line goes there."""
+    if muscle.solids[body_id].solid.topology != "cylinder":
+        return []
+    out = []
+    for link in muscle.nesting:
+        child = muscle.solids[link.child]
+        if link.parent == body_id and child.solid.topology == "cylinder" and child.fibre_group:
+            out.append(float(np.max(np.asarray(link.parameters)[..., 0])))
+    return out
+
+
+def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id: str, groups: list,
                     solids: list) -> None:
     """Group, fibre direction and region solid of each cell from the compartment holding its centre."""
     from ._nesting import invert
@@ -308,11 +352,8 @@ def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id:
     if not nested:
         return
     comps = [c for d, c in sorted(nested, key=lambda dc: (-dc[0], -muscle.solids[dc[1]].solid.volume()))]
-    ru, rv, rw = res
     for t in mesh.cells:
-        g = mesh.cell_data["grid_cell"][t]
-        i, j, k = g % ru, (g // ru) % rv, g // (ru * rv)
-        uvw = np.stack([(i + 0.5) / ru, (j + 0.5) / rv, (k + 0.5) / rw], -1)
+        uvw = cell_centres(mesh, mesh.cell_data["grid_cell"][t])
         uniq, back = np.unique(uvw, axis=0, return_inverse=True)
         back = back.ravel()
         x = body_solid.evaluate(uniq)
@@ -371,13 +412,15 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
         g = rec.fibre_group or "whole"
         if g not in groups:
             groups.append(g)
-        m, info = adequate_mesh(rec.solid, resolution, kind=kind, tol=tol, max_cells=max_cells, name=sid)
+        lines = () if separate else _nested_radii(muscle, sid)
+        m, info = adequate_mesh(rec.solid, resolution, kind=kind, tol=tol, max_cells=max_cells, name=sid,
+                                u_lines=lines)
         for t in m.cells:
             m.cell_data["fibre_group"][t][:] = groups.index(g)
             m.cell_data["solid_id"][t][:] = b
             m.cell_data["body"][t][:] = b
         if not separate:
-            _assign_regions(muscle, m, rec.solid, sid, tuple(info["resolution"]), groups, region_solids)
+            _assign_regions(muscle, m, rec.solid, sid, groups, region_solids)
         parts.append((m, offset))
         infos.append(info)
         offset += len(m.points)
@@ -394,7 +437,8 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
         if len(ids) > 1:
             for (m, off), i in zip(parts, ids):
                 sets[f"{i}_{name}"] = m.point_sets[name] + off
-    vm = VolumeMesh(points, cells, cell_data, point_data, sets, groups, region_solids, list(ids))
+    vm = VolumeMesh(points, cells, cell_data, point_data, sets, groups, region_solids, list(ids),
+                    [m.grids[0] for m, _ in parts])
     regions = {}
     for gi, gname in enumerate(groups):
         regions[gname] = int(sum(int(np.sum(cell_data["fibre_group"][t] == gi)) for t in types))

@@ -262,6 +262,23 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
     return 0
 
 
+# which export options apply to which formats (a given option that does not apply is a usage error)
+_EXPORT_OPTIONS = {
+    "--solids": ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "exr", "usd-tetmesh"),
+    "--resolution": ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "exr", "usd-tetmesh"),
+    "--kind": ("vtu", "msh", "inp", "feb"),
+    "--mtu-length": ("osim", "mjcf"),
+    "--actuators": ("osim", "mjcf"),
+    "--into": ("osim",),
+    "--origin-body": ("osim",),
+    "--insertion-body": ("osim",),
+}
+_EXPORT_OPTION_DEFAULTS = {"--solids": ("solids", None), "--resolution": ("resolution", None),
+                           "--kind": ("kind", "hex"), "--mtu-length": ("mtu_length", None),
+                           "--actuators": ("actuators", "groups"), "--into": ("into", None),
+                           "--origin-body": ("origin_body", "shank"), "--insertion-body": ("insertion_body", "foot")}
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     """Export a muscle document: boundary meshes (obj stl ply glb), FE meshes with fibres (vtu msh inp),
     FEBio (feb), OpenSim (osim), MuJoCo (mjcf), EXR bakes (exr), USD (usd, usd-tetmesh).
@@ -277,28 +294,41 @@ def _cmd_export(args: argparse.Namespace) -> int:
     except MyosolidError as exc:
         print(f"myosolid: error [{exc.code}]: {exc.args[0]}", file=sys.stderr)
         return 2
+    given = {opt: getattr(args, attr) != default for opt, (attr, default) in _EXPORT_OPTION_DEFAULTS.items()}
+    for opt, formats in _EXPORT_OPTIONS.items():
+        if given[opt] and args.to not in formats:
+            print(f"myosolid: error [PARAMETER_INVALID]: {opt} does not apply to --to {args.to} (it applies to "
+                  f"{', '.join(formats)})", file=sys.stderr)
+            return 2
+    if (given["--origin-body"] or given["--insertion-body"]) and not args.into:
+        print("myosolid: error [PARAMETER_INVALID]: --origin-body and --insertion-body name bodies of the model given "
+              "with --into", file=sys.stderr)
+        return 2
+    solids = None
+    if args.solids is not None:
+        solids = [s.strip() for s in args.solids.split(",")]
+        if not all(solids) or len(set(solids)) != len(solids):
+            print(f"myosolid: error [PARAMETER_INVALID]: --solids {args.solids!r}: need distinct solid ids, separated "
+                  "by commas", file=sys.stderr)
+            return 2
     muscle = load(args.file)
     kw: dict = {}
-    solids = [s for s in args.solids.split(",") if s] if args.solids else None
     if args.to in ("vtu", "msh", "inp", "feb"):
-        kw = {"kind": args.kind}
-    if args.resolution and args.to in ("vtu", "msh", "inp", "feb", "obj", "stl", "ply", "glb", "exr", "usd-tetmesh"):
+        kw["kind"] = args.kind
+    if args.resolution:
         kw["resolution"] = tuple(args.resolution)
     if solids is not None:
-        if args.to in ("osim", "mjcf", "usd"):
-            print(f"myosolid: error [PARAMETER_INVALID]: --solids does not apply to --to {args.to}", file=sys.stderr)
-            return 2
         kw["solids"] = solids
     if args.to in ("osim", "mjcf"):
         kw["mtu_length_m"] = args.mtu_length
         kw["actuators"] = args.actuators
-        if args.to == "osim" and args.into:
+        if args.into:
             kw.update(into=args.into, origin_body=args.origin_body, insertion_body=args.insertion_body)
-    elif args.into or args.mtu_length is not None:
-        print("myosolid: error [PARAMETER_INVALID]: --into and --mtu-length apply to --to osim (and mjcf for "
-              "--mtu-length)", file=sys.stderr)
-        return 2
-    out = export(muscle, args.to, args.output, **kw)
+    try:
+        out = export(muscle, args.to, args.output, **kw)
+    except OSError as exc:  # writing, not reading: name the output the user gave
+        print(f"myosolid: error [FILE_UNWRITABLE]: {args.output}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     for line in out.summary:
         print(f"  {line}")
     print(f"wrote {out.path}")
