@@ -26,6 +26,9 @@ CORPUS = ROOT / "tests" / "conformance"
 CASES = sorted(CORPUS.glob("*/*.expected.json"))
 # Codes that no document file can trigger, each with the test below that does.
 TRIGGERED_ELSEWHERE = {"FILE_UNREADABLE": "test_unreadable_file", "INTERNAL_CHECK_ERROR": "test_internal_error",
+                       # read limits, at the limit and one past it: tests/test_hostile.py
+                       "DOCUMENT_TOO_DEEP": "test_depth", "NUMBER_TOO_LONG": "test_numbers",
+                       "LIST_TOO_LONG": "test_lists", "STRING_NOT_UNICODE": "test_lone_surrogates",
                        "SCHEMA_OTHER": "test_unmapped_schema_keyword",
                        # USD stages: tests/test_usd.py
                        "USD_UNREADABLE": "test_not_a_muscle", "USD_NOT_MYOSOLID": "test_not_a_muscle",

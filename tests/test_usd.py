@@ -214,12 +214,85 @@ class TestValidation:
             stage.GetPrimAtPath("/synthetic").CreateAttribute("texture", Sdf.ValueTypeNames.Asset).Set(
                 Sdf.AssetPath("../outside_asset.usda"))
 
-        for edit, code in ((reference, "USD_COMPOSITION_REFUSED"), (asset, "USD_ASSET_OUTSIDE")):
-            p = _broken(tmp_path, edit, f"{code}.usda")
-            assert ms.validate_usd(p).codes() == [code]
+        def variant_reference(stage):
+            prim = stage.GetPrimAtPath("/synthetic/whole")
+            vset = prim.GetVariantSets().AddVariantSet("look")
+            vset.AddVariant("far")
+            vset.SetVariantSelection("far")
+            with vset.GetVariantEditContext():
+                prim.GetReferences().AddReference(str(outside))
+
+        def variant_payload(stage):
+            prim = stage.GetPrimAtPath("/synthetic")
+            vset = prim.GetVariantSets().AddVariantSet("load")
+            vset.AddVariant("p")
+            vset.SetVariantSelection("p")
+            with vset.GetVariantEditContext():
+                prim.GetPayloads().AddPayload("../outside_asset.usda")
+
+        def clips(stage):
+            from pxr import Sdf, Usd
+            api = Usd.ClipsAPI(stage.GetPrimAtPath("/synthetic/whole"))
+            api.SetClipAssetPaths([Sdf.AssetPath("../outside_asset.usda")])
+            api.SetClipPrimPath("/x")
+
+        def custom_data(stage):
+            from pxr import Sdf
+            stage.GetPrimAtPath("/synthetic").SetCustomDataByKey("where", Sdf.AssetPath("../outside_asset.usda"))
+
+        def layer_data(stage):
+            from pxr import Sdf
+            stage.GetRootLayer().customLayerData = {"a": {"b": Sdf.AssetPath("/etc/passwd")}}
+
+        def time_sample(stage):
+            from pxr import Sdf
+            a = stage.GetPrimAtPath("/synthetic").CreateAttribute("tex", Sdf.ValueTypeNames.Asset)
+            a.Set(Sdf.AssetPath("../outside_asset.usda"), 1.0)
+
+        for edit, code in ((reference, "USD_COMPOSITION_REFUSED"), (asset, "USD_ASSET_OUTSIDE"),
+                           (variant_reference, "USD_COMPOSITION_REFUSED"), (variant_payload, "USD_COMPOSITION_REFUSED"),
+                           (clips, "USD_COMPOSITION_REFUSED"), (custom_data, "USD_ASSET_OUTSIDE"),
+                           (layer_data, "USD_ASSET_OUTSIDE"), (time_sample, "USD_ASSET_OUTSIDE")):
+            p = _broken(tmp_path, edit, f"{edit.__name__}.usda")
+            assert ms.validate_usd(p).codes() == [code], edit.__name__
             with pytest.raises(ms.MyosolidError) as info:
                 ms.import_usd(p)
             assert info.value.code == code
+
+    def test_what_usd_can_hold_but_a_document_cannot(self, tmp_path):
+        def nan_point(stage):
+            a = stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:controlPoints")
+            pts = list(a.Get())
+            pts[1] = type(pts[1])(float("nan"), 0.0, 0.0)
+            a.Set(pts)
+
+        def duplicate_key(stage):
+            a = stage.GetPrimAtPath("/synthetic").GetAttribute("myosolid:document")
+            a.Set(a.Get().replace('"units"', '"units": "mm", "units"', 1))
+
+        for edit, code in ((nan_point, "JSON_NON_FINITE"), (duplicate_key, "JSON_DUPLICATE_KEY")):
+            p = _broken(tmp_path, edit, f"{edit.__name__}.usda")
+            assert code in ms.validate_usd(p).codes() and not ms.validate_usd(p).valid, edit.__name__
+            with pytest.raises(ms.MyosolidError) as info:
+                ms.import_usd(p)
+            assert info.value.code == code
+
+    @pytest.mark.parametrize("body", ['def Xform "a" {\n' * 50_000 + "}\n" * 50_000,
+                                      'def Xform "a" (\n    customData = {\n' + "dictionary d = {\n" * 50_000
+                                      + "}\n" * 50_000 + "}\n)\n{\n}\n"])
+    def test_deep_text_layers_are_refused_before_parsing(self, tmp_path, body):
+        import subprocess
+        import sys
+        p = tmp_path / "deep.usda"
+        p.write_text("#usda 1.0\n" + body)
+        # in a child process: a parser crash would take the test run with it
+        code = ("import myosolid as ms, sys; r = ms.validate_usd(sys.argv[1]); print(r.codes()); "
+                "print(r.issues[0].message)")
+        out = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-1000:]
+        assert "USD_UNREADABLE" in out.stdout and "DOCUMENT_TOO_DEEP" in out.stdout
+        with pytest.raises(ms.MyosolidError):
+            ms.import_usd(p)
 
     def test_not_a_muscle(self, tmp_path):
         p = tmp_path / "plain.usda"

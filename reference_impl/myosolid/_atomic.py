@@ -13,15 +13,30 @@ from pathlib import Path
 __all__ = ["atomic_write_bytes", "atomic_write_text", "replacing"]
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; returns the path."""
+def _target(path: str | os.PathLike) -> Path:
+    """Where a write lands: through a symbolic link to its target (the link stays a link)."""
     path = Path(path)
+    return path.resolve() if path.is_symlink() else path
+
+
+def _mode(path: Path) -> int:
+    """An existing file keeps its permissions; a new one gets what a plain open() would give."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path. A symbolic link is written through, and an
+    existing file keeps its mode."""
+    link, path = Path(path), _target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
     try:
-        os.chmod(tmp, 0o666 & ~umask)  # the permissions a plain open() would give, not mkstemp's 0600
+        os.chmod(tmp, _mode(path))
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -33,7 +48,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         except FileNotFoundError:
             pass
         raise
-    return path
+    return link
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -49,7 +64,7 @@ def replacing(path: str | os.PathLike, *, exists: bool = True):
     failed or refused export never leaves a partial file. ``exists=False`` hands over a name with no file
     behind it yet (for writers that refuse to overwrite, such as USD's ``CreateNew``).
     """
-    path = Path(path)
+    path = _target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
@@ -58,9 +73,7 @@ def replacing(path: str | os.PathLike, *, exists: bool = True):
         tmp.unlink()
     try:
         yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        os.chmod(tmp, _mode(path))
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -35,6 +35,10 @@ _ENTRIES = [
     Code("JSON_DUPLICATE_KEY", "read", "error", "the key \"{key}\" appears twice in one object", "reading"),
     Code("JSON_NON_FINITE", "read", "error", "the value {token} is not a JSON number; NaN and infinity are not allowed",
          "reading"),
+    Code("DOCUMENT_TOO_DEEP", "read", "error", "arrays and objects nest {depth} deep; the limit is {limit}", "limits"),
+    Code("NUMBER_TOO_LONG", "read", "error", "a number has {digits} digits; the limit is {limit}", "limits"),
+    Code("LIST_TOO_LONG", "read", "error", "the array holds {size} items; the limit is {limit}", "limits"),
+    Code("STRING_NOT_UNICODE", "read", "error", "the text holds a lone surrogate ({char}): not Unicode", "reading"),
     Code("JSON_NOT_OBJECT", "read", "error", "the document must be a JSON object; got {got}", "reading"),
     # version and extensions
     Code("FORMAT_UNKNOWN", "version", "error", "\"format\" is {got!r}; need \"myosolid\"", "versioning"),

@@ -23,8 +23,30 @@ MULTI_LOOP_POLICIES = ("largest", "refuse")
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
+MESH_LIMITS = {"bytes": 512 * 1024 * 1024}
+
+
+def _read_capped(fh, limit: int, path) -> bytes:
+    """At most ``limit`` bytes from a (decompressing) stream, read in chunks: a small file that inflates past
+    the limit is refused before it fills memory."""
+    chunks, total = [], 0
+    while True:
+        b = fh.read(1 << 22)
+        if not b:
+            return b"".join(chunks)
+        total += len(b)
+        if total > limit:
+            raise ReconstructionError(f"{path}: the mesh inflates past {limit} bytes", code="MESH_TOO_LARGE")
+        chunks.append(b)
+
+
 def read_mesh(path):
-    """Read a closed triangle mesh (STL, OBJ, PLY, ... and the same compressed with xz or gzip)."""
+    """Read a closed triangle mesh (STL, OBJ, PLY, ... and the same compressed with xz or gzip).
+
+    Refused with a code: ``MESH_TOO_LARGE`` (over 512 MiB, compressed or not), ``MESH_UNREADABLE``,
+    ``MESH_EMPTY``, ``MESH_NOT_FINITE`` (NaN or infinite vertices), ``MESH_NOT_CLOSED`` and
+    ``MESH_MULTIPLE_BODIES`` (more than one connected piece: reconstruct each on its own).
+    """
     import gzip
     import lzma
     from pathlib import Path
@@ -36,12 +58,16 @@ def read_mesh(path):
     opener = {".xz": lzma.open, ".gz": gzip.open}.get(p.suffix.lower())
     try:
         if opener is not None:
-            data = opener(p).read()
+            with opener(p) as fh:
+                data = _read_capped(fh, MESH_LIMITS["bytes"], path)
             kind = Path(name[: -len(p.suffix)]).suffix.lstrip(".") or "stl"
         else:
-            data = p.read_bytes()
+            with open(p, "rb") as fh:
+                data = _read_capped(fh, MESH_LIMITS["bytes"], path)
             kind = p.suffix.lstrip(".").lower()
-        mesh = trimesh.load(trimesh.util.wrap_as_stream(data), file_type=kind, force="mesh", process=True)
+        mesh = trimesh.load(trimesh.util.wrap_as_stream(data), file_type=kind, force="mesh", process=False)
+    except ReconstructionError:
+        raise
     except (OSError, EOFError, lzma.LZMAError) as exc:
         raise ReconstructionError(f"{path}: cannot read the mesh ({exc})", code="MESH_UNREADABLE") from None
     except Exception as exc:  # trimesh raises many kinds on bad files
@@ -49,9 +75,16 @@ def read_mesh(path):
                                   code="MESH_UNREADABLE") from None
     if len(mesh.faces) == 0:
         raise ReconstructionError(f"{path}: the mesh has no triangles", code="MESH_EMPTY")
+    if not np.all(np.isfinite(mesh.vertices)):   # before processing, which would drop them silently
+        raise ReconstructionError(f"{path}: {int((~np.isfinite(mesh.vertices)).any(axis=1).sum())} vertices are not "
+                                  "finite numbers", code="MESH_NOT_FINITE")
+    mesh.process()
     if not mesh.is_watertight:
         raise ReconstructionError(f"{path}: the mesh is not closed (watertight); contours need a closed surface",
                                   code="MESH_NOT_CLOSED")
+    if mesh.body_count > 1:
+        raise ReconstructionError(f"{path}: the mesh has {mesh.body_count} separate pieces; reconstruct one muscle "
+                                  "surface at a time", code="MESH_MULTIPLE_BODIES")
     return mesh
 
 

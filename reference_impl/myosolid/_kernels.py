@@ -14,9 +14,29 @@ knot vector of ``n + 2p + 1`` knots whose ``n + p`` functions map back onto the
 from __future__ import annotations
 
 import functools
+import os
+import tempfile
 
 import numpy as np
-from numba import njit
+
+
+def numba_cache_folder(package_dir: str = os.path.dirname(__file__), environ=os.environ) -> str | None:
+    """Where numba should cache the compiled kernels when it cannot use the package's own folder.
+
+    numba caches next to the source and otherwise under HOME; on a read-only install without a writable
+    HOME it fails at import. Then (and unless ``NUMBA_CACHE_DIR`` is set) a folder in the temporary
+    directory is used. Returns that folder, or None when the defaults work.
+    """
+    if "NUMBA_CACHE_DIR" in environ or os.access(package_dir, os.W_OK):
+        return None
+    return os.path.join(tempfile.gettempdir(), f"myosolid-numba-{getattr(os, 'getuid', lambda: 0)()}")
+
+
+_cache = numba_cache_folder()
+if _cache:
+    os.environ["NUMBA_CACHE_DIR"] = _cache
+
+from numba import njit  # noqa: E402  (after the cache folder is settled)
 
 __all__ = [
     "find_span",

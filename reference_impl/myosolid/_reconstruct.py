@@ -87,19 +87,25 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     best_d = np.full(len(points), np.inf)
     best_p = np.empty_like(points)
     todo = np.arange(len(points))
+    pairs = 1 << 20   # point-triangle pairs held at once: memory stays bounded however far the points are
     while todo.size:
-        dist, idx = tree.query(points[todo], k=k)
-        idx = np.atleast_2d(idx)
-        dist = np.atleast_2d(dist)
-        p = np.repeat(points[todo], idx.shape[1], axis=0)
-        t = tris[idx.ravel()]
-        q = _closest_on_triangles(p, t[:, 0], t[:, 1], t[:, 2]).reshape(len(todo), idx.shape[1], 3)
-        d = np.linalg.norm(q - points[todo][:, None], axis=2)
-        j = np.argmin(d, axis=1)
-        best_d[todo] = d[np.arange(len(todo)), j]
-        best_p[todo] = q[np.arange(len(todo)), j]
-        # A triangle beyond the k-th centroid is at least (dist_k - radius) away: done if that exceeds the best.
-        safe = dist[:, -1] - radius >= best_d[todo]
+        safe = np.zeros(len(todo), dtype=bool)
+        step = max(1, pairs // k)
+        for s0 in range(0, len(todo), step):
+            part = todo[s0:s0 + step]
+            dist, idx = tree.query(points[part], k=k)
+            idx = np.asarray(idx).reshape(len(part), -1)
+            dist = np.asarray(dist).reshape(len(part), -1)
+            p = np.repeat(points[part], idx.shape[1], axis=0)
+            t = tris[idx.ravel()]
+            q = _closest_on_triangles(p, t[:, 0], t[:, 1], t[:, 2]).reshape(len(part), idx.shape[1], 3)
+            d = np.linalg.norm(q - points[part][:, None], axis=2)
+            j = np.argmin(d, axis=1)
+            better = d[np.arange(len(part)), j] < best_d[part]
+            best_d[part[better]] = d[np.arange(len(part)), j][better]
+            best_p[part[better]] = q[np.arange(len(part)), j][better]
+            # A triangle beyond the k-th centroid is at least (dist_k - radius) away: done if that exceeds the best.
+            safe[s0:s0 + step] = dist[:, -1] - radius >= best_d[part]
         if k >= len(cen):
             break
         todo = todo[~safe]

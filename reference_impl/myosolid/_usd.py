@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._codes import CODES
 from ._document import Muscle, NestingLink, SolidRecord, from_document, to_document
 from ._errors import MyosolidError
 from ._fit import Fit
@@ -321,8 +322,38 @@ def _set(attr, value, time):
 
 
 # ---------------------------------------------------------------------- import
+_ARC_LISTS = (("references", "referenceList"), ("payloads", "payloadList"), ("inherits", "inheritPathList"),
+              ("specializes", "specializesList"))
+_CLIP_KEYS = ("clips", "clipSets")
+USD_LIMITS = {"bytes": 256 * 1024 * 1024, "depth": 64}
+
+
+def _asset_values(value):
+    """Every Sdf.AssetPath inside a metadata value (dictionaries and lists walked without recursion)."""
+    from pxr import Sdf
+
+    out, stack = [], [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, Sdf.AssetPath):
+            out.append(v)
+        elif isinstance(v, dict):
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple)) or type(v).__name__.endswith("Array") and hasattr(v, "__iter__"):
+            if not isinstance(v, str):
+                stack.extend(list(v))
+    return out
+
+
 def _untrusted_check(layer, folder: Path) -> None:
-    """Refuse composition arcs and asset paths that reach outside the document's folder."""
+    """The trust boundary of a muscle file, on the layer alone, before any stage is composed.
+
+    Every spec of the layer is walked (the layer itself, prims, variant sets and variants, attributes and
+    relationships): composition arcs (sublayers, references, payloads, inherits, specializes, in prims or in
+    variants) and value clips are refused (``USD_COMPOSITION_REFUSED``); an asset path anywhere (attribute
+    values, time samples, any metadata such as ``customData``) must stay inside the document's folder
+    (``USD_ASSET_OUTSIDE``).
+    """
     from pxr import Sdf
 
     if layer.subLayerPaths:
@@ -331,22 +362,38 @@ def _untrusted_check(layer, folder: Path) -> None:
     arcs, outside = [], []
     root = folder.resolve()
 
+    def check_assets(where, value):
+        for a in _asset_values(value):
+            p = Path(a.path)
+            if not a.path:
+                continue
+            target = (p if p.is_absolute() else root / p).resolve()
+            if target != root and root not in target.parents:
+                outside.append(f"{where} points outside the folder ({p})")
+
+    def check_metadata(where, spec):
+        for key in spec.ListInfoKeys():
+            if key in _CLIP_KEYS:
+                arcs.append(f"{where} has value clips ({key})")
+                continue
+            check_assets(f"{where} ({key})", spec.GetInfo(key))
+
+    check_metadata("the layer", layer.pseudoRoot)
+
     def visit(path):
         spec = layer.GetObjectAtPath(path)
-        if isinstance(spec, Sdf.PrimSpec):
-            for kind, lst in (("references", spec.referenceList), ("payloads", spec.payloadList),
-                              ("inherits", spec.inheritPathList), ("specializes", spec.specializesList)):
-                if lst.GetAddedOrExplicitItems():
+        prim = spec.primSpec if isinstance(spec, Sdf.VariantSpec) else spec
+        if isinstance(prim, Sdf.PrimSpec):
+            for kind, attr in _ARC_LISTS:
+                if getattr(prim, attr).GetAddedOrExplicitItems():
                     arcs.append(f"{path} has {kind}")
-        elif isinstance(spec, Sdf.AttributeSpec) and spec.typeName in (Sdf.ValueTypeNames.Asset,
-                                                                        Sdf.ValueTypeNames.AssetArray):
-            value = spec.default
-            assets = [] if value is None else ([value] if isinstance(value, Sdf.AssetPath) else list(value))
-            for a in assets:
-                p = Path(a.path)
-                target = (p if p.is_absolute() else root / p).resolve()
-                if target != root and root not in target.parents:
-                    outside.append(f"{path} points outside the folder ({p})")
+        if isinstance(spec, (Sdf.PrimSpec, Sdf.PropertySpec, Sdf.VariantSetSpec)) or isinstance(spec, Sdf.VariantSpec):
+            target = prim if isinstance(spec, Sdf.VariantSpec) else spec
+            check_metadata(str(path), target)
+        if isinstance(spec, Sdf.AttributeSpec):
+            check_assets(str(path), spec.default)
+            for t in layer.ListTimeSamplesForPath(path):
+                check_assets(f"{path} at time {t}", layer.QueryTimeSample(path, t))
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     if arcs:
@@ -355,21 +402,73 @@ def _untrusted_check(layer, folder: Path) -> None:
         raise MyosolidError("; ".join(outside[:5]), code="USD_ASSET_OUTSIDE")
 
 
+def _text_depth(data: bytes) -> int:
+    """Deepest nesting of braces, brackets and parentheses of a .usda text outside double-quoted strings."""
+    from ._validate import _max_depth
+    table = bytes.maketrans(b"()", b"[]")   # one scanner: parentheses count like brackets
+    return _max_depth(data.translate(table), USD_LIMITS["depth"])
+
+
+def _precheck(path: Path) -> None:
+    """Limits before pxr parses a byte: size, and for text layers the nesting depth (deep nests crash the
+    text parser)."""
+    size = path.stat().st_size
+    if size > USD_LIMITS["bytes"]:
+        raise MyosolidError(f"{path}: {size} bytes; the limit is {USD_LIMITS['bytes']}", code="DOCUMENT_TOO_LARGE")
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+        if head.startswith(b"#usda"):
+            depth = _text_depth(head + fh.read())
+            if depth > USD_LIMITS["depth"]:
+                raise MyosolidError(f"{path}: prims, dictionaries and lists nest {depth} deep; the limit is "
+                                    f"{USD_LIMITS['depth']}", code="DOCUMENT_TOO_DEEP")
+
+
+def _issue(code: str, message: str):
+    from ._validate import SPEC, Issue
+    c = CODES[code]
+    return Issue(code, c.severity, "", message, {}, 1, f"{SPEC}#{c.anchor}")
+
+
+def _embedded_json(text, where: str):
+    """JSON held in a string attribute, read by the document parser (duplicate keys, NaN, limits refused)."""
+    from ._validate import _Collector, _parse
+
+    if not isinstance(text, str):
+        raise MyosolidError(f"{where}: not a string", code="USD_NOT_MYOSOLID")
+    col = _Collector()
+    data = _parse(text.encode("utf-8", "surrogatepass"), col)
+    if data is None:
+        first = next(iter(col.items.values()))
+        raise MyosolidError(f"{where}: {first.message}", code=first.code)
+    return data
+
+
 def stage_to_document(stage) -> dict:
     """The format-1.0 document held by a stage written by :func:`export_usd`."""
+    try:
+        return _stage_to_document(stage)
+    except MyosolidError:
+        raise
+    except (TypeError, ValueError, AttributeError, IndexError, KeyError) as exc:  # a stage not written by us
+        raise MyosolidError(f"the stage's muscle prims are malformed ({type(exc).__name__}: {exc})",
+                            code="USD_NOT_MYOSOLID") from None
+
+
+def _stage_to_document(stage) -> dict:
     from pxr import Usd
 
     root = stage.GetDefaultPrim()
     if not root or not root.GetAttribute(_NS + "document"):
         raise MyosolidError("the stage holds no Myosolid muscle (no default prim with myosolid:document)",
                             code="USD_NOT_MYOSOLID")
-    doc = json.loads(root.GetAttribute(_NS + "document").Get())
+    doc = _embedded_json(root.GetAttribute(_NS + "document").Get(), f"{root.GetPath()}.myosolid:document")
     solids, nesting = [], []
     for prim in root.GetChildren():
         if prim.GetTypeName() != USD_PRIM_TYPE:
             continue
         g = prim.GetAttribute
-        present = json.loads(g(_NS + "present").Get() or "{}")
+        present = _embedded_json(g(_NS + "present").Get() or "{}", f"{prim.GetPath()}.myosolid:present")
         n = [int(g(f"{_NS}{a}Count").Get()) for a in "uvw"]
         entry = {"id": g(_NS + "id").Get()}
         if g(_NS + "name").Get():
@@ -393,7 +492,7 @@ def stage_to_document(stage) -> dict:
                           ("extras", "extras")):
             text = g(_NS + attr).Get()
             if text:
-                entry[key] = json.loads(text)
+                entry[key] = _embedded_json(text, f"{prim.GetPath()}.myosolid:{attr}")
         solids.append(entry)
         if NESTING_API in prim.GetAppliedSchemas():
             targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
@@ -417,6 +516,10 @@ def _open_checked(path):
     from pxr import Sdf, Usd
 
     p = Path(path)
+    try:
+        _precheck(p)
+    except OSError as exc:
+        raise MyosolidError(f"{path}: {exc.strerror or exc}", code="USD_UNREADABLE") from None
     try:
         layer = Sdf.Layer.FindOrOpen(str(p))
     except Exception as exc:  # pxr raises Tf.ErrorException for a malformed layer
@@ -539,6 +642,9 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
     try:
         stage = _open_checked(path)
     except MyosolidError as exc:
+        if exc.code in ("DOCUMENT_TOO_LARGE", "DOCUMENT_TOO_DEEP"):
+            col.add("USD_UNREADABLE", "", reason=f"[{exc.code}] {exc.args[0]}")
+            return _finish(col, str(path), None, strict, max_issues)
         code = exc.code if exc.code in ("USD_COMPOSITION_REFUSED", "USD_ASSET_OUTSIDE") else "USD_UNREADABLE"
         col.add(code, "", reason=exc.args[0])
         return _finish(col, str(path), None, strict, max_issues)
@@ -568,7 +674,10 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
     try:
         doc = stage_to_document(stage)
     except MyosolidError as exc:
-        col.add("USD_NOT_MYOSOLID", "", reason=exc.args[0])
+        if exc.code in CODES and CODES[exc.code].phase == "read":   # the embedded JSON: its own code
+            col.items[(exc.code, "", exc.args[0])] = _issue(exc.code, exc.args[0])
+        else:
+            col.add("USD_NOT_MYOSOLID", "", reason=exc.args[0])
         return _finish(col, str(path), None, strict, max_issues)
     except Exception as exc:
         col.add("USD_NOT_MYOSOLID", "", reason=f"{type(exc).__name__}: {exc}")

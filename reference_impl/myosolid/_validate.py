@@ -30,7 +30,8 @@ __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_docum
            "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "register_document_check"]
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
-LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000}
+LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000, "depth": 64, "number_digits": 400,
+          "list_items": 100_000, "list_containers": 1_000, "solids": 256}
 CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
@@ -168,6 +169,91 @@ def _float(text):
 
 
 _BIG_EXPONENT = re.compile(rb"e\+?[0-9]{3}")  # searched in lower-cased text: a literal first byte is fast
+_LONG_DIGITS = re.compile(rb"[0-9]{300}")      # a decimal that long can round to infinity without an exponent
+
+
+class _TooLong(Exception):
+    def __init__(self, digits: int) -> None:
+        self.digits = digits
+
+
+def _int(text: str):
+    digits = len(text) - (text[0] == "-")
+    if digits > LIMITS["number_digits"]:
+        raise _TooLong(digits)
+    if digits > 18:  # beyond int64: a JSON number is a double (and may overflow like one)
+        return _float(text)
+    return int(text)
+
+
+def _float_checked(text: str):
+    digits = sum(c.isdigit() for c in text)
+    if digits > LIMITS["number_digits"]:
+        raise _TooLong(digits)
+    return _float(text)
+
+
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def _max_depth(data: bytes, limit: int) -> int:
+    """Deepest nesting of arrays and objects in JSON bytes, brackets inside strings ignored, found before the
+    parser sees the bytes: strings are blanked by one linear regular expression, then the brackets alone are
+    counted (no recursion)."""
+    if data.count(b"[") + data.count(b"{") <= limit:
+        return 0
+    a = np.frombuffer(_STRING.sub(b'""', data), np.uint8)
+    where = np.flatnonzero((a == 91) | (a == 123) | (a == 93) | (a == 125))
+    b = a[where]
+    level = np.cumsum(np.where((b == 91) | (b == 123), 1, -1))
+    return int(level.max()) if level.size else 0
+
+
+def _check_tree(doc, col: _Collector) -> bool:
+    """Lists too long and lone surrogates, walked without recursion; numeric ``data`` arrays are left to the
+    array checks. Returns False when the document cannot be read further."""
+    ok = True
+    stack = [(doc, "")]
+    while stack:
+        node, ptr = stack.pop()
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if not k.isascii() and not _unicode(k):
+                    col.add("STRING_NOT_UNICODE", ptr, char=_lone(k))
+                    ok = False
+                if k == "data" and isinstance(v, list):
+                    continue
+                stack.append((v, f"{ptr}/{_escape(k)}"))
+        elif isinstance(node, list):
+            inner = [(v, f"{ptr}/{i}") for i, v in enumerate(node) if isinstance(v, (dict, list, str))]
+            limit = LIMITS["list_containers"] if inner else LIMITS["list_items"]
+            if ptr in ("/solids", "/nesting"):
+                limit = LIMITS["solids"]
+            if len(node) > limit:
+                col.add("LIST_TOO_LONG", ptr, size=len(node), limit=limit)
+                ok = False
+                continue
+            stack += inner
+        elif isinstance(node, str) and not node.isascii() and not _unicode(node):
+            col.add("STRING_NOT_UNICODE", ptr, char=_lone(node))
+            ok = False
+    return ok
+
+
+def _unicode(s: str) -> bool:
+    try:
+        s.encode("utf-8")
+        return True
+    except UnicodeEncodeError:
+        return False
+
+
+def _lone(s: str) -> str:
+    return next(f"U+{ord(c):04X}" for c in s if 0xD800 <= ord(c) <= 0xDFFF)
+
+
+def _escape(k: str) -> str:
+    return k.replace("~", "~0").replace("/", "~1")
 
 
 def _parse(data: bytes, col: _Collector):
@@ -179,11 +265,19 @@ def _parse(data: bytes, col: _Collector):
     except UnicodeDecodeError as exc:
         col.add("JSON_PARSE_ERROR", reason=f"not UTF-8 ({exc.reason})", line=1, column=1)
         return None
-    # Only a number with a three-digit exponent can overflow to infinity: the per-number hook that
-    # catches it runs only when the raw text has one (it costs as much as the parse itself).
-    hook = {"parse_float": _float} if _BIG_EXPONENT.search(data.lower()) else {}
+    depth = _max_depth(data, LIMITS["depth"])
+    if depth > LIMITS["depth"]:
+        col.add("DOCUMENT_TOO_DEEP", depth=depth, limit=LIMITS["depth"])
+        return None
+    # Only a number with a three-digit exponent or 300 digits can overflow to infinity: the per-number hook
+    # that catches it runs only when the raw text has one (it costs as much as the parse itself).
+    lower = data.lower()
+    hook = {"parse_float": _float_checked} if _BIG_EXPONENT.search(lower) or _LONG_DIGITS.search(data) else {}
     try:
-        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, **hook)
+        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, parse_int=_int, **hook)
+    except _TooLong as exc:
+        col.add("NUMBER_TOO_LONG", digits=exc.digits, limit=LIMITS["number_digits"])
+        return None
     except _Duplicate as exc:
         col.add("JSON_DUPLICATE_KEY", key=exc.key)
         return None
@@ -198,6 +292,8 @@ def _parse(data: bytes, col: _Collector):
         return None
     if not isinstance(doc, dict):
         col.add("JSON_NOT_OBJECT", got=type(doc).__name__)
+        return None
+    if not _check_tree(doc, col):
         return None
     return doc
 
@@ -369,7 +465,12 @@ def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None
         need = "[" + ", ".join(["n"] * (need_ndim - 1) + [str(need_last)]) + "]"
         col.add("ARRAY_SHAPE", f"{ptr}/shape", got=shape, need=need)
         return None
-    return np.asarray(data, dtype=np.float64).reshape(shape)
+    out = np.asarray(data, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(out))
+    if bad.size:   # JSON cannot hold them, but a document built in memory or from USD can
+        col.add("JSON_NON_FINITE", f"{ptr}/data/{int(bad[0])}", token=repr(float(out[bad[0]])))
+        return None
+    return out.reshape(shape)
 
 
 def _check_solid(i: int, s: dict, col: _Collector, certify: str):
@@ -536,16 +637,20 @@ def _check_semantics(doc: dict, col: _Collector, certify: str) -> dict:
     shapes: dict = {}
     first_index: dict[str, int] = {}
     for i, s in enumerate(doc.get("solids", [])):
-        sid = s["id"]
+        sid = s.get("id") if isinstance(s, dict) else None
+        if not isinstance(sid, str):
+            continue                      # the schema said so
         if sid in first_index:
             col.add("SOLID_ID_DUPLICATE", f"/solids/{i}/id", id=sid, first=first_index[sid])
             continue
         first_index[sid] = i
-        lattice = s["control_points"]["shape"][:3] if len(s["control_points"]["shape"]) == 4 else None
-        samples = s.get("samples", {}).get("parameters", {}).get("shape", [None])[0] if s.get("samples") else None
-        shapes[sid] = (lattice, samples)
         if col.has(f"/solids/{i}"):
+            shapes[sid] = (None, None)    # a nesting link may name it; its shapes are not known
             continue
+        cp_shape = s["control_points"]["shape"]
+        lattice = cp_shape[:3] if len(cp_shape) == 4 else None
+        samples = s["samples"]["parameters"]["shape"][0] if s.get("samples") else None
+        shapes[sid] = (lattice, samples)
         try:
             solid = _check_solid(i, s, col, certify)
         except Exception as exc:  # never raise on a document
@@ -553,7 +658,7 @@ def _check_semantics(doc: dict, col: _Collector, certify: str) -> dict:
             solid = None
         if solid is not None:
             solids[sid] = solid
-    if not col.has("/nesting"):
+    if not col.has("/nesting") and not _schema_blocks(col, nesting=True):
         _check_nesting(doc, shapes, col)
     if not any(i.severity == "error" for i in col.items.values()):
         for check in _DOCUMENT_CHECKS:
@@ -631,11 +736,14 @@ def validate_document(doc, *, path: str = "<document>", strict: bool = False, ce
     return report, (migrated if report.counts["error"] == 0 else None)
 
 
-def _schema_blocks(col: _Collector) -> bool:
-    """Schema errors outside the solids and nesting stop the semantic layer (it needs their structure)."""
+def _schema_blocks(col: _Collector, *, nesting: bool = False) -> bool:
+    """Schema errors outside the solids and nesting stop the semantic layer (it needs their structure); with
+    ``nesting``, any schema error at the nesting links or the solids list itself stops the nesting checks."""
     for i in col.items.values():
         if i.severity != "error" or not i.code.startswith("SCHEMA_"):
             continue
+        if nesting and (i.pointer.startswith("/nesting") or i.pointer == "/solids"):
+            return True
         if not (i.pointer.startswith("/solids/") or i.pointer.startswith("/nesting/")):
             return True
     return False
@@ -659,13 +767,21 @@ def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issu
     """Validate a document file. Never raises on bad input: an unreadable file is a FILE_UNREADABLE issue."""
     p = Path(path)
     try:
+        if p.exists() and not p.is_file():
+            raise OSError(0, "not a regular file (a device, a pipe or a folder)")
         size = p.stat().st_size
         if size > LIMITS["document_bytes"]:
             col = _Collector()
             col.add("DOCUMENT_TOO_LARGE", size=size, limit=LIMITS["document_bytes"])
             report = _finish(col, str(path), None, strict, max_issues)
             return (report, None) if return_document else report
-        data = p.read_bytes()
+        with open(p, "rb") as fh:              # capped: a device or a growing file reports no honest size
+            data = fh.read(LIMITS["document_bytes"] + 1)
+        if len(data) > LIMITS["document_bytes"]:
+            col = _Collector()
+            col.add("DOCUMENT_TOO_LARGE", size=f"more than {LIMITS['document_bytes']}", limit=LIMITS["document_bytes"])
+            report = _finish(col, str(path), None, strict, max_issues)
+            return (report, None) if return_document else report
     except OSError as exc:
         col = _Collector()
         col.add("FILE_UNREADABLE", reason=exc.strerror or str(exc))

@@ -85,6 +85,45 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Usage(Exception):
+    """A usage error found by a command (exit 2), with its code."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _same_file(a, b) -> bool:
+    a, b = Path(a), Path(b)
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def _not_an_input(output, *inputs) -> None:
+    """Refuse an output that is one of the inputs (it would be destroyed): ``OUTPUT_IS_INPUT``, exit 2."""
+    for i in inputs:
+        if output is not None and i is not None and _same_file(output, i):
+            raise _Usage("OUTPUT_IS_INPUT", f"-o {output} is the input {i}: write somewhere else")
+
+
+def _existing(*paths) -> None:
+    for p in paths:
+        if p is not None and not Path(p).exists():
+            raise _Usage("FILE_UNREADABLE", f"{p}: no such file or folder")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: need a positive integer")
+    return n
+
+
 def _document_paths(paths: list[str]) -> list[Path]:
     """Files named, and every *.myosolid.json under folders named (recursively, sorted)."""
     out: list[Path] = []
@@ -102,10 +141,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from ._report_formats import render
     from ._validate import validate_file
 
+    _existing(*args.paths)
     paths = _document_paths(args.paths)
     if not paths:
         print("myosolid validate: no documents found (looked for *.myosolid.json)", file=sys.stderr)
         return 2
+    _not_an_input(args.output, *paths)
     reports = []
     for n, p in enumerate(paths, 1):
         if len(paths) > 3 and args.format == "text" and sys.stderr.isatty():
@@ -176,15 +217,21 @@ def _cmd_format(args: argparse.Namespace) -> int:
     from ._document import dumps
     from ._atomic import atomic_write_text
 
+    from ._validate import validate_bytes
+
+    _existing(*args.paths)
     paths = _document_paths(args.paths)
     changed = 0
     for p in paths:
-        text = p.read_text(encoding="utf-8")
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as exc:
-            print(f"{p}: not valid JSON ({exc.msg}, line {exc.lineno}); run myosolid validate", file=sys.stderr)
+        data = p.read_bytes()
+        report = validate_bytes(data, path=str(p), certify="never")
+        if report.counts["error"]:   # the validator's verdict: a document load would refuse is never rewritten
+            first = next(i for i in report.issues if i.severity == "error")
+            print(f"{p}: not rewritten: {report.counts['error']} errors, first [{first.code}] {first.pointer or '/'}: "
+                  f"{first.message}; run myosolid validate", file=sys.stderr)
             return 1
+        text = data.decode("utf-8-sig")
+        doc = json.loads(text)
         canon = dumps(doc)
         if canon != text:
             changed += 1
@@ -208,6 +255,10 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from ._document import save
     from ._reconstruct import reconstruct_mesh, reconstruction_muscle
 
+    _existing(args.mesh)
+    _not_an_input(args.output, args.mesh)
+    if args.report:
+        _not_an_input(args.report, args.mesh, args.output)
     progress = _progress()
 
     frame = {"description": args.frame or "the source mesh's frame (mm), unchanged"}
@@ -289,6 +340,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from ._document import load
     from ._export import check_suffix, export
 
+    _existing(args.file)
+    _not_an_input(args.output, args.file, getattr(args, "into", None))
     try:
         check_suffix(args.to, args.output)
     except MyosolidError as exc:
@@ -340,6 +393,8 @@ def _cmd_import(args: argparse.Namespace) -> int:
     from ._document import save
     from ._usd import import_usd, register
 
+    _existing(args.file)
+    _not_an_input(args.output, args.file)
     register()
     muscle = import_usd(args.file)
     out = save(muscle, args.output)
@@ -416,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description=_cmd_architecture.__doc__)
     p.add_argument("file", help="a *.myosolid.json document")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.add_argument("--fibres", type=int, default=2000, help="fibres per solid (default 2000)")
+    p.add_argument("--fibres", type=_positive_int, default=2000, help="fibres per solid (default 2000)")
     p.set_defaults(func=_cmd_architecture)
 
     p = sub.add_parser("export", help="export a document (meshes, FE, simulators, images, USD)",
@@ -473,10 +528,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        _existing(*(getattr(args, name) for name in ("file", "mesh") if getattr(args, name, None)))
         return int(args.func(args) or 0)
+    except _Usage as exc:
+        print(f"myosolid: error [{exc.code}]: {exc}", file=sys.stderr)
+        return 2
     except MyosolidError as exc:
         print(f"myosolid: error [{exc.code}]: {exc.args[0]}", file=sys.stderr)
         return 1
+    except FileNotFoundError as exc:
+        print(f"myosolid: error [FILE_UNREADABLE]: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"myosolid: error [FILE_UNREADABLE]: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 1
