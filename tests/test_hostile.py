@@ -8,6 +8,7 @@ The corpus (``tests/hostile.py``) is generated with a fixed seed; ``make test`` 
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -83,6 +84,41 @@ class TestLimits:
         assert "STRING_NOT_UNICODE" not in _codes(_with(["extras", "notes"], '"\\ud83d\\ude00"'))  # a pair
 
 
+# read-phase failures whose whole report, message text included, is kept in tests/data/golden_reports.json
+CASES_FOR_GOLDEN = {
+    "missing_colon": b'{\n  "format": "myosolid",\n  "units" "mm"\n}',
+    "not_utf8": b'{"format": "myos\xffolid"}',
+    "duplicate_key": b'{"format": "myosolid", "format": "myosolid"}',
+    "nan": b'{"format": "myosolid", "units": NaN}',
+    "overflow": b'{"format": "myosolid", "x": 1e400}',
+    "too_deep": b'{"x": ' + b"[" * 80 + b"]" * 80 + b"}",
+    "long_number": b'{"x": ' + b"7" * 401 + b"}",
+    "surrogate": b'{"format": "myosolid", "muscle": {"name": "\\udc00"}}',
+    "long_list": b'{"x": [' + b",".join([b"{}"] * 1001) + b"]}",
+    "not_object": b"[1, 2]",
+    "empty": b"",
+}
+
+
+def golden_report(name: str) -> dict:
+    from myosolid._report_formats import render
+    report = V.validate_bytes(CASES_FOR_GOLDEN[name], path=f"{name}.myosolid.json")
+    return {"text": render([report], "text"), "issues": [
+        {"code": i.code, "severity": i.severity, "pointer": i.pointer, "message": i.message, "line": i.line}
+        for i in report.issues]}
+
+
+class TestGoldenReports:
+    """Like glTF-Validator's own tests: the messages are part of the contract, word for word."""
+
+    @pytest.mark.parametrize("name", sorted(CASES_FOR_GOLDEN))
+    def test_report_matches_golden(self, name):
+        golden = json.loads((Path(__file__).parent / "data" / "golden_reports.json").read_text())
+        assert golden_report(name) == golden[name]
+        for issue in golden[name]["issues"]:       # no template field left unfilled
+            assert not re.search(r"\{[a-z_]+\}", issue["message"]), issue
+
+
 class TestHostileCorpus:
     def test_the_corpus_is_reproducible(self):
         a = [d for _, d in mutants(40, seed=3)]
@@ -156,6 +192,17 @@ class TestOutputs:
         ms.save(ms.load(BASES[0]), link)
         assert link.is_symlink() and stat.S_IMODE(target.stat().st_mode) == 0o600
         assert ms.load(target).solids and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+    def test_a_killed_save_is_swept_by_the_next(self, tmp_path):
+        import os
+        target = tmp_path / "m.myosolid.json"
+        stale = tmp_path / ".m.myosolid.json.abc123.tmp"      # what a SIGKILL mid-write leaves
+        stale.write_bytes(b"partial")
+        fresh = tmp_path / ".m.myosolid.json.def456.tmp"      # a write in progress elsewhere: kept
+        fresh.write_bytes(b"partial")
+        os.utime(stale, (time.time() - 7200, time.time() - 7200))
+        ms.save(ms.load(BASES[0]), target)
+        assert not stale.exists() and fresh.exists() and ms.load(target).solids
 
     def test_a_device_is_not_read(self):
         t = time.perf_counter()

@@ -277,6 +277,24 @@ class TestValidation:
                 ms.import_usd(p)
             assert info.value.code == code
 
+    @pytest.mark.parametrize("n", [100_000, 100_001])
+    def test_compressed_arrays_are_bounded_before_they_are_walked(self, tmp_path, n):
+        from myosolid._usd import USD_LIMITS
+
+        def knots(stage):
+            from pxr import Vt
+            a = stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:uKnots")
+            a.Set(Vt.DoubleArray.FromNumpy(np.zeros(n)))
+
+        assert USD_LIMITS["knots"] == 100_000
+        p = _broken(tmp_path, knots, "k.usdc")
+        report = ms.validate_usd(p)
+        assert not report.valid
+        assert ("ARRAY_TOO_LARGE" in report.issues[0].message) == (n > USD_LIMITS["knots"])
+        with pytest.raises(ms.MyosolidError) as info:
+            ms.import_usd(p)
+        assert (info.value.code == "ARRAY_TOO_LARGE") == (n > USD_LIMITS["knots"])
+
     @pytest.mark.parametrize("body", ['def Xform "a" {\n' * 50_000 + "}\n" * 50_000,
                                       'def Xform "a" (\n    customData = {\n' + "dictionary d = {\n" * 50_000
                                       + "}\n" * 50_000 + "}\n)\n{\n}\n"])

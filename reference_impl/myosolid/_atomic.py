@@ -29,11 +29,32 @@ def _mode(path: Path) -> int:
         return 0o666 & ~umask
 
 
+STALE_SECONDS = 3600
+
+
+def _sweep(path: Path) -> None:
+    """Remove this target's temporary files that a killed write left behind (older than an hour, so never a
+    write still in progress)."""
+    import time
+    now = time.time()
+    for p in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+        try:
+            if now - p.stat().st_mtime > STALE_SECONDS:
+                p.unlink()
+        except OSError:
+            pass
+
+
+def glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically; returns the path. A symbolic link is written through, and an
     existing file keeps its mode."""
     link, path = Path(path), _target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _sweep(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.chmod(tmp, _mode(path))

@@ -325,7 +325,7 @@ def _set(attr, value, time):
 _ARC_LISTS = (("references", "referenceList"), ("payloads", "payloadList"), ("inherits", "inheritPathList"),
               ("specializes", "specializesList"))
 _CLIP_KEYS = ("clips", "clipSets")
-USD_LIMITS = {"bytes": 256 * 1024 * 1024, "depth": 64}
+USD_LIMITS = {"bytes": 256 * 1024 * 1024, "depth": 64, "array_items": 50_000_000 // 3, "knots": 100_000}
 
 
 def _asset_values(value):
@@ -339,9 +339,10 @@ def _asset_values(value):
             out.append(v)
         elif isinstance(v, dict):
             stack.extend(v.values())
-        elif isinstance(v, (list, tuple)) or type(v).__name__.endswith("Array") and hasattr(v, "__iter__"):
-            if not isinstance(v, str):
-                stack.extend(list(v))
+        elif isinstance(v, (list, tuple)):
+            stack.extend(v)
+        elif type(v).__name__ == "AssetPathArray":    # numeric arrays hold no asset paths: never walked
+            out.extend(v)
     return out
 
 
@@ -391,7 +392,12 @@ def _untrusted_check(layer, folder: Path) -> None:
             target = prim if isinstance(spec, Sdf.VariantSpec) else spec
             check_metadata(str(path), target)
         if isinstance(spec, Sdf.AttributeSpec):
-            check_assets(str(path), spec.default)
+            value = spec.default
+            n = len(value) if hasattr(value, "__len__") and not isinstance(value, str) else 0
+            limit = USD_LIMITS["knots"] if str(path).endswith("Knots") else USD_LIMITS["array_items"]
+            if n > limit:   # refused before any check or conversion walks it
+                raise MyosolidError(f"{path}: {n} values; the limit is {limit}", code="ARRAY_TOO_LARGE")
+            check_assets(str(path), value)
             for t in layer.ListTimeSamplesForPath(path):
                 check_assets(f"{path} at time {t}", layer.QueryTimeSample(path, t))
 
@@ -528,7 +534,13 @@ def _open_checked(path):
     if layer is None:
         raise MyosolidError(f"{path}: not a USD file this reader can open", code="USD_UNREADABLE")
     _untrusted_check(layer, p.parent)
-    return Usd.Stage.Open(layer)
+    # composed without a session layer's opinions and without loading payloads; then a second line of
+    # defence: the stage may use no layer but the file itself
+    stage = Usd.Stage.Open(layer, Usd.Stage.LoadNone)
+    others = [x.identifier for x in stage.GetUsedLayers() if x != layer and not x.anonymous]
+    if others:
+        raise MyosolidError(f"{path}: composing it would open {others[:3]}", code="USD_COMPOSITION_REFUSED")
+    return stage
 
 
 def import_usd(path) -> Muscle:
@@ -642,7 +654,7 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
     try:
         stage = _open_checked(path)
     except MyosolidError as exc:
-        if exc.code in ("DOCUMENT_TOO_LARGE", "DOCUMENT_TOO_DEEP"):
+        if exc.code in ("DOCUMENT_TOO_LARGE", "DOCUMENT_TOO_DEEP", "ARRAY_TOO_LARGE"):
             col.add("USD_UNREADABLE", "", reason=f"[{exc.code}] {exc.args[0]}")
             return _finish(col, str(path), None, strict, max_issues)
         code = exc.code if exc.code in ("USD_COMPOSITION_REFUSED", "USD_ASSET_OUTSIDE") else "USD_UNREADABLE"
