@@ -328,10 +328,12 @@ class TestValidation:
         if not reg.HasValidator(name):
             md = UsdValidation.ValidatorMetadata(name=name, doc="test", keywords=["test"], schemaTypes=[],
                                                  isTimeDependent=False, isSuite=False)
+            # registered for the whole process: it warns only on this test's file, so later tests see no warning
             reg.RegisterStageValidator(md, lambda stage, *a: [UsdValidation.ValidationError(
                 "W", UsdValidation.ValidationErrorType.Warn,
-                [UsdValidation.ValidationErrorSite(stage, stage.GetPseudoRoot().GetPath())], "just a warning")])
-        p = ms.export_usd(ms.load(NESTED), tmp_path / "w.usda", lods={"low": (2, 8, 8)}, n_fibres=4)
+                [UsdValidation.ValidationErrorSite(stage, stage.GetPseudoRoot().GetPath())], "just a warning")]
+                if stage.GetRootLayer().identifier.endswith("warns.usda") else [])
+        p = ms.export_usd(ms.load(NESTED), tmp_path / "warns.usda", lods={"low": (2, 8, 8)}, n_fibres=4)
         report = ms.validate_usd(p)
         assert report.codes() == ["USD_VALIDATOR_WARNING"] and report.valid
         assert not ms.validate_usd(p, strict=True).valid
