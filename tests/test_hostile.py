@@ -77,6 +77,21 @@ class TestLimits:
         assert _codes(_with(["extensions_used"], json.dumps([f"x{i}" for i in range(40_000)]))) == ["LIST_TOO_LONG"]
         assert time.perf_counter() - t < 2
 
+    def test_values_are_counted_before_parsing(self):
+        n = V.LIMITS["values"]
+        filler = json.dumps([0] * 1000)       # 999 commas each; well under the list limits
+        within = ", ".join([filler] * ((n - 1000) // 1000))
+        assert "DOCUMENT_TOO_LARGE" not in _codes(_with(["extras", "notes"], f"[{within}]"))
+        past = ", ".join([filler] * (n // 1000 + 1))
+        t = time.perf_counter()
+        assert _codes(_with(["extras", "notes"], f"[{past}]")) == ["DOCUMENT_TOO_LARGE"]
+        assert time.perf_counter() - t < 1
+
+    def test_a_version_string_of_a_hundred_thousand_digits(self):
+        doc = json.loads(BOX)
+        doc["format_version"] = "1." + "0" * 100_000
+        assert V.validate_bytes(json.dumps(doc).encode()).codes() == ["VERSION_INVALID"]
+
     def test_lone_surrogates(self):
         issues = V.validate_bytes(_with(["extras", "notes"], '"a\\ud800b"')).issues
         assert [i.code for i in issues] == ["STRING_NOT_UNICODE"] and issues[0].pointer == "/extras/notes"

@@ -277,6 +277,16 @@ class TestValidation:
                 ms.import_usd(p)
             assert info.value.code == code
 
+    def test_a_text_layer_with_too_many_prims_is_refused_before_parsing(self, tmp_path):
+        from myosolid._usd import USD_LIMITS
+        p = tmp_path / "many.usda"
+        p.write_text("#usda 1.0\n" + "".join(f'def Xform "p{i}" {{}}\n' for i in range(USD_LIMITS["prims"] + 1)))
+        report = ms.validate_usd(p)
+        assert report.codes() == ["USD_UNREADABLE"] and "DOCUMENT_TOO_LARGE" in report.issues[0].message
+        q = tmp_path / "fine.usda"
+        q.write_text("#usda 1.0\n" + "".join(f'def Xform "p{i}" {{}}\n' for i in range(USD_LIMITS["prims"])))
+        assert "DOCUMENT_TOO_LARGE" not in " ".join(i.message for i in ms.validate_usd(q).issues)
+
     @pytest.mark.parametrize("n", [100_000, 100_001])
     def test_compressed_arrays_are_bounded_before_they_are_walked(self, tmp_path, n):
         from myosolid._usd import USD_LIMITS

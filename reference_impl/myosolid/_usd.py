@@ -325,7 +325,8 @@ def _set(attr, value, time):
 _ARC_LISTS = (("references", "referenceList"), ("payloads", "payloadList"), ("inherits", "inheritPathList"),
               ("specializes", "specializesList"))
 _CLIP_KEYS = ("clips", "clipSets")
-USD_LIMITS = {"bytes": 256 * 1024 * 1024, "depth": 64, "array_items": 50_000_000 // 3, "knots": 100_000}
+USD_LIMITS = {"bytes": 256 * 1024 * 1024, "depth": 64, "array_items": 50_000_000 // 3, "knots": 100_000,
+              "specs": 50_000, "prims": 10_000}
 
 
 def _asset_values(value):
@@ -344,6 +345,10 @@ def _asset_values(value):
         elif type(v).__name__ == "AssetPathArray":    # numeric arrays hold no asset paths: never walked
             out.extend(v)
     return out
+
+
+class _TooMany(Exception):
+    pass
 
 
 def _untrusted_check(layer, folder: Path) -> None:
@@ -365,12 +370,12 @@ def _untrusted_check(layer, folder: Path) -> None:
 
     def check_assets(where, value):
         for a in _asset_values(value):
-            p = Path(a.path)
             if not a.path:
                 continue
-            target = (p if p.is_absolute() else root / p).resolve()
-            if target != root and root not in target.parents:
-                outside.append(f"{where} points outside the folder ({p})")
+            # by name only: an outside path is refused without touching the file system there
+            target = os.path.normpath(os.path.join(str(root), a.path))
+            if target != str(root) and not target.startswith(str(root) + os.sep):
+                outside.append(f"{where} points outside the folder ({a.path})")
 
     def check_metadata(where, spec):
         for key in spec.ListInfoKeys():
@@ -381,7 +386,12 @@ def _untrusted_check(layer, folder: Path) -> None:
 
     check_metadata("the layer", layer.pseudoRoot)
 
+    count = [0]
+
     def visit(path):
+        count[0] += 1
+        if count[0] > USD_LIMITS["specs"]:
+            raise _TooMany()
         spec = layer.GetObjectAtPath(path)
         prim = spec.primSpec if isinstance(spec, Sdf.VariantSpec) else spec
         if isinstance(prim, Sdf.PrimSpec):
@@ -401,7 +411,11 @@ def _untrusted_check(layer, folder: Path) -> None:
             for t in layer.ListTimeSamplesForPath(path):
                 check_assets(f"{path} at time {t}", layer.QueryTimeSample(path, t))
 
-    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    try:
+        layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    except _TooMany:
+        raise MyosolidError(f"{layer.identifier}: more than {USD_LIMITS['specs']} prims and properties",
+                            code="DOCUMENT_TOO_LARGE") from None
     if arcs:
         raise MyosolidError("; ".join(arcs[:5]), code="USD_COMPOSITION_REFUSED")
     if outside:
@@ -424,10 +438,15 @@ def _precheck(path: Path) -> None:
     with open(path, "rb") as fh:
         head = fh.read(8)
         if head.startswith(b"#usda"):
-            depth = _text_depth(head + fh.read())
+            text = head + fh.read()
+            depth = _text_depth(text)
             if depth > USD_LIMITS["depth"]:
                 raise MyosolidError(f"{path}: prims, dictionaries and lists nest {depth} deep; the limit is "
                                     f"{USD_LIMITS['depth']}", code="DOCUMENT_TOO_DEEP")
+            prims = sum(text.count(k) for k in (b"def ", b"over ", b"class "))
+            if prims > USD_LIMITS["prims"]:
+                raise MyosolidError(f"{path}: about {prims} prims; the limit is {USD_LIMITS['prims']}",
+                                    code="DOCUMENT_TOO_LARGE")
 
 
 def _issue(code: str, message: str):

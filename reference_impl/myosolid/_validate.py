@@ -31,7 +31,7 @@ __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_docum
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
 LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000, "depth": 64, "number_digits": 400,
-          "list_items": 100_000, "list_containers": 1_000, "solids": 256}
+          "list_items": 100_000, "list_containers": 1_000, "solids": 256, "values": 3_000_000}
 CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
@@ -225,6 +225,10 @@ def _check_tree(doc, col: _Collector) -> bool:
                     continue
                 stack.append((v, f"{ptr}/{_escape(k)}"))
         elif isinstance(node, list):
+            if len(node) > LIMITS["list_items"]:
+                col.add("LIST_TOO_LONG", ptr, size=len(node), limit=LIMITS["list_items"])
+                ok = False
+                continue
             inner = [(v, f"{ptr}/{i}") for i, v in enumerate(node) if isinstance(v, (dict, list, str))]
             limit = LIMITS["list_containers"] if inner else LIMITS["list_items"]
             if ptr in ("/solids", "/nesting"):
@@ -263,7 +267,13 @@ def _parse(data: bytes, col: _Collector):
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        col.add("JSON_PARSE_ERROR", reason=f"not UTF-8 ({exc.reason})", line=1, column=1)
+        line = data.count(b"\n", 0, exc.start) + 1
+        col.add("JSON_PARSE_ERROR", reason=f"not UTF-8 ({exc.reason})", line=line,
+                column=exc.start - data.rfind(b"\n", 0, exc.start))
+        return None
+    values = data.count(b",") + data.count(b":")   # every value but the first of a container follows one
+    if values > LIMITS["values"]:
+        col.add("DOCUMENT_TOO_LARGE", size=f"about {values} values", limit=f"{LIMITS['values']} values")
         return None
     depth = _max_depth(data, LIMITS["depth"])
     if depth > LIMITS["depth"]:
@@ -300,7 +310,7 @@ def _parse(data: bytes, col: _Collector):
 
 # --------------------------------------------------------------------- version
 def _version(s) -> tuple[int, int] | None:
-    if isinstance(s, str):
+    if isinstance(s, str) and len(s) <= 21:
         parts = s.split(".")
         if len(parts) == 2 and all(p.isdigit() for p in parts):
             return int(parts[0]), int(parts[1])
