@@ -36,7 +36,7 @@ from ._elements import element_quality
 from ._errors import MyosolidError, ParameterError
 from ._frames import frame_direction
 from ._version import __version__
-from ._volmesh import DEFAULT_RESOLUTION, VOLUME_TOLERANCE, MeshSummary, VolumeMesh, in_format, muscle_mesh
+from ._volmesh import DEFAULT_RESOLUTION, VOLUME_TOLERANCE, MeshSummary, VolumeMesh, in_format, muscle_mesh, roots
 
 __all__ = ["EXPORT_FORMATS", "SUFFIXES", "ExportResult", "export", "export_boundary", "export_volume",
            "export_febio", "export_exr", "export_usd_tetmesh", "check_suffix", "MUSCLE_MATERIAL_DEFAULTS",
@@ -102,8 +102,7 @@ def check_suffix(fmt: str, path) -> None:
 
 def _bodies(muscle: Muscle, solids) -> list[str]:
     if solids is None:
-        children = {link.child for link in muscle.nesting}
-        return [i for i in muscle.solids if i not in children]
+        return roots(muscle)
     ids = [solids] if isinstance(solids, str) else list(solids)
     for i in ids:
         if i not in muscle.solids:

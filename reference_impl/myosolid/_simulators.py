@@ -41,6 +41,7 @@ from ._errors import MyosolidError, ParameterError
 from ._fibres import architecture, face_centroid_area
 from ._frames import frame_direction
 from ._version import __version__
+from ._volmesh import roots
 
 if TYPE_CHECKING:
     from ._export import ExportResult
@@ -122,9 +123,7 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
     """
     if actuators not in ("groups", "whole"):
         raise ParameterError(f"actuators: got {actuators!r}; need 'groups' or 'whole'")
-    children = {link.child for link in muscle.nesting}
-    roots = [i for i in muscle.solids if i not in children]
-    root = max(roots, key=lambda i: muscle.solids[i].solid.volume())
+    root = max(roots(muscle), key=lambda i: muscle.solids[i].solid.volume())
     whole = muscle.solids[root].solid
     c0, c1 = face_centroid_area(whole, 0.0)[0] * 1e-3, face_centroid_area(whole, 1.0)[0] * 1e-3
     belly = [c0, *(_centre_curve(whole) * 1e-3), c1]

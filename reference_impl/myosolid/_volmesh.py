@@ -39,7 +39,7 @@ from ._elements import element_quality
 from ._errors import MyosolidError, ParameterError
 from ._solid import BSplineSolid
 
-__all__ = ["VolumeMesh", "volume_mesh", "muscle_mesh", "MeshSummary", "NODE_ORDER", "in_format",
+__all__ = ["VolumeMesh", "volume_mesh", "muscle_mesh", "roots", "MeshSummary", "NODE_ORDER", "in_format",
            "DEFAULT_RESOLUTION", "VOLUME_TOLERANCE"]
 
 DEFAULT_RESOLUTION = (4, 24, 16)
@@ -98,9 +98,6 @@ class VolumeMesh:
             J, w = element_jacobians(self.points, c, t, "gmsh")
             out[t] = np.einsum("mq,q->m", np.linalg.det(J), w)
         return out
-
-    def select(self, cell_type: str, mask: np.ndarray) -> np.ndarray:
-        return self.cells[cell_type][mask]
 
 
 @dataclass
@@ -235,7 +232,7 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
                       bodies=[], grids=[ends])
 
 
-def _cell_count(solid: BSplineSolid, res, kind: str) -> int:
+def _cell_count(res, kind: str) -> int:
     n = res[0] * res[1] * res[2]
     return 6 * n if kind == "tet" else n
 
@@ -284,10 +281,10 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
         for a in range(3):
             r = list(res)
             r[a] = max(r[a] + 1, math.ceil(1.5 * r[a]))
-            if _cell_count(solid, r, kind) > max_cells:
+            if _cell_count(r, kind) > max_cells:
                 continue
             cand = measure(tuple(r))
-            key = (cand[1].n_nonpositive, abs(cand[2]), _cell_count(solid, r, kind))
+            key = (cand[1].n_nonpositive, abs(cand[2]), _cell_count(r, kind))
             if best is None or key < best[0]:
                 best = (key, tuple(r), cand)
         if best is None:
@@ -311,7 +308,8 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
     return mesh, info
 
 
-def _roots(muscle) -> list[str]:
+def roots(muscle) -> list[str]:
+    """Solids nested in no other, in document order: what an export makes its bodies by default."""
     children = {link.child for link in muscle.nesting}
     return [i for i in muscle.solids if i not in children]
 
@@ -397,7 +395,7 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     """The volumetric mesh an export writes: one body per root solid with compartments as regions, or the
     named ``solids`` as separate bodies (see the module notes). Returns ``(VolumeMesh, MeshSummary)``."""
     separate = solids is not None
-    ids = list(solids) if separate else _roots(muscle)
+    ids = list(solids) if separate else roots(muscle)
     for i in ids:
         if i not in muscle.solids:
             raise ParameterError(f"solids: no solid {i!r}; the document has {', '.join(muscle.solids)}")
