@@ -71,14 +71,31 @@ def fields_md() -> str:
 
 
 def codes_md() -> str:
-    out = ["# Validation codes, format 1.0", "",
-           "Generated from the validator's registry (`reference_impl/myosolid/_codes.py`) by `spec/generate.py`; "
-           "do not edit by hand. Codes are stable: never renamed, never reused.", "",
-           "| code | phase | default severity | message | rule |", "| --- | --- | --- | --- | --- |"]
-    for c in ms.CODES.values():
-        msg = c.template.replace("|", "\\|")
+    from myosolid._codes import RAISED_PHASES
+
+    def row(c, *cells):
         dep = " (deprecated)" if c.deprecated else ""
-        out.append(f"| `{c.code}`{dep} | {c.phase} | {c.severity} | {msg} | [{c.anchor}](format.md#{c.anchor}) |")
+        cells = [x.replace("|", "\\|") for x in cells]
+        return f"| `{c.code}`{dep} | " + " | ".join(cells) + f" | [{c.anchor}](format.md#{c.anchor}) |"
+
+    validation = [c for c in ms.CODES.values() if c.phase not in RAISED_PHASES]
+    raised = [c for c in ms.CODES.values() if c.phase in RAISED_PHASES]
+    out = ["# Codes, format 1.0", "",
+           "Generated from the registry (`reference_impl/myosolid/_codes.py`) by `spec/generate.py`; "
+           "do not edit by hand. Codes are stable: never renamed, never reused.", "",
+           "## Validation codes", "",
+           "The codes of the issues in a validation report (`myosolid validate`).", "",
+           "| code | phase | default severity | message | rule |", "| --- | --- | --- | --- | --- |"]
+    out += [row(c, c.phase, c.severity, c.template) for c in validation]
+    out += ["", "## Errors raised by the library and the command line", "",
+            "The `code` of a `MyosolidError` raised by the Python API (raised by `library`; the command line "
+            "prints it as `myosolid: error [CODE]: ...` and exits 1 unless the meaning says otherwise), and the "
+            "codes of the command line's usage errors (raised by `cli`). Each error's message says what was got "
+            "and what was needed; the meaning here says what the code stands for. Some validation codes are "
+            "raised by the library too (`KNOT_COUNT`, `LATTICE_SHAPE`, `TOPOLOGY_PERIODIC`, ...), with the same "
+            "meaning as above.", "",
+            "| code | raised by | meaning | rule |", "| --- | --- | --- | --- |"]
+    out += [row(c, c.phase, c.template) for c in raised]
     return "\n".join(out) + "\n"
 
 
@@ -104,12 +121,20 @@ def include(prose: str, files: dict[str, str]) -> str:
     return re.sub(r"<!-- include: (\S+) -->\n```[a-z]*\n.*?```", repl, prose, flags=re.S)
 
 
+def spdx(prose: str) -> str:
+    """The strict profile's licence identifiers, from the validator's list, between the spdx markers."""
+    from myosolid._validate import SPDX_KNOWN
+    ids = ", ".join(f"`{i}`" for i in sorted(SPDX_KNOWN))
+    return re.sub(r"<!-- spdx -->\n.*?<!-- /spdx -->", lambda m: f"<!-- spdx -->\n{ids}.\n<!-- /spdx -->", prose,
+                  flags=re.S)
+
+
 def outputs() -> dict[Path, str]:
     examples = {"examples/minimal.myosolid.json": minimal_example()}
     out = {V / "fields.md": fields_md(), V / "codes.md": codes_md()}
     out.update({V / k: v for k, v in examples.items()})
     prose = (V / "format.md").read_text(encoding="utf-8")
-    out[V / "format.md"] = include(prose, examples)
+    out[V / "format.md"] = spdx(include(prose, examples))
     return out
 
 

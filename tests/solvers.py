@@ -56,3 +56,19 @@ def gltf_validate(path) -> dict:
     if out.returncode not in (0, 1):
         raise AssertionError(f"glTF-Validator failed: {out.stderr}")
     return json.loads(out.stdout.splitlines()[0])
+
+
+AJV_DIR = ROOT / "validators" / "ajv"
+
+
+def ajv_verdicts(files, *, strict_profile: bool = False) -> dict:
+    """ajv's verdicts (strict mode, JSON Schema 2020-12) on documents: {path: {parsed, valid, errors}}."""
+    node = shutil.which("node")
+    if not node or not (AJV_DIR / "node_modules" / "ajv").is_dir():
+        missing("ajv", "npm ci --prefix validators/ajv; .ci/run does it")
+    cmd = [node, str(AJV_DIR / "validate.js"), "--schemas", str(ROOT / "schema" / "1.0")]
+    out = subprocess.run(cmd + (["--strict-profile"] if strict_profile else []) + [str(f) for f in files],
+                         capture_output=True, text=True, timeout=120)
+    if out.returncode != 0:
+        raise AssertionError(f"ajv could not run (exit {out.returncode}): {out.stderr or out.stdout}")
+    return json.loads(out.stdout)

@@ -99,7 +99,8 @@ class TestConformance:
         for exp_path in CASES:
             _, _, report = _run_case(exp_path)
             seen |= set(report.codes())
-        missing = set(ms.CODES) - seen - set(TRIGGERED_ELSEWHERE)
+        from myosolid._codes import RAISED_PHASES  # raised errors are triggered in tests/test_codes.py
+        missing = {c for c, e in ms.CODES.items() if e.phase not in RAISED_PHASES} - seen - set(TRIGGERED_ELSEWHERE)
         assert not missing, f"codes no case triggers: {sorted(missing)}"
 
     def test_corpus_is_fresh(self):
@@ -174,6 +175,153 @@ class TestSpecAndSchema:
 
     def test_spec_example_validates(self):
         assert V.validate_file(ROOT / "spec" / "1.0" / "examples" / "minimal.myosolid.json", strict=True).valid
+
+
+def _case_docs():
+    """(name, document path, expectation) of every corpus case, documents parsed by Python's json."""
+    for exp_path in CASES:
+        exp = json.loads(exp_path.read_text())
+        doc = exp_path.with_name(exp_path.name.replace(".expected.json", ".myosolid.json"))
+        yield f"{exp_path.parent.name}/{exp_path.name.split('.')[0]}", doc, exp
+
+
+class TestSchemaVerdicts:
+    """The published schemas judge every case as its expectation says (``schema_valid``, stated by hand in
+    the generator), with Python's jsonschema and with ajv in strict mode; unknown members are allowed."""
+
+    def _published(self, name):
+        from referencing import Registry, Resource
+        schemas = {n: json.loads((ROOT / "schema" / "1.0" / f"{n}.schema.json").read_text())
+                   for n in ("document", "strict")}
+        reg = Registry().with_resources((s["$id"], Resource.from_contents(s)) for s in schemas.values())
+        return jsonschema.Draft202012Validator(schemas[name], registry=reg)
+
+    def test_jsonschema_agrees(self):
+        doc_v, strict_v = self._published("document"), self._published("strict")
+        checked = 0
+        for name, path, exp in _case_docs():
+            assert "schema_valid" in exp, name
+            codes = {c for c, _ in exp["codes"]}
+            if any(c.startswith("SCHEMA_") and c != "SCHEMA_UNKNOWN_MEMBER" for c in codes):
+                assert exp["schema_valid"] is False, name      # a schema error means the schema refuses it
+            if exp["schema_valid"] is None:
+                continue
+            doc = json.loads(path.read_text())
+            assert doc_v.is_valid(doc) == exp["schema_valid"], name
+            if "strict_schema_valid" in exp:
+                assert strict_v.is_valid(doc) == exp["strict_schema_valid"], name
+            checked += 1
+        assert checked >= 55
+
+    def test_ajv_strict_compiles_and_agrees(self):
+        from solvers import ajv_verdicts
+        cases = list(_case_docs())
+        plain = ajv_verdicts([p for _, p, _ in cases])
+        strict = ajv_verdicts([p for _, p, e in cases if "strict_schema_valid" in e], strict_profile=True)
+        for name, path, exp in cases:
+            got = plain[str(path)]
+            if exp["schema_valid"] is None:
+                continue                        # refused before the schema (ajv's JSON.parse may accept it)
+            assert got["parsed"] and got["valid"] == exp["schema_valid"], (name, got)
+            if "strict_schema_valid" in exp:
+                assert strict[str(path)]["valid"] == (exp["schema_valid"] and exp["strict_schema_valid"]), name
+        # the unknown member of a 1.0 document and the new member of a newer minor version are allowed
+        assert plain[str(CORPUS / "valid" / "unknown_member.myosolid.json")]["valid"]
+        assert plain[str(CORPUS / "valid" / "newer_minor.myosolid.json")]["valid"]
+        # ajv's strict numbers refuse the overflow that JSON.parse turns into Infinity
+        assert not plain[str(CORPUS / "invalid" / "overflow.myosolid.json")]["valid"]
+
+    def test_ajv_accepts_the_catalogue(self):
+        from solvers import ajv_verdicts
+        docs = sorted((ROOT / "muscles").glob("*/*.myosolid.json")) + [ROOT / "spec/1.0/examples/minimal.myosolid.json"]
+        got = ajv_verdicts(docs, strict_profile=True)
+        assert all(v["valid"] for v in got.values()), got
+
+
+def _oracle_basis(knots, p, periodic, x, deriv):
+    """Values (deriv 0) or first derivatives (deriv 1) of all basis functions at normalised x, by the textbook
+    recursion and derivative formula, from the document's knots alone (tests/oracles.py)."""
+    from oracles import cox_de_boor, normalise, periodic_unrolled
+    t = np.asarray(knots, dtype=float)
+    if periodic:
+        ext, fmap, n = periodic_unrolled(t, p)
+        tn, x = normalise(ext, t[0], t[-1]), x - np.floor(x)
+        funcs = [(m, fmap[m]) for m in range(n + p)]
+    else:
+        n = t.size - p - 1
+        tn = normalise(t, t[p], t[n])
+        x = min(x, np.nextafter(1.0, 0.0))
+        funcs = [(i, i) for i in range(n)]
+    row = np.zeros(n)
+    for m, j in funcs:
+        if deriv == 0:
+            row[j] += cox_de_boor(tn, p, m, x)
+        else:
+            d1, d2 = tn[m + p] - tn[m], tn[m + p + 1] - tn[m + 1]
+            a = p / d1 * cox_de_boor(tn, p - 1, m, x) if d1 > 0 else 0.0
+            b = p / d2 * cox_de_boor(tn, p - 1, m + 1, x) if d2 > 0 else 0.0
+            row[j] += a - b
+    return row
+
+
+def _gauss_volume(entry) -> float:
+    """Volume of a document's solid by tensor Gauss-Legendre quadrature of det J (oracle bases) on every span."""
+    deg, per = entry["degree"], entry["periodic"]
+    cp = np.asarray(entry["control_points"]["data"], dtype=float).reshape(entry["control_points"]["shape"])
+    rows = []
+    for a, axis in enumerate("uvw"):
+        t = np.asarray(entry["knots"][axis], dtype=float)
+        lo, hi = (t[0], t[-1]) if per[a] else (t[deg[a]], t[t.size - deg[a] - 1])
+        br = np.unique((t[(t >= lo) & (t <= hi)] - lo) / (hi - lo))
+        g, wts = np.polynomial.legendre.leggauss(3 * deg[a])
+        xs = np.concatenate([(br[i] + br[i + 1]) / 2 + (br[i + 1] - br[i]) / 2 * g for i in range(br.size - 1)])
+        ws = np.concatenate([(br[i + 1] - br[i]) / 2 * wts for i in range(br.size - 1)])
+        rows.append((np.array([_oracle_basis(t, deg[a], per[a], x, 0) for x in xs]),
+                     np.array([_oracle_basis(t, deg[a], per[a], x, 1) for x in xs]), ws))
+    (Bu, Du, wu), (Bv, Dv, wv), (Bw, Dw, ww) = rows
+    xu = np.einsum("ai,bj,ck,ijkd->abcd", Du, Bv, Bw, cp)
+    xv = np.einsum("ai,bj,ck,ijkd->abcd", Bu, Dv, Bw, cp)
+    xw = np.einsum("ai,bj,ck,ijkd->abcd", Bu, Bv, Dw, cp)
+    det = np.einsum("abcd,abcd->abc", xu, np.cross(xv, xw))
+    return float(np.einsum("abc,a,b,c->", det, wu, wv, ww))
+
+
+class TestVectors:
+    """The implementers' test vectors (valid/*.vectors.json) agree with an oracle that reads only the document:
+    the textbook recursion for points and Jacobians, Gauss quadrature for the volume."""
+
+    VECTORS = sorted(CORPUS.glob("valid/*.vectors.json"))
+
+    def test_every_valid_case_has_vectors(self):
+        valid = {p.name.split(".")[0] for p in CORPUS.glob("valid/*.myosolid.json")}
+        assert valid == {p.name.split(".")[0] for p in self.VECTORS}
+
+    @pytest.mark.parametrize("path", VECTORS, ids=lambda p: p.name.split(".")[0])
+    def test_vectors_match_the_oracle(self, path):
+        vec = json.loads(path.read_text())
+        doc = json.loads(path.with_name(path.name.replace(".vectors.json", ".myosolid.json")).read_text())
+        entries = {s["id"]: s for s in doc["solids"]}
+        assert set(vec["solids"]) == set(entries)
+        for sid, v in vec["solids"].items():
+            e = entries[sid]
+            cp = np.asarray(e["control_points"]["data"], dtype=float).reshape(e["control_points"]["shape"])
+            scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max())
+            params = np.asarray(v["parameters"])
+            assert params.shape == (125, 3)
+            for n in range(0, 125, 7):
+                B = [[_oracle_basis(e["knots"][ax], e["degree"][a], e["periodic"][a], params[n, a], d)
+                      for d in (0, 1)] for a, ax in enumerate("uvw")]
+                x = np.einsum("i,j,k,ijkd->d", B[0][0], B[1][0], B[2][0], cp)
+                cols = [np.einsum("i,j,k,ijkd->d", *(B[a][1 if a == c else 0] for a in range(3)), cp)
+                        for c in range(3)]
+                J = np.stack(cols, axis=-1)                           # J[i][a] = d x_i / d p_a
+                np.testing.assert_allclose(v["points"][n], x, rtol=0, atol=1e-11 * scale)
+                np.testing.assert_allclose(v["jacobians"][n], J, rtol=0, atol=1e-9 * scale)
+                assert v["det_j"][n] == pytest.approx(np.linalg.det(J), rel=1e-9, abs=1e-9 * scale ** 3)
+            assert v["volume_mm3"] == pytest.approx(_gauss_volume(e), rel=1e-12)
+            assert v["certificate"] in ("positive", "undecided")
+        if "undecided" in path.name:
+            assert all(v["certificate"] == "undecided" for v in vec["solids"].values())
 
 
 class TestLoadSave:
@@ -357,3 +505,29 @@ class TestValidatorsForOtherProjects:
     def test_action_runs_the_validator(self):
         action = (ROOT / "validators" / "action.yml").read_text()
         assert "using: composite" in action and "myosolid validate" in action and "--format sarif" in action
+
+
+class TestLoadingEntryPoints:
+    """Every way of loading a document refuses a bad one with a DocumentError that carries the report."""
+
+    def _check(self, call, code):
+        with pytest.raises(ms.DocumentError) as info:
+            call()
+        assert info.value.code == code and code in info.value.report.codes(), info.value.report.codes()
+        assert not info.value.report.valid
+
+    def test_load_from_document_and_import_usd(self, tmp_path):
+        bad = CORPUS / "invalid" / "left_handed.myosolid.json"
+        self._check(lambda: ms.load(bad), "JACOBIAN_NEGATIVE")
+        self._check(lambda: ms.load(tmp_path / "missing.myosolid.json"), "FILE_UNREADABLE")
+        self._check(lambda: ms.from_document(json.loads(bad.read_text())), "JACOBIAN_NEGATIVE")
+        self._check(lambda: ms.from_document([1, 2]), "JSON_NOT_OBJECT")
+        not_usd = tmp_path / "x.usda"
+        not_usd.write_text("not usd at all\n")
+        self._check(lambda: ms.import_usd(not_usd), "USD_UNREADABLE")
+        self._check(lambda: ms.import_usd(tmp_path / "missing.usdc"), "USD_UNREADABLE")
+        # a valid document in every entry point
+        good = CORPUS / "valid" / "nested.myosolid.json"
+        assert set(ms.from_document(json.loads(good.read_text())).solids) == {"whole", "inner"}
+        p = ms.export_usd(ms.load(good), tmp_path / "ok.usda", lods={"low": (2, 8, 8)}, n_fibres=4)
+        assert set(ms.import_usd(p).solids) == {"whole", "inner"}

@@ -154,6 +154,38 @@ class TestRoundTrip:
         p = ms.export_usd(m, tmp_path_factory.mktemp("rt") / f"r{ext}", lods={"low": (2, 8, 8)}, n_fibres=8)
         assert _doc_text(ms.import_usd(p)) == _doc_text(m)
 
+    def test_ids_that_look_alike_stay_apart(self, tmp_path):
+        from pxr import Usd
+        src = ROOT / "tests" / "conformance" / "valid" / "ids_alike.myosolid.json"
+        m = ms.load(src)
+        assert len(m.solids) == 5
+        for ext in (".usda", ".usdc"):
+            p = ms.export_usd(m, tmp_path / f"ids{ext}", lods={"low": (2, 8, 8)}, n_fibres=4)
+            stage = Usd.Stage.Open(str(p))
+            names = [c.GetName() for c in stage.GetDefaultPrim().GetChildren()]
+            assert sorted(names) == sorted(["part__2d_a", "part_a", "part__2e_a", "Part_a", "part_a_2d"])
+            back = ms.import_usd(p)
+            assert _doc_text(back) == src.read_text()
+
+    @settings(max_examples=300, deadline=None)
+    @given(ids=st.lists(st.one_of(
+        st.text(min_size=1, max_size=12),
+        st.sampled_from(["def", "class", "over", "None", "true", "rel", "_", "__", "___", "__5f_", "a__b", "1st",
+                         "part-a", "part_a", "Part_a", "part.a", "part__2d_a", "x_", "_x", "é", "e\u0301", "😀"]),
+        st.from_regex(r"[A-Za-z][A-Za-z0-9_.-]{0,12}", fullmatch=True)), min_size=2, max_size=6, unique=True))
+    def test_prim_names_are_injective_identifiers(self, ids):
+        from pxr import Sdf
+        names = [_usd.prim_name(i) for i in ids]
+        assert len(set(names)) == len(ids)
+        for i, n in zip(ids, names):
+            assert n.isascii() and Sdf.Path.IsValidIdentifier(n), (i, n)
+            assert _usd.solid_id_of(n) == i
+
+    def test_empty_id_has_no_prim_name(self):
+        with pytest.raises(ms.MyosolidError) as info:
+            _usd.prim_name("")
+        assert info.value.code == "USD_PRIM_NAME"
+
     def test_cli_export_import(self, tmp_path, capsys):
         usd = tmp_path / "m.usdc"
         assert main(["export", str(NESTED), "--to", "usd", "-o", str(usd)]) == 0
@@ -255,9 +287,9 @@ class TestValidation:
                            (layer_data, "USD_ASSET_OUTSIDE"), (time_sample, "USD_ASSET_OUTSIDE")):
             p = _broken(tmp_path, edit, f"{edit.__name__}.usda")
             assert ms.validate_usd(p).codes() == [code], edit.__name__
-            with pytest.raises(ms.MyosolidError) as info:
+            with pytest.raises(ms.DocumentError) as info:
                 ms.import_usd(p)
-            assert info.value.code == code
+            assert info.value.code == code and code in info.value.report.codes()
 
     def test_what_usd_can_hold_but_a_document_cannot(self, tmp_path):
         def nan_point(stage):
@@ -301,9 +333,10 @@ class TestValidation:
         report = ms.validate_usd(p)
         assert not report.valid
         assert ("ARRAY_TOO_LARGE" in report.issues[0].message) == (n > USD_LIMITS["knots"])
-        with pytest.raises(ms.MyosolidError) as info:
+        with pytest.raises(ms.DocumentError) as info:
             ms.import_usd(p)
-        assert (info.value.code == "ARRAY_TOO_LARGE") == (n > USD_LIMITS["knots"])
+        assert not info.value.report.valid and info.value.code == info.value.report.codes()[0]
+        assert ("[ARRAY_TOO_LARGE]" in str(info.value)) == (n > USD_LIMITS["knots"])
 
     @pytest.mark.parametrize("body", ['def Xform "a" {\n' * 50_000 + "}\n" * 50_000,
                                       'def Xform "a" (\n    customData = {\n' + "dictionary d = {\n" * 50_000

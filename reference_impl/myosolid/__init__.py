@@ -43,7 +43,7 @@ Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
 from ._codes import CODES
-from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, SolidRecord, load, save
+from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
 from ._contours import ContourStack, read_mesh, slice_mesh
 from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
@@ -75,7 +75,7 @@ __all__ = [
     "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
-    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "load",
+    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "from_document", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",
     "BoundaryTessellation", "DEFAULT_TOLERANCES", "JacobianCertificate", "KnotError", "MyosolidError",

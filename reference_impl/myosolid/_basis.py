@@ -46,7 +46,7 @@ def _as_degree(degree, axis: str) -> int:
     try:
         p = operator.index(degree)
     except TypeError:
-        raise ParameterError(f"degree in {axis}: got {degree!r}; need an integer >= 1") from None
+        raise ParameterError(f"degree in {axis}: got {degree!r}; need an integer >= 1", code="DEGREE_INVALID") from None
     if p < 1:
         raise ParameterError(f"degree in {axis}: got {p}; need an integer >= 1", code="DEGREE_INVALID")
     return p
@@ -225,6 +225,19 @@ class BSplineBasis:
             return False
         t, p = self._t, self.degree
         return bool(np.all(t[:p + 1] == t[0]) and np.all(t[-p - 1:] == t[-1]))
+
+    @cached_property
+    def clamped_start(self) -> bool:
+        """True for an open basis clamped at parameter 0: ``t_1 = .. = t_p`` (= the domain start ``t_p``).
+
+        Then only the first basis function is non-zero at 0, so the first layer of
+        control points is the solid's face there (a cylinder's axis). ``t_0`` lies
+        outside the domain and does not matter.
+        """
+        if self.periodic:
+            return False
+        t, p, tol = self._t, self.degree, self.tolerances.knot
+        return bool(np.all(np.abs(t[1:p + 1] - t[p]) <= tol))
 
     @cached_property
     def breakpoints(self) -> FloatArray:

@@ -1,4 +1,4 @@
-"""The registry of validation codes.
+"""The registry of codes: validation codes, and the codes of errors the library and the command line raise.
 
 Codes are stable UPPER_SNAKE strings: never renamed, never reused. A retired code
 stays here with ``deprecated=True``. Each has a phase, a default severity, a
@@ -11,10 +11,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Code", "CODES", "SEVERITIES", "PHASES"]
+__all__ = ["Code", "CODES", "SEVERITIES", "PHASES", "VALIDATION_PHASES", "RAISED_PHASES"]
 
 SEVERITIES = ("error", "warning", "info", "hint")
-PHASES = ("read", "version", "schema", "semantic", "strict", "usd")
+# Validation phases: codes of issues in a validation report. Raised phases: codes of errors that are raised
+# (``MyosolidError.code``: "library", the Python API) or printed by the command line ("cli": usage errors);
+# they never appear in a report, and their template describes the error in general (the raise site writes the
+# concrete message). Some validation codes are raised by the library too (``KNOT_COUNT``, ``LATTICE_SHAPE``...).
+VALIDATION_PHASES = ("read", "version", "schema", "semantic", "strict", "usd")
+RAISED_PHASES = ("library", "cli")
+PHASES = VALIDATION_PHASES + RAISED_PHASES
 
 
 @dataclass(frozen=True)
@@ -98,6 +104,9 @@ _ENTRIES = [
          "the solid misses its sample points by up to {residual:.3g} mm ({relative:.2g} of its size)", "samples"),
     Code("JACOBIAN_FOLDED", "semantic", "error",
          "the solid folds: det J = {value:.3g} (relative to its mean) at (u, v, w) = {where}", "jacobian"),
+    Code("JACOBIAN_NEGATIVE", "semantic", "error",
+         "det J < 0 on the whole solid (signed volume {volume:.6g} mm^3): the parameterisation is left-handed, as in "
+         "a mirror image; reverse v (or u) to make it right-handed", "jacobian"),
     Code("JACOBIAN_UNDECIDED", "semantic", "warning",
          "det J > 0 could not be proven (lower bound {bound:.3g}); smallest sample {value:.3g} at {where}",
          "jacobian"),
@@ -154,6 +163,150 @@ _ENTRIES = [
     # report
     Code("REPORT_TRUNCATED", "read", "info", "{left_out} more issues were left out of this list (the counts include them)",
          "reports"),
+    # ======================================================================================================
+    # Errors raised by the library (MyosolidError.code, phase "library") and usage errors of the command line
+    # (phase "cli"). Not validation issues: they never appear in a report. The template says what the error
+    # means and what to do; each raise site writes its own concrete message. tests/test_codes.py keeps this
+    # section equal to what the source raises and triggers every entry.
+    # ======================================================================================================
+    # library: class defaults (a raise without code=; KnotError, TopologyError, ReconstructionError and
+    # MyosolidError itself are always raised with a code, so their defaults are not registered)
+    Code("PARAMETER_INVALID", "library", "error",
+         "an argument (a degree, resolution, option, axis, range or size) is outside what the function accepts; "
+         "the message names it, what was got and what is needed: pass a value in that domain (the CLI exits 2 "
+         "for options that do not apply together)", "fields"),
+    Code("SHAPE_INVALID", "library", "error",
+         "an array has the wrong shape or holds values that are not finite numbers; the message gives the shape "
+         "got and the one needed: pass an array of that shape", "arrays"),
+    Code("DOCUMENT_INVALID", "library", "error",
+         "loading refused a document that failed validation with no error of its own (under strict, warnings "
+         "only); the exception's report lists every issue: fix them, or load without strict", "reports"),
+    # library: B-spline bases and solids
+    Code("DEGREE_INVALID", "library", "error",
+         "a degree is below 1; every direction needs a degree of at least 1", "knots-count"),
+    Code("KNOT_NOT_FINITE", "library", "error",
+         "a knot is NaN or infinite; knots must be finite numbers", "knots-order"),
+    Code("PARAMETER_NOT_FINITE", "library", "error",
+         "a parameter (u, v or w) passed for evaluation is NaN or infinite; pass finite parameters", "parameters"),
+    Code("PARAMETER_OUT_OF_DOMAIN", "library", "error",
+         "a parameter of an open direction lies outside [0, 1]; clip or rescale the parameters into the domain "
+         "(periodic directions wrap and never raise this)", "parameters"),
+    Code("CONTROL_POINT_NOT_FINITE", "library", "error",
+         "a control point has a NaN or infinite coordinate; every coordinate must be a finite number (mm)",
+         "lattice"),
+    Code("ELEVATION_UNCLAMPED", "library", "error",
+         "degree elevation needs a clamped or a periodic knot vector; clamp the direction first (knot insertion) "
+         "or elevate another direction", "knots-count"),
+    Code("TRANSFER_NOT_EXACT", "library", "error",
+         "the target basis does not contain the source basis, so no exact change of basis exists; use a target "
+         "with the same or higher degree and every source knot (with enough multiplicity)", "knots-count"),
+    # library: reconstruction from meshes, contours and fibre bundles
+    Code("MESH_UNREADABLE", "library", "error",
+         "the surface mesh file could not be read or decoded (a missing file, a damaged or unknown format); pass "
+         "an STL, OBJ or PLY file, optionally compressed with xz or gzip", "reconstruction"),
+    Code("MESH_TOO_LARGE", "library", "error",
+         "the mesh file, or what it decompresses to, is larger than the reader's limit (512 MiB); decimate the "
+         "mesh or raise the limit knowingly", "limits"),
+    Code("MESH_EMPTY", "library", "error",
+         "the mesh file holds no triangles; pass a triangulated surface", "reconstruction"),
+    Code("MESH_NOT_FINITE", "library", "error",
+         "some mesh vertices are NaN or infinite; repair or re-export the mesh", "reconstruction"),
+    Code("MESH_NOT_CLOSED", "library", "error",
+         "the mesh is not closed (watertight), so planes do not cut it in closed contours; fill its holes first",
+         "reconstruction"),
+    Code("MESH_MULTIPLE_BODIES", "library", "error",
+         "the mesh has several separate pieces; reconstruct one muscle surface at a time (split the mesh)",
+         "reconstruction"),
+    Code("CONTOUR_TOO_FEW", "library", "error",
+         "fewer than 3 contours: the mesh is shorter than 3 spacings along the slice axis, or fewer than 3 planes "
+         "cut it, or fewer than 3 contours were given; use a smaller spacing or another slice axis",
+         "reconstruction"),
+    Code("CONTOUR_MULTI_LOOP", "library", "error",
+         "a slicing plane cuts the mesh in several loops and the policy is to refuse; keep the largest loop "
+         "(--multi-loop largest) or reconstruct the pieces separately", "reconstruction"),
+    Code("CONTOUR_DEGENERATE", "library", "error",
+         "a contour encloses no area, or the first and last contours share a centroid, so they make no stack; "
+         "pass closed, non-degenerate loops stacked along an axis", "reconstruction"),
+    Code("CONTOUR_ORDER", "library", "error",
+         "the contours are not ordered along the stack direction (from the first to the last centroid); sort "
+         "them from one end of the muscle to the other", "reconstruction"),
+    Code("BUNDLES_UNREADABLE", "library", "error",
+         "the fibre-bundle file could not be read; check the path and its permissions", "reconstruction"),
+    Code("BUNDLES_INVALID", "library", "error",
+         "the fibre-bundle file is not in the expected form: CSV with the header bundle,group,index,x,y,z and "
+         "numeric index and coordinates, or JSON with a list of bundles with points", "reconstruction"),
+    Code("BUNDLES_TOO_FEW", "library", "error",
+         "too few fibre bundles for the profile curves (at least the degree plus 2); digitise more bundles",
+         "reconstruction"),
+    Code("BUNDLES_DEGENERATE", "library", "error",
+         "the bundles' start and end points have the same centroid, so they give no muscle axis; check that "
+         "starts are origins and ends insertions", "reconstruction"),
+    Code("ORIGIN_UNKNOWN", "library", "error",
+         "the origin was asked as proximal or distal but the frame does not say whether the slice axis points "
+         "superior or inferior; declare frame.axes (--frame-axes) or name the end (--origin low or high)",
+         "orientation"),
+    Code("RECONSTRUCT_FOLDED", "library", "error",
+         "the solid fitted to the contours folds (its det J certificate found det J <= 0), e.g. at a split or "
+         "twisted section; look at the multi-loop levels (--multi-loop refuse), or use a finer lattice or "
+         "spacing", "jacobian"),
+    # library: nesting and deformation
+    Code("NESTING_OUTSIDE", "library", "error",
+         "some points to be stored in the parent's (u, v, w) space lie outside the parent; move the child "
+         "inside, or store its sample points instead of its control points", "nesting"),
+    Code("NO_COMMON_POINTS", "library", "error",
+         "the two solids share no sample points within the tolerance, so nothing links them; check that they "
+         "touch, or raise the tolerance", "nesting"),
+    Code("VOLUME_NOT_ADJUSTABLE", "library", "error",
+         "the volume does not depend on the control points left free, so it cannot be brought to the target; "
+         "free some boundary control points", "volume"),
+    # library: exports
+    Code("EXPORT_SUFFIX_MISMATCH", "library", "error",
+         "the output file name's suffix says another format than the one asked for; give a name with the "
+         "format's suffix, or ask for the format the suffix names (the CLI exits 2)", "exports"),
+    Code("EXPORT_ELEMENT_INVERTED", "library", "error",
+         "some exported elements are not positive (det J <= 0 at a corner or integration point) even at the "
+         "finest grid allowed, or in the file as read back; the solid probably folds there: validate it",
+         "exports"),
+    Code("EXPORT_VOLUME_UNRESOLVED", "library", "error",
+         "the exported mesh's volume stays off the solid's exact volume by more than the tolerance (0.5 %) at "
+         "the largest mesh allowed; start from a finer resolution or allow more cells or faces", "exports"),
+    Code("EXPORT_AXES", "library", "error",
+         "the material axes (fibre and cross-fibre) read back from the written FEBio file are not unit and "
+         "orthogonal, e.g. where a compartment's fibre direction vanishes; nothing was written: check "
+         "the compartments with myosolid validate", "exports"),
+    Code("EXPORT_MTU_LENGTH", "library", "error",
+         "the muscle-tendon length given is not longer than the muscle belly, or more than three times it; give "
+         "it in metres (a value in mm or cm is the usual cause)", "exports"),
+    Code("EXPORT_MUSCLE_INVALID", "library", "error",
+         "the simulator muscle has no valid parameters (force, fibre length, pennation, tendon slack length), "
+         "or the written model lost or broke a muscle; give a longer muscle-tendon length or check the fibres",
+         "exports"),
+    # library: USD plugin and catalogue sources
+    Code("USD_EXTENSION", "library", "error",
+         "a USD file name must end in .usda, .usdc or .usd; rename the output", "usd"),
+    Code("USD_PLUGIN_MISSING", "library", "error",
+         "the installed package lacks the files of its USD schema plugin (plugInfo.json, generatedSchema.usda); "
+         "reinstall myosolid", "usd"),
+    Code("USD_PRIM_NAME", "library", "error",
+         "a solid id cannot be turned into a USD prim name (it is empty or not a string); give every solid a "
+         "non-empty string id", "usd-names"),
+    Code("USD_REGISTER_TOO_LATE", "library", "error",
+         "the Myosolid USD schema was registered after USD built its schema registry; call "
+         "myosolid.usd_register() before opening any stage, or set PXR_PLUGINPATH_NAME before importing pxr",
+         "usd"),
+    Code("USD_SCHEMA_GENERATION", "library", "error",
+         "usdGenSchema failed on the schema source (its error output is in the message); fix schema.usda or "
+         "the USD installation", "usd"),
+    Code("SOURCE_NOT_FOUND", "library", "error",
+         "the bundled source data (muscles/recipes.json, muscles/sources) was not found; run from a checkout of "
+         "the repository", "reconstruction"),
+    # cli: usage errors of the command line (exit status 2 unless the entry says otherwise)
+    Code("OUTPUT_IS_INPUT", "cli", "error",
+         "the output path is one of the command's inputs, which writing would destroy; write somewhere else "
+         "(exit 2)", "limits"),
+    Code("FILE_UNWRITABLE", "cli", "error",
+         "the output file could not be written (a missing folder, no permission, a full disk); nothing was "
+         "written: choose a writable path (exit 1)", "limits"),
 ]
 
 CODES: dict[str, Code] = {c.code: c for c in _ENTRIES}

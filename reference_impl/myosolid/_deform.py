@@ -24,7 +24,7 @@ import scipy.sparse.linalg
 
 from ._errors import MyosolidError, ParameterError, ShapeError
 from ._fit import Fit
-from ._solid import BSplineSolid
+from ._solid import BSplineSolid, axis_spread
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["preserve_volume", "VolumeProjection", "ViscoelasticNetwork"]
@@ -88,7 +88,8 @@ def preserve_volume(solid: BSplineSolid, control_points: ArrayLike | None = None
             raise ShapeError(f"fixed: got shape {fixed.shape}; need {solid.shape}")
         free &= ~fixed
     cyl = solid.topology == "cylinder"
-    if cyl and np.abs(c0[0] - c0[0, :1]).max() > 1e-9 * (np.ptp(c0.reshape(-1, 3), axis=0).max() or 1.0):
+    spread, scale = axis_spread(c0) if cyl else (np.zeros(1), 1.0)
+    if spread.max() > solid.tolerances.collapse * scale:
         raise ShapeError("control points: the cylinder's axis layer (u = 0) must stay collapsed")
     x = c0.copy()
     current = BSplineSolid._from_bases(solid.bases, x, solid.topology)

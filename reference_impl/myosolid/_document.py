@@ -27,7 +27,7 @@ from ._version import __version__
 
 __all__ = [
     "FORMAT_VERSION", "SolidRecord", "NestingLink", "Muscle", "DocumentError",
-    "load", "save", "to_document", "from_document", "dumps", "migrate",
+    "load", "save", "to_document", "from_document", "build_muscle", "document_error", "dumps", "migrate",
 ]
 
 FORMAT_VERSION = "1.0"
@@ -187,8 +187,31 @@ def to_document(muscle: Muscle) -> dict:
     return doc
 
 
-def from_document(doc: dict) -> Muscle:
-    """Build a :class:`Muscle` from a validated (and migrated) document dict."""
+def from_document(doc: dict, *, strict: bool = False) -> Muscle:
+    """Validate, migrate and build a :class:`Muscle` from a parsed document (a dict, as ``json.load`` gives).
+
+    Raises
+    ------
+    DocumentError
+        If validation finds an error (or, with ``strict``, a warning), with the report.
+    """
+    from ._validate import validate_document
+
+    report, migrated = validate_document(doc, strict=strict)
+    if migrated is None or not report.valid:
+        raise document_error("<document>", report, strict)
+    return build_muscle(migrated)
+
+
+def document_error(path, report, strict: bool = False) -> DocumentError:
+    """The :class:`DocumentError` of a report that is not valid: counts and the first issue in the message."""
+    first = next(i for i in report.issues if i.severity in (("error", "warning") if strict else ("error",)))
+    return DocumentError(f"{path}: {report.counts['error']} errors, {report.counts['warning']} warnings; "
+                         f"first: [{first.code}] {first.pointer or '/'}: {first.message}", report)
+
+
+def build_muscle(doc: dict) -> Muscle:
+    """Build a :class:`Muscle` from a document that validation accepted (and migrated); no checks here."""
     solids = {}
     for entry in doc["solids"]:
         k = entry["knots"]
@@ -383,7 +406,5 @@ def load(path, *, strict: bool = False) -> Muscle:
 
     report, doc = validate_file(path, strict=strict, return_document=True)
     if not report.valid:
-        first = next(i for i in report.issues if i.severity in (("error", "warning") if strict else ("error",)))
-        raise DocumentError(f"{path}: {report.counts['error']} errors, {report.counts['warning']} warnings; "
-                            f"first: [{first.code}] {first.pointer or '/'}: {first.message}", report)
-    return from_document(doc)
+        raise document_error(path, report, strict)
+    return build_muscle(doc)

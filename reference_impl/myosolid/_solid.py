@@ -100,6 +100,19 @@ def grid_contract(bu: FloatArray, bv: FloatArray, bw: FloatArray, cp: FloatArray
     return x
 
 
+def axis_spread(control_points) -> tuple[FloatArray, float]:
+    """The collapsed-axis measure of the format (spec ``#collapsed-axis``), in one place.
+
+    Returns ``(spread, L)``: ``spread[k] = max_j |C_0jk - C_00k|`` (Euclidean) for each
+    ``w`` index ``k`` of a lattice ``(n_u, n_v, n_w, 3)``, and ``L`` the largest extent
+    of the lattice's bounding box (1 for a lattice of one point). The axis is
+    collapsed when ``spread <= 1e-9 L`` for every ``k``.
+    """
+    cp = np.asarray(control_points, dtype=np.float64)
+    scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
+    return np.linalg.norm(cp[0] - cp[0, :1], axis=-1).max(axis=0), scale
+
+
 @dataclass(frozen=True)
 class JacobianCertificate:
     """Result of :meth:`BSplineSolid.jacobian_certificate`.
@@ -109,13 +122,16 @@ class JacobianCertificate:
     status : str
         ``"positive"``: det J > 0 proven on the whole open solid (on a collapsed
         axis, where det J vanishes by construction, det J / u > 0 is proven);
-        ``"folded"``: a point with det J <= 0 was found (see ``where``);
+        ``"negative"``: det J < 0 proven on the whole solid: a left-handed
+        (mirrored) parameterisation, which the format forbids like a fold;
+        ``"folded"``: a point with det J <= 0 was found (see ``where``) and the
+        solid is not negative throughout;
         ``"undecided"``: neither, after the allowed refinements.
     lower_bound : float
         Smallest Bernstein coefficient of det J over all knot spans, divided by
-        the mean of det J (the volume): a scale-free lower bound; > 0 proves positivity.
+        |mean of det J| (the absolute volume): a scale-free lower bound; > 0 proves positivity.
     min_sampled : float
-        Smallest sampled det J divided by the mean of det J.
+        Smallest sampled det J divided by |mean of det J| (negative for a left-handed solid).
     where : tuple of float
         Parameters (u, v, w) of the smallest sample.
     refinements : int
@@ -217,10 +233,8 @@ class BSplineSolid:
         return obj
 
     def _axis_collapsed(self) -> bool:
-        cp = self._cp
-        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
-        spread = np.abs(cp[0] - cp[0, :1]).max()
-        return bool(spread <= self.tolerances.collapse * scale) and self.bases[0].clamped
+        spread, scale = axis_spread(self._cp)
+        return bool(spread.max() <= self.tolerances.collapse * scale) and self.bases[0].clamped_start
 
     def _resolve_topology(self, topology: str | None) -> str:
         per = self.periodic
@@ -240,12 +254,11 @@ class BSplineSolid:
             raise TopologyError(f"topology {topology}: got periodic flags {per}; need (False, True, False)",
                                 code="TOPOLOGY_PERIODIC")
         if topology == "cylinder" and not self._axis_collapsed():
-            cp = self._cp
-            k = int(np.argmax(np.abs(cp[0] - cp[0, :1]).max(axis=(0, 2))))
+            spread, _ = axis_spread(self._cp)
+            k = int(np.argmax(spread))
             raise TopologyError(
                 "topology cylinder: the u = 0 layer must collapse to one point per w index (the axis), "
-                f"with u clamped; w index {k} is spread by {np.ptp(cp[0, :, k], axis=0).max():.3g}",
-                code="AXIS_NOT_COLLAPSED")
+                f"with u clamped at 0; w index {k} is spread by {spread[k]:.3g}", code="AXIS_NOT_COLLAPSED")
         return topology
 
     def with_control_points(self, control_points: ArrayLike) -> "BSplineSolid":
@@ -521,7 +534,6 @@ class BSplineSolid:
         det = np.einsum("...d,...d->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
         mean = self.signed_volume()
         scale = abs(mean) or 1.0
-        det = det * (1.0 if mean >= 0 else -1.0)
         nsp = [b.n_spans for b in self.bases]
         cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2])
         coef = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
@@ -544,6 +556,10 @@ class BSplineSolid:
         lower, undecided, depth = self._bound_blocks(blocks, on_axis, scale, q, max_depth)
         if min_sampled <= 0.0:
             status = "folded"
+            if mean < 0.0:   # left-handed throughout, or folded? The certificate of -det J decides.
+                upper, open_, _ = self._bound_blocks(-blocks, on_axis, scale, q, max_depth)
+                if upper > 0.0 and not open_:
+                    status = "negative"
         elif not undecided:
             status = "positive"
         else:

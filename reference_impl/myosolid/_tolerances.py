@@ -20,8 +20,9 @@ class Tolerances:
     knot : float
         Two normalised knots closer than this are the same knot (multiplicity).
     collapse : float
-        Relative size (of the lattice's bounding-box diagonal) under which the
-        control points of one axis ring count as one point (collapsed axis).
+        Relative size (of the largest extent of the lattice's bounding box) under
+        which the control points of one axis ring count as one point (collapsed
+        axis; Euclidean distances, see ``_solid.axis_spread``).
     transfer : float
         Largest residual accepted when expressing one spline space exactly in a
         refined one (knot insertion, degree elevation, sub-volume extraction).

@@ -25,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from ._codes import CODES
-from ._document import Muscle, NestingLink, SolidRecord, from_document, to_document
+from ._document import Muscle, SolidRecord, build_muscle, document_error, to_document
 from ._errors import MyosolidError
 from ._fit import Fit
+from ._solid import axis_spread
+from ._tolerances import DEFAULT_TOLERANCES
 
 __all__ = ["plugin_path", "register", "export_usd", "import_usd", "validate_usd", "generate_schema",
            "USD_PRIM_TYPE"]
@@ -50,11 +52,16 @@ def register() -> None:
     builds its prim definitions once). Called later it raises
     ``USD_REGISTER_TOO_LATE`` instead of leaving prims silently typeless; a
     host that loads plugins from ``PXR_PLUGINPATH_NAME`` needs no call at all.
+    An install that lacks the plugin's files raises ``USD_PLUGIN_MISSING``.
     """
     from pxr import Plug, Usd
 
     if _state["registered"]:
         return
+    missing = [n for n in ("plugInfo.json", "generatedSchema.usda") if not (plugin_path() / n).is_file()]
+    if missing:
+        raise MyosolidError(f"the Myosolid USD schema plugin is incomplete: {' and '.join(missing)} not found in "
+                            f"{plugin_path()}; reinstall myosolid", code="USD_PLUGIN_MISSING")
     Plug.Registry().RegisterPlugins(str(plugin_path()))
     if Usd.SchemaRegistry().FindConcretePrimDefinition(USD_PRIM_TYPE) is None:
         raise MyosolidError("the Myosolid USD schema was registered after USD built its schema registry; call "
@@ -183,7 +190,7 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
         times = sorted((sequence or {}).keys())
         paths = {}
         for entry, rec in zip(doc["solids"], muscle.solids.values()):
-            p = root.GetPath().AppendChild("".join(c if c.isalnum() or c == "_" else "_" for c in rec.id))
+            p = root.GetPath().AppendChild(prim_name(rec.id))
             paths[rec.id] = p
             prim = stage.DefinePrim(p, USD_PRIM_TYPE)
             _write_solid(prim, entry, rec)
@@ -216,6 +223,47 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             os.unlink(tmp)
         raise
     return path
+
+
+def _alnum(c: str) -> bool:
+    return c.isascii() and c.isalnum()
+
+
+def prim_name(solid_id: str) -> str:
+    """The USD prim name of a solid id (spec ``#usd-names``): an ASCII identifier, injective and reversible.
+
+    ASCII letters and digits are kept (a leading digit is escaped); ``_`` is kept between two of them; every
+    other character ``c`` becomes ``__`` + the lower-case hex code point of ``c`` + ``_``. Ids that are plain
+    identifiers (``posterior``, ``marginal_2_1``) keep their name; ``part-a`` is ``part__2d_a`` and
+    ``part_a`` stays ``part_a``. :func:`solid_id_of` reverses it.
+
+    >>> [prim_name(i) for i in ("part_a", "part-a", "part.a", "1st", "a__b")]
+    ['part_a', 'part__2d_a', 'part__2e_a', '__31_st', 'a__5f___5f_b']
+    """
+    if not isinstance(solid_id, str) or not solid_id:
+        raise MyosolidError(f"solid id {solid_id!r}: need a non-empty string to name its USD prim",
+                            code="USD_PRIM_NAME")
+    out = []
+    for i, c in enumerate(solid_id):
+        keep = _alnum(c) and not (i == 0 and c.isdigit())
+        if c == "_" and 0 < i < len(solid_id) - 1 and _alnum(solid_id[i - 1]) and _alnum(solid_id[i + 1]):
+            keep = True
+        out.append(c if keep else f"__{ord(c):x}_")
+    return "".join(out)
+
+
+def solid_id_of(name: str) -> str:
+    """The solid id a prim name was made from by :func:`prim_name` (its inverse)."""
+    out, i = [], 0
+    while i < len(name):
+        if name.startswith("__", i):
+            end = name.index("_", i + 2)
+            out.append(chr(int(name[i + 2:end], 16)))
+            i = end + 1
+        else:
+            out.append(name[i])
+            i += 1
+    return "".join(out)
 
 
 def _write_solid(prim, entry, rec: SolidRecord) -> None:
@@ -562,18 +610,19 @@ def _open_checked(path):
     return stage
 
 
-def import_usd(path) -> Muscle:
-    """Read a muscle from a USD file written by :func:`export_usd` (validated like a JSON document)."""
-    from ._validate import validate_document
+def import_usd(path, *, strict: bool = False) -> Muscle:
+    """Read a muscle from a USD file written by :func:`export_usd`, validated like a JSON document.
 
-    stage = _open_checked(path)
-    doc = stage_to_document(stage)
-    report, migrated = validate_document(doc, path=str(path))
+    Raises
+    ------
+    DocumentError
+        Like :func:`myosolid.load`: its ``report`` lists every issue (codes as :func:`validate_usd` gives
+        them, without USD's own validators).
+    """
+    report, migrated = _validate_usd(path, strict=strict, max_issues=10_000, usd_validators=False)
     if migrated is None:
-        first = next(i for i in report.issues if i.severity == "error")
-        raise MyosolidError(f"{path}: the muscle in the stage is invalid: [{first.code}] {first.pointer}: "
-                            f"{first.message}", code=first.code)
-    return from_document(migrated)
+        raise document_error(path, report, strict)
+    return build_muscle(migrated)
 
 
 # ------------------------------------------------------------------ validation
@@ -651,8 +700,8 @@ def _check_axis(stage):
         if cp.size != 3 * n[0] * n[1] * n[2]:
             continue
         cp = cp.reshape(*n, 3)
-        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
-        if np.abs(cp[0] - cp[0, :1]).max() > 1e-9 * scale:
+        spread, scale = axis_spread(cp)
+        if spread.max() > DEFAULT_TOLERANCES.collapse * scale:
             yield prim, "AXIS_NOT_COLLAPSED", "the u = 0 layer is not one point per w index"
 
 
@@ -663,26 +712,32 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
     pointers are prim paths (and, for the document checks, the JSON Pointer of
     the converted document after a ``#``).
     """
+    return _validate_usd(path, strict=strict, max_issues=max_issues)[0]
+
+
+def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_validators: bool = True):
+    """``(report, migrated document or None)``; ``usd_validators`` False skips USD's own validators (import)."""
     from ._validate import _Collector, _finish, validate_document
 
     col = _Collector()
-    try:
-        register()
-    except MyosolidError as exc:
-        col.add("USD_VALIDATOR", "", validator="register", message=str(exc))
+    if usd_validators:
+        try:
+            register()
+        except MyosolidError as exc:
+            col.add("USD_VALIDATOR", "", validator="register", message=str(exc))
     try:
         stage = _open_checked(path)
     except MyosolidError as exc:
         if exc.code in ("DOCUMENT_TOO_LARGE", "DOCUMENT_TOO_DEEP", "ARRAY_TOO_LARGE"):
             col.add("USD_UNREADABLE", "", reason=f"[{exc.code}] {exc.args[0]}")
-            return _finish(col, str(path), None, strict, max_issues)
+            return _finish(col, str(path), None, strict, max_issues), None
         code = exc.code if exc.code in ("USD_COMPOSITION_REFUSED", "USD_ASSET_OUTSIDE") else "USD_UNREADABLE"
         col.add(code, "", reason=exc.args[0])
-        return _finish(col, str(path), None, strict, max_issues)
+        return _finish(col, str(path), None, strict, max_issues), None
     from pxr import UsdValidation
 
     reg = UsdValidation.ValidationRegistry()
-    for v in reg.GetOrLoadAllValidators():
+    for v in (reg.GetOrLoadAllValidators() if usd_validators else []):
         name = v.GetMetadata().name
         try:
             errors = v.Validate(stage)
@@ -709,14 +764,16 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
             col.items[(exc.code, "", exc.args[0])] = _issue(exc.code, exc.args[0])
         else:
             col.add("USD_NOT_MYOSOLID", "", reason=exc.args[0])
-        return _finish(col, str(path), None, strict, max_issues)
+        return _finish(col, str(path), None, strict, max_issues), None
     except Exception as exc:
         col.add("USD_NOT_MYOSOLID", "", reason=f"{type(exc).__name__}: {exc}")
-        return _finish(col, str(path), None, strict, max_issues)
+        return _finish(col, str(path), None, strict, max_issues), None
+    migrated = None
     if not any(i.code == "USD_SCHEMA_CHECK" for i in col.items.values()):
-        sub, _ = validate_document(doc, path=str(path), strict=strict, max_issues=10_000)
+        sub, migrated = validate_document(doc, path=str(path), strict=strict, max_issues=10_000)
         root = str(stage.GetDefaultPrim().GetPath())
         for i in sub.issues:
             c = col.items.setdefault((i.code, f"{root}#{i.pointer}", i.message), i)
             c.pointer = f"{root}#{i.pointer}"
-    return _finish(col, str(path), doc.get("format_version"), strict, max_issues)
+    report = _finish(col, str(path), doc.get("format_version"), strict, max_issues)
+    return report, (migrated if report.valid else None)

@@ -54,7 +54,25 @@ def _validators():
     registry = Registry().with_resources(
         (s["$id"], Resource.from_contents(s)) for s in schemas.values())
     cls = jsonschema.Draft202012Validator
-    return {n: cls(s, registry=registry) for n, s in schemas.items()}
+    out = {n: cls(s, registry=registry) for n, s in schemas.items()}
+    # The published schema is open (a 1.x document may carry members 1.0 does not know). The reference checks a
+    # closed copy so that it can say which members are unknown (SCHEMA_UNKNOWN_MEMBER, a warning): every object
+    # schema listing `properties` and saying nothing about others gets `additionalProperties: false`.
+    closed = _closed(schemas["document"])
+    out["document"] = cls(closed, registry=registry.with_resource(closed["$id"], Resource.from_contents(closed)))
+    return out
+
+
+def _closed(node):
+    """A copy of a schema in which object schemas with ``properties`` refuse other members (see _validators)."""
+    if isinstance(node, list):
+        return [_closed(x) for x in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: _closed(v) for k, v in node.items()}
+    if isinstance(node.get("properties"), dict) and "additionalProperties" not in node:
+        out["additionalProperties"] = False
+    return out
 
 
 # ---------------------------------------------------------------------- report
@@ -486,7 +504,8 @@ def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None
 def _check_solid(i: int, s: dict, col: _Collector, certify: str):
     from ._basis import BSplineBasis
     from ._errors import KnotError
-    from ._solid import BSplineSolid
+    from ._solid import BSplineSolid, axis_spread
+    from ._tolerances import DEFAULT_TOLERANCES
 
     ptr = f"/solids/{i}"
     cp = _array_ok(s["control_points"], f"{ptr}/control_points", col, 4, 3)
@@ -500,7 +519,11 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
         try:
             bases.append(BSplineBasis(s["degree"][a], s["knots"][axis], per[a], axis=axis))
         except KnotError as exc:
-            code = exc.code if exc.code in CODES else "KNOT_COUNT"
+            if exc.code == "KNOT_NOT_FINITE":   # JSON cannot hold one, a document built in memory can
+                bad = int(np.flatnonzero(~np.isfinite(np.asarray(s["knots"][axis], dtype=float)))[0])
+                col.add("JSON_NON_FINITE", f"{ptr}/knots/{axis}/{bad}", token=repr(float(s["knots"][axis][bad])))
+                continue
+            code = exc.code if exc.code in CODES and CODES[exc.code].phase == "semantic" else "KNOT_COUNT"
             col.add(code, f"{ptr}/knots/{axis}", message=str(exc))
         except MyosolidError as exc:
             col.add("KNOT_COUNT", f"{ptr}/knots/{axis}", message=str(exc))
@@ -514,13 +537,12 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
                 f"need {b.n} ({kind})"))
             return None
     if topo == "cylinder":
-        if not bases[0].clamped:
+        if not bases[0].clamped_start:
             col.add("AXIS_NOT_CLAMPED", f"{ptr}/knots/u")
             return None
-        scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
-        spread = np.abs(cp[0] - cp[0, :1]).max(axis=(0, 2))
+        spread, scale = axis_spread(cp)
         worst = int(np.argmax(spread))
-        if spread[worst] > 1e-9 * scale:
+        if spread[worst] > DEFAULT_TOLERANCES.collapse * scale:
             col.add("AXIS_NOT_COLLAPSED", f"{ptr}/control_points", k=worst, spread=float(spread[worst]))
             return None
     solid = BSplineSolid._from_bases(bases, cp, topo)
@@ -556,7 +578,7 @@ def _check_samples(ptr: str, s: dict, solid, col: _Collector) -> None:
                     params=params.shape[0])
             return
         size = float(np.linalg.norm(np.ptp(solid.control_points.reshape(-1, 3), axis=0))) or 1.0
-        res = float(np.abs(solid.evaluate(params) - pts).max()) if pts.size else 0.0
+        res = float(np.linalg.norm(solid.evaluate(params) - pts, axis=1).max()) if pts.size else 0.0
         if res > 1e-6 * size:
             col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=res / size)
 
@@ -569,7 +591,9 @@ def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
     if certify == "all" or (certify == "auto" and nodes <= budget):
         cert = solid.jacobian_certificate()
         where = [round(x, 6) for x in cert.where]
-        if cert.status == "folded":
+        if cert.status == "negative":
+            col.add("JACOBIAN_NEGATIVE", f"{ptr}/control_points", volume=solid.signed_volume())
+        elif cert.status == "folded":
             col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=cert.min_sampled, where=where)
         elif cert.status == "undecided":
             col.add("JACOBIAN_UNDECIDED", f"{ptr}/control_points", bound=cert.lower_bound, value=cert.min_sampled,
@@ -582,10 +606,12 @@ def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
     J = solid.jacobian_grid(*grids)
     det = np.einsum("...i,...i->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
     vol = solid.signed_volume()
-    rel = det * np.sign(vol) / (abs(vol) or 1.0)
+    rel = det / (abs(vol) or 1.0)
     idx = np.unravel_index(int(np.argmin(rel)), rel.shape)
     where = [round(float(grids[a][idx[a]]), 6) for a in range(3)]
-    if rel[idx] <= 0:
+    if vol < 0 and rel.max() < 0:
+        col.add("JACOBIAN_NEGATIVE", f"{ptr}/control_points", volume=vol)
+    elif rel[idx] <= 0:
         col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=float(rel[idx]), where=where)
     else:
         col.add("JACOBIAN_NOT_CERTIFIED", f"{ptr}/control_points", samples=int(rel.size), value=float(rel[idx]),
@@ -618,8 +644,8 @@ def _check_nesting(doc: dict, shapes: dict, col: _Collector) -> None:
         child_lattice, child_samples = shapes[n["child"]]
         if n["stores"] == "control_points":
             need = [*child_lattice, 3] if child_lattice else None
-        else:
-            need = [child_samples, 3] if child_samples else [params.shape[0], 3]
+        else:   # one sample per control point of the child, at the maxima of its basis functions (#nesting)
+            need = [math.prod(child_lattice), 3] if child_lattice else None
         if need is not None and list(params.shape) != need:
             col.add("NESTING_SHAPE", f"{ptr}/parameters/shape", got=list(params.shape), need=need)
             continue
@@ -636,7 +662,7 @@ def _check_nesting(doc: dict, shapes: dict, col: _Collector) -> None:
             cur = parent_of[cur][0]
             if cur in seen:
                 cyc = seen[seen.index(cur):] + [cur]
-                if cur == min(cyc[:-1]):  # report each cycle once
+                if cur == start == min(cyc[:-1]):  # once per cycle: at the link of its smallest child id
                     col.add("NESTING_CYCLE", f"/nesting/{parent_of[start][1]}", cycle=" -> ".join(cyc))
                 break
             seen.append(cur)

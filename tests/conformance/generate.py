@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import myosolid as ms
-from myosolid._document import dumps, to_document
+from myosolid._document import dumps, from_document, to_document
 
 HERE = Path(__file__).parent
 PROVENANCE = {"method": "synthetic", "sources": [{"name": "myosolid canonical shapes", "kind": "synthetic"}],
@@ -88,6 +88,41 @@ def folded_box():
     return ms.SolidRecord("folded", s.with_control_points(cp), fibre_group="whole")
 
 
+def left_handed_box():
+    """The spec's minimal block mirrored in x: det J = -4000 everywhere (format 1.0 forbids it)."""
+    s = ms.box((10.0, 10.0, 40.0), shape=(2, 2, 2), degree=1)
+    cp = np.array(s.control_points)
+    cp[..., 0] *= -1.0
+    return ms.SolidRecord("mirrored", s.with_control_points(cp), fibre_group="whole")
+
+
+def axis_clamped_only():
+    """A cylinder whose u knots are clamped at the axis only: t_1 = t_2 = t_3 = 0, t_0 below, u = 1 unclamped."""
+    s = ms.cylinder(15.0, 120.0, shape=(4, 6, 4), degree=(3, 3, 3))
+    b = s.bases
+    return ms.SolidRecord("whole", ms.BSplineSolid(s.degree, ([-1.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0], b[1].knots,
+                                                              b[2].knots), s.control_points, s.periodic,
+                                                   topology="cylinder"), fibre_group="whole")
+
+
+def end_multiplicity_box():
+    """An unclamped open w vector whose domain ends [t_2, t_6] = [1, 4] carry multiplicity p + 1 = 3."""
+    s = ms.box((20.0, 30.0, 40.0), shape=(3, 4, 6), degree=(2, 3, 2))
+    b = s.bases
+    w = [0.0, 1.0, 1.0, 1.0, 2.0, 3.0, 4.0, 4.0, 4.0]
+    return ms.SolidRecord("block", ms.BSplineSolid(s.degree, (b[0].knots, b[1].knots, w), s.control_points,
+                                                   s.periodic), fibre_group="posterior")
+
+
+def colliding_ids():
+    """Ids that differ only in case and punctuation: distinct solids, distinct USD prims."""
+    recs = []
+    for n, sid in enumerate(["part-a", "part_a", "part.a", "Part_a", "part_a_2d"]):
+        s = ms.box((10.0, 10.0, 10.0 + n), shape=(2, 2, 2), degree=1)
+        recs.append(ms.SolidRecord(sid, s, fibre_group="whole"))
+    return recs
+
+
 def cases():
     """Yields (name, text or document, expected) where expected is {"valid", "codes", "options"}."""
     valid = muscle_doc([base_cylinder()])
@@ -121,6 +156,25 @@ def cases():
     yield "valid/not_certified", muscle_doc([base_cylinder()]), {
         "valid": True, "codes": [["JACOBIAN_NOT_CERTIFIED", "/solids/0/control_points"]],
         "options": {"certify_budget": 100}}
+    # 1.0.1: u clamped at the axis only (#collapsed-axis); p + 1 at the domain ends of an unclamped vector
+    # (#knots-multiplicity); ids that look alike (#usd-names)
+    yield "valid/axis_clamped_at_axis_only", muscle_doc([axis_clamped_only()]), {"valid": True, "codes": []}
+    yield "valid/knot_end_multiplicity", muscle_doc([end_multiplicity_box()]), {"valid": True, "codes": []}
+    yield "valid/ids_alike", muscle_doc(colliding_ids()), {"valid": True, "codes": []}
+    p2, c2, _ = nested_pair()
+    yield "valid/nested_samples", muscle_doc([p2, c2], [ms.embed(c2.solid, p2.solid, stores="sample_points",
+                                                                child_id="inner", parent_id="whole")]), \
+        {"valid": True, "codes": [], "strict": True}
+    # SAMPLE_RESIDUAL measures Euclidean distance against the diagonal of the control lattice's bounding box:
+    # 0.6e-6 of the diagonal on each coordinate is under 1e-6 per coordinate but 1.04e-6 as a distance.
+    d = copy.deepcopy(valid)
+    cp = np.asarray(d["solids"][0]["control_points"]["data"]).reshape(-1, 3)
+    diag = float(np.linalg.norm(np.ptp(cp, axis=0)))
+    pts = d["solids"][0]["samples"]["points"]["data"]
+    for c in range(3):
+        pts[3 * 7 + c] += 0.6e-6 * diag
+    yield "valid/sample_residual_euclidean", d, {"valid": True,
+                                                 "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
 
     text = dumps(valid)
     yield "invalid/parse_error", text[: len(text) // 2], {"codes": [["JSON_PARSE_ERROR", ""]]}
@@ -226,6 +280,17 @@ def cases():
                  [["SAMPLE_OUT_OF_DOMAIN", "/solids/0/samples/parameters/data/9"]])
     yield "invalid/jacobian_folded", muscle_doc([folded_box()]), {
         "codes": [["JACOBIAN_FOLDED", "/solids/0/control_points"]]}
+    yield "invalid/left_handed", muscle_doc([left_handed_box()]), {
+        "codes": [["JACOBIAN_NEGATIVE", "/solids/0/control_points"]]}
+
+    def spread_euclidean(d):
+        # 0.8e-9 L on x and on y: within 1e-9 L per coordinate, 1.13e-9 L as a distance (#collapsed-axis)
+        cp = np.asarray(d["solids"][0]["control_points"]["data"]).reshape(-1, 3)
+        off = 0.8e-9 * float(np.ptp(cp, axis=0).max())
+        data = d["solids"][0]["control_points"]["data"]
+        data[3 * 4 + 0] += off
+        data[3 * 4 + 1] += off
+    yield mutate("axis_not_collapsed_euclidean", spread_euclidean, [["AXIS_NOT_COLLAPSED", "/solids/0/control_points"]])
 
     def nest(fn, codes, name):
         d = copy.deepcopy(nested)
@@ -253,6 +318,13 @@ def cases():
         p["shape"] = [3, 6, 2, 6]
     yield nest(nshape, [["NESTING_SHAPE", "/nesting/0/parameters/shape"]], "nesting_shape")
 
+    def samples_shape(d):
+        link = d["nesting"][0]
+        link["stores"] = "sample_points"
+        n = 3 * 6 * 4 - 1            # the child has 72 control points, so 72 samples; one missing
+        link["parameters"] = {"shape": [n, 3], "data": [0.25, 0.5, 0.5] * n}
+    yield nest(samples_shape, [["NESTING_SHAPE", "/nesting/0/parameters/shape"]], "nesting_samples_shape")
+
     def ndomain(d):
         d["nesting"][0]["parameters"]["data"][4] = -0.25
     yield nest(ndomain, [["NESTING_OUT_OF_DOMAIN", "/nesting/0/parameters/data/3"]], "nesting_domain")
@@ -273,13 +345,46 @@ def cases():
     yield mutate("report_truncated", many, [["REPORT_TRUNCATED", ""]], options={"max_issues": 2})
 
 
+# The JSON Schema's verdict on each case, stated by hand (README.md, "schema_valid"): cases refused before the
+# schema could judge them (bytes that are no JSON object) are None; these are the ones the schema refuses.
+READ_PHASE = {"invalid/parse_error", "invalid/duplicate_key", "invalid/nan", "invalid/overflow"}
+SCHEMA_INVALID = {"invalid/not_object", "invalid/format_unknown", "invalid/version_invalid", "invalid/missing_units",
+                  "invalid/degree_type", "invalid/topology_enum", "invalid/units_const", "invalid/fma_pattern",
+                  "invalid/degree_range", "invalid/degree_length", "invalid/extensions_unique", "invalid/data_type",
+                  "invalid/report_truncated"}
+STRICT_SCHEMA_INVALID = {"invalid/strict_missing_license"}
+
+# Test vectors: every solid of every valid case evaluated on this grid of normalised parameters (README.md).
+VECTOR_GRID = (0.0, 0.137, 0.421, 0.768, 1.0)
+
+
+def vectors(doc: dict) -> dict:
+    """Points, Jacobians, det J, volume and certificate status of each solid, computed by the reference."""
+    g = np.array(VECTOR_GRID)
+    params = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    out = {}
+    for rid, rec in from_document(doc).solids.items():
+        s = rec.solid
+        J = s.jacobian(params)
+        out[rid] = {"parameters": params.tolist(), "points": s.evaluate(params).tolist(),
+                    "jacobians": J.tolist(), "det_j": np.linalg.det(J).tolist(),
+                    "volume_mm3": s.signed_volume(), "certificate": s.jacobian_certificate().status}
+    return {"grid": list(VECTOR_GRID), "solids": out}
+
+
 def write(check: bool = False) -> list[str]:
     stale = []
     seen = set()
     for name, doc, expected in cases():
         text = doc if isinstance(doc, str) else dumps(doc)
+        expected = dict(expected, schema_valid=None if name in READ_PHASE else name not in SCHEMA_INVALID)
+        if name in STRICT_SCHEMA_INVALID or expected.get("strict"):
+            expected["strict_schema_valid"] = name not in STRICT_SCHEMA_INVALID
         exp = json.dumps(expected, indent=2, sort_keys=True) + "\n"
-        for path, content in ((HERE / f"{name}.myosolid.json", text), (HERE / f"{name}.expected.json", exp)):
+        files = [(HERE / f"{name}.myosolid.json", text), (HERE / f"{name}.expected.json", exp)]
+        if expected.get("valid"):
+            files.append((HERE / f"{name}.vectors.json", json.dumps(vectors(doc), separators=(",", ":")) + "\n"))
+        for path, content in files:
             seen.add(path)
             if not path.exists() or path.read_text(encoding="utf-8") != content:
                 stale.append(str(path.relative_to(HERE)))
