@@ -420,7 +420,7 @@ def _(tmp, mp):
 @trigger("EXPORT_AXES")
 def _(tmp, mp):
     # a compartment whose fibres stop (dV/dw = 0) on its plane w = 1/2, where a cell centre of the body lies:
-    # that cell's fibre direction is 0/0, and the FEBio read-back check refuses the axes
+    # that cell's fibre direction is 0/0, which no format may write (VTU here; FEBio's read-back checks it too)
     body = ms.box((8.0, 8.0, 8.0), shape=(2, 2, 2), degree=1)
     comp = ms.box((4.0, 4.0, 4.0), origin=(2.0, 2.0, 2.0), shape=(2, 2, 5), degree=(1, 1, 3))
     cp = np.array(comp.control_points)
@@ -431,6 +431,10 @@ def _(tmp, mp):
                        nesting=[ms.embed(comp, body, child_id="c", parent_id="m")])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)   # the 0/0
+        for fmt in ("vtu", "inp", "msh"):
+            with pytest.raises(ms.MyosolidError) as info:
+                ms.export(muscle, fmt, tmp / f"m.{fmt}", resolution=(3, 3, 3))
+            assert info.value.code == "EXPORT_AXES" and not (tmp / f"m.{fmt}").exists()
         ms.export(muscle, "feb", tmp / "m.feb", resolution=(3, 3, 3))
 
 

@@ -435,6 +435,16 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
         if len(ids) > 1:
             for (m, off), i in zip(parts, ids):
                 sets[f"{i}_{name}"] = m.point_sets[name] + off
+    for name in ("fiber", "cross_fiber"):   # 0/0 where dV/dw (or dV/du off the fibre) vanishes: never written
+        for t in types:
+            bad = np.flatnonzero(~np.all(np.isfinite(cell_data[name][t]), axis=1))
+            if bad.size:
+                c = int(bad[0])
+                raise MyosolidError(
+                    f"{name} of {bad.size} {t} cells is undefined (first: cell {c}, grid cell "
+                    f"{int(cell_data['grid_cell'][t][c])} of body {ids[int(cell_data['body'][t][c])]!r}, region "
+                    f"{region_solids[int(cell_data['solid_id'][t][c])]!r}): dV/dw vanishes there, so the solid "
+                    "is degenerate; validate the document (det J) and fix the lattice", code="EXPORT_AXES")
     vm = VolumeMesh(points, cells, cell_data, point_data, sets, groups, region_solids, list(ids),
                     [m.grids[0] for m, _ in parts])
     regions = {}
