@@ -194,7 +194,9 @@ class TestSchemaVerdicts:
         schemas = {n: json.loads((ROOT / "schema" / "1.0" / f"{n}.schema.json").read_text())
                    for n in ("document", "strict")}
         reg = Registry().with_resources((s["$id"], Resource.from_contents(s)) for s in schemas.values())
-        return jsonschema.Draft202012Validator(schemas[name], registry=reg)
+        # patterns with ECMA-262 semantics, as JSON Schema asks (Python's `$` also matches before a final newline)
+        cls = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"pattern": V._ecma_pattern})
+        return cls(schemas[name], registry=reg)
 
     def test_jsonschema_agrees(self):
         doc_v, strict_v = self._published("document"), self._published("strict")
@@ -266,8 +268,9 @@ def _oracle_basis(knots, p, periodic, x, deriv):
 
 def _gauss_volume(entry) -> float:
     """Volume of a document's solid by tensor Gauss-Legendre quadrature of det J (oracle bases) on every span."""
-    deg, per = entry["degree"], entry["periodic"]
-    cp = np.asarray(entry["control_points"]["data"], dtype=float).reshape(entry["control_points"]["shape"])
+    deg, per = [int(d) for d in entry["degree"]], entry["periodic"]     # 2.0 is an integer too
+    cp = np.asarray(entry["control_points"]["data"], dtype=float).reshape([int(n) for n in
+                                                                           entry["control_points"]["shape"]])
     rows = []
     for a, axis in enumerate("uvw"):
         t = np.asarray(entry["knots"][axis], dtype=float)
@@ -303,8 +306,9 @@ class TestVectors:
         entries = {s["id"]: s for s in doc["solids"]}
         assert set(vec["solids"]) == set(entries)
         for sid, v in vec["solids"].items():
-            e = entries[sid]
-            cp = np.asarray(e["control_points"]["data"], dtype=float).reshape(e["control_points"]["shape"])
+            e = dict(entries[sid], degree=[int(d) for d in entries[sid]["degree"]])
+            cp = np.asarray(e["control_points"]["data"], dtype=float).reshape([int(n) for n in
+                                                                               e["control_points"]["shape"]])
             scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max())
             params = np.asarray(v["parameters"])
             assert params.shape == (125, 3)

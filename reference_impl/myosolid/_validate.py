@@ -53,7 +53,7 @@ def _validators():
     schemas = {n: json.loads(schema_path(n).read_text()) for n in ("document", "strict", "report")}
     registry = Registry().with_resources(
         (s["$id"], Resource.from_contents(s)) for s in schemas.values())
-    cls = jsonschema.Draft202012Validator
+    cls = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"pattern": _ecma_pattern})
     out = {n: cls(s, registry=registry) for n, s in schemas.items()}
     # The published schema is open (a 1.x document may carry members 1.0 does not know). The reference checks a
     # closed copy so that it can say which members are unknown (SCHEMA_UNKNOWN_MEMBER, a warning): every object
@@ -61,6 +61,23 @@ def _validators():
     closed = _closed(schemas["document"])
     out["document"] = cls(closed, registry=registry.with_resource(closed["$id"], Resource.from_contents(closed)))
     return out
+
+
+def _ecma_pattern(validator, pattern, instance, schema):
+    """``pattern`` with ECMA-262 semantics, as JSON Schema says: ``$`` matches only at the end of the string
+    (Python's ``$`` also matches before a final newline, which would let ``"block\\n"`` pass as an id)."""
+    import jsonschema
+
+    if not validator.is_type(instance, "string"):
+        return
+    ecma = _ECMA.get(pattern)
+    if ecma is None:   # the schema's own patterns: anchors only, no `$` inside a character class
+        ecma = _ECMA[pattern] = re.compile(re.sub(r"(?<!\\)\$", r"\\Z", pattern))
+    if not ecma.search(instance):
+        yield jsonschema.ValidationError(f"{instance!r} does not match {pattern!r}")
+
+
+_ECMA: dict = {}
 
 
 def _closed(node):
@@ -426,6 +443,35 @@ def _describe(x) -> str:
     return s if len(s) <= 60 else s[:57] + "..."
 
 
+def _integers(doc: dict) -> dict:
+    """The document with the schema's integers (degrees, array shapes) as ints: JSON Schema counts ``2.0`` as an
+    integer, so a reader must too (#reading). Copies only what it changes; the input is never mutated."""
+    def ints(x):
+        return [int(v) if isinstance(v, float) and v.is_integer() else v for v in x] if isinstance(x, list) else x
+
+    def arr(a):
+        return dict(a, shape=ints(a["shape"])) if isinstance(a, dict) and "shape" in a else a
+
+    out = dict(doc)
+    solids = []
+    for s in doc.get("solids", []):
+        if isinstance(s, dict):
+            s = dict(s)
+            if "degree" in s:
+                s["degree"] = ints(s["degree"])
+            if "control_points" in s:
+                s["control_points"] = arr(s["control_points"])
+            if isinstance(s.get("samples"), dict):
+                s["samples"] = {k: arr(v) for k, v in s["samples"].items()}
+        solids.append(s)
+    if isinstance(doc.get("solids"), list):
+        out["solids"] = solids
+    if isinstance(doc.get("nesting"), list):
+        out["nesting"] = [dict(n, parameters=arr(n.get("parameters"))) if isinstance(n, dict) else n
+                          for n in doc["nesting"]]
+    return out
+
+
 def _check_schema(doc: dict, col: _Collector, *, newer_minor: bool) -> None:
     validator = _validators()["document"]
     stub = _stub_arrays(doc, col)
@@ -763,6 +809,7 @@ def validate_document(doc, *, path: str = "<document>", strict: bool = False, ce
             migrated = migrate(doc)
             _check_schema(migrated, col, newer_minor=newer)
             if not _schema_blocks(col):
+                migrated = _integers(migrated)
                 _check_semantics(migrated, col, certify)
             if strict:
                 _check_strict(migrated, col)

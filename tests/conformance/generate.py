@@ -161,6 +161,11 @@ def cases():
     yield "valid/axis_clamped_at_axis_only", muscle_doc([axis_clamped_only()]), {"valid": True, "codes": []}
     yield "valid/knot_end_multiplicity", muscle_doc([end_multiplicity_box()]), {"valid": True, "codes": []}
     yield "valid/ids_alike", muscle_doc(colliding_ids()), {"valid": True, "codes": []}
+    # JSON Schema counts 2.0 as an integer, so a reader must accept integer-valued numbers where integers go
+    d = muscle_doc([base_box()], strict=False)
+    d["solids"][0]["degree"] = [2.0, 3, 2.0]
+    d["solids"][0]["control_points"]["shape"] = [3.0, 4, 5, 3.0]
+    yield "valid/integers_as_decimals", d, {"valid": True, "codes": []}
     p2, c2, _ = nested_pair()
     yield "valid/nested_samples", muscle_doc([p2, c2], [ms.embed(c2.solid, p2.solid, stores="sample_points",
                                                                 child_id="inner", parent_id="whole")]), \
@@ -193,6 +198,9 @@ def cases():
         return f"invalid/{name}", d, {"codes": codes, **extra}
 
     yield mutate("format_unknown", lambda d: d.update(format="gltf"), [["FORMAT_UNKNOWN", "/format"]])
+    # a pattern's `$` matches only at the very end (ECMA-262), not before a final newline as in Python's re
+    yield mutate("id_trailing_newline", lambda d: d["solids"][0].update(id="whole\n"),
+                 [["SCHEMA_PATTERN", "/solids/0/id"]])
     yield mutate("version_invalid", lambda d: d.update(format_version="one"), [["VERSION_INVALID", "/format_version"]])
     yield mutate("version_major", lambda d: d.update(format_version="2.0"),
                  [["VERSION_MAJOR_UNSUPPORTED", "/format_version"]])
@@ -351,6 +359,7 @@ READ_PHASE = {"invalid/parse_error", "invalid/duplicate_key", "invalid/nan", "in
 SCHEMA_INVALID = {"invalid/not_object", "invalid/format_unknown", "invalid/version_invalid", "invalid/missing_units",
                   "invalid/degree_type", "invalid/topology_enum", "invalid/units_const", "invalid/fma_pattern",
                   "invalid/degree_range", "invalid/degree_length", "invalid/extensions_unique", "invalid/data_type",
+                  "invalid/id_trailing_newline",
                   "invalid/report_truncated"}
 STRICT_SCHEMA_INVALID = {"invalid/strict_missing_license"}
 
