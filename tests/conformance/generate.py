@@ -314,6 +314,15 @@ def cases():
                                               "parameters": back}),
                [["NESTING_CYCLE", "/nesting/0"]], "nesting_cycle")
 
+    def cycle_with_tail(d):
+        # third -> inner -> whole -> inner: one cycle, reported once, at the link of its smallest child id
+        d["nesting"].append({"child": "whole", "parent": "inner", "stores": "control_points", "parameters": back})
+        third = copy.deepcopy(d["solids"][1])
+        third["id"] = "third"
+        d["solids"].append(third)
+        d["nesting"].append(dict(copy.deepcopy(d["nesting"][0]), child="third", parent="inner"))
+    yield nest(cycle_with_tail, [["NESTING_CYCLE", "/nesting/0"]], "nesting_cycle_tail")
+
     def two_parents(d):
         third = copy.deepcopy(d["solids"][1])
         third["id"] = "third"
