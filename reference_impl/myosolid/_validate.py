@@ -810,7 +810,8 @@ def validate_document(doc, *, path: str = "<document>", strict: bool = False, ce
             _check_schema(migrated, col, newer_minor=newer)
             if not _schema_blocks(col):
                 migrated = _integers(migrated)
-                _check_semantics(migrated, col, certify)
+                with np.errstate(over="ignore", invalid="ignore"):   # hostile magnitudes: judged, not warned about
+                    _check_semantics(migrated, col, certify)
             if strict:
                 _check_strict(migrated, col)
     except Exception as exc:  # the validator never raises on a document
