@@ -57,16 +57,16 @@ def fields_md() -> str:
     defs = schema["$defs"]
     out = ["# Field reference, format 1.0", "",
            "Generated from `schema/1.0/document.schema.json` by `spec/generate.py`; do not edit by hand.", "",
-           "## document", "", schema["description"], "", "| member | required | type | description |",
-           "| --- | --- | --- | --- |", *_rows(schema, defs)]
+           '## document <a id="document"></a>', "", schema["description"], "",
+           "| member | required | type | description |", "| --- | --- | --- | --- |", *_rows(schema, defs)]
     for name, node in defs.items():
         if "properties" not in node:
             continue
-        out += ["", f"## {name}", "", node.get("description", ""), "", "| member | required | type | description |",
-                "| --- | --- | --- | --- |", *_rows(node, defs)]
+        out += ["", f'## {name} <a id="{name.lower()}"></a>', "", node.get("description", ""), "",
+                "| member | required | type | description |", "| --- | --- | --- | --- |", *_rows(node, defs)]
     simple = [(n, d) for n, d in defs.items() if "properties" not in d]
-    out += ["", "## value types", "", "| name | type | description |", "| --- | --- | --- |"]
-    out += [f"| `{n}` | {_type_of(d, defs)} | {d.get('description', '')} |" for n, d in simple]
+    out += ["", '## value types <a id="value-types"></a>', "", "| name | type | description |", "| --- | --- | --- |"]
+    out += [f'| <a id="{n.lower()}"></a>`{n}` | {_type_of(d, defs)} | {d.get("description", "")} |' for n, d in simple]
     return "\n".join(out) + "\n"
 
 

@@ -578,13 +578,6 @@ TRIGGERED_ELSEWHERE = {
     "USD_ASSET_OUTSIDE": "tests/test_usd.py::test_untrusted_files_are_refused",
     "USD_SCHEMA_CHECK": "tests/test_usd.py::test_broken_stages_give_codes",
     "USD_VALIDATOR_WARNING": "tests/test_usd.py::test_validator_warnings_keep_their_severity",
-    "ORIGIN_SENSE": "tests/test_anatomy.py::test_origin_on_the_wrong_side",
-    "FIBRES_AGAINST_PARENT": "tests/test_anatomy.py::test_reversed_compartment_fibres",
-    "COMPARTMENTS_VOLUME": "tests/test_anatomy.py::test_missing_compartment_leaves_a_gap",
-    "COMPARTMENTS_GAP": "tests/test_anatomy.py::test_missing_compartment_leaves_a_gap",
-    "COMPARTMENTS_OVERLAP": "tests/test_anatomy.py::test_duplicated_compartment_overlaps",
-    "ARCHITECTURE_INVALID": "tests/test_anatomy.py::test_impossible_architecture_report",
-    "ARCHITECTURE_MISMATCH": "tests/test_anatomy.py::test_architecture_report_that_disagrees",
 }
 # Validation codes whose conformance case is being written: {code: "TODO(name): where it will be"}. An entry whose
 # code has reached the corpus fails test_pending_entries_are_still_pending, so that it is deleted.
@@ -637,6 +630,10 @@ class TestValidationCoverage:
         source = _function(ref)
         assert source is not None, f"{ref} does not exist"
         assert code in source, f"{ref} does not name {code}"
+
+    def test_named_tests_are_only_for_codes_no_case_holds(self):
+        in_corpus = sorted(set(TRIGGERED_ELSEWHERE) & _expected_codes())
+        assert not in_corpus, f"now in the conformance corpus: remove {in_corpus} from TRIGGERED_ELSEWHERE"
 
     def test_pending_entries_are_still_pending(self):
         done = sorted(set(PENDING) & _expected_codes())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -17,33 +18,12 @@ from hypothesis import strategies as st
 
 import myosolid as ms
 from myosolid import _validate as V
-from myosolid._document import dumps, to_document
 from myosolid.cli import main
 from oracles import random_muscle as _random_muscle
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "tests" / "conformance"
 CASES = sorted(CORPUS.glob("*/*.expected.json"))
-# Codes that no document file can trigger, each with the test below that does.
-TRIGGERED_ELSEWHERE = {"FILE_UNREADABLE": "test_unreadable_file", "INTERNAL_CHECK_ERROR": "test_internal_error",
-                       # read limits, at the limit and one past it: tests/test_hostile.py
-                       "DOCUMENT_TOO_DEEP": "test_depth", "NUMBER_TOO_LONG": "test_numbers",
-                       "LIST_TOO_LONG": "test_lists", "STRING_NOT_UNICODE": "test_lone_surrogates",
-                       "SCHEMA_OTHER": "test_unmapped_schema_keyword",
-                       # USD stages: tests/test_usd.py
-                       "USD_UNREADABLE": "test_not_a_muscle", "USD_NOT_MYOSOLID": "test_not_a_muscle",
-                       "USD_VALIDATOR": "test_not_a_muscle", "USD_COMPOSITION_REFUSED": "test_untrusted_files_are_refused",
-                       "USD_ASSET_OUTSIDE": "test_untrusted_files_are_refused",
-                       "USD_SCHEMA_CHECK": "test_broken_stages_give_codes",
-                       "USD_VALIDATOR_WARNING": "test_validator_warnings_keep_their_severity",
-                       # anatomy, on mutated catalogue entries: tests/test_anatomy.py
-                       "ORIGIN_SENSE": "test_origin_on_the_wrong_side",
-                       "FIBRES_AGAINST_PARENT": "test_reversed_compartment_fibres",
-                       "COMPARTMENTS_VOLUME": "test_missing_compartment_leaves_a_gap",
-                       "COMPARTMENTS_GAP": "test_missing_compartment_leaves_a_gap",
-                       "COMPARTMENTS_OVERLAP": "test_duplicated_compartment_overlaps",
-                       "ARCHITECTURE_INVALID": "test_impossible_architecture_report",
-                       "ARCHITECTURE_MISMATCH": "test_architecture_report_that_disagrees"}
 
 
 def _run_case(exp_path: Path):
@@ -94,15 +74,6 @@ class TestConformance:
             if i.pointer:
                 _resolve(doc, i.pointer)
 
-    def test_every_code_is_triggered(self):
-        seen = set()
-        for exp_path in CASES:
-            _, _, report = _run_case(exp_path)
-            seen |= set(report.codes())
-        from myosolid._codes import RAISED_PHASES  # raised errors are triggered in tests/test_codes.py
-        missing = {c for c, e in ms.CODES.items() if e.phase not in RAISED_PHASES} - seen - set(TRIGGERED_ELSEWHERE)
-        assert not missing, f"codes no case triggers: {sorted(missing)}"
-
     def test_corpus_is_fresh(self):
         sys.path.insert(0, str(CORPUS))
         try:
@@ -151,6 +122,20 @@ class TestSpecAndSchema:
         r = subprocess.run([sys.executable, str(ROOT / "spec" / "generate.py"), "--check"], capture_output=True,
                            text=True)
         assert r.returncode == 0, r.stdout + r.stderr
+
+    def test_every_spec_link_resolves(self):
+        """Links to a spec file's anchor (``format.md#x``, ``(#x)``) name an ``<a id>`` that exists there."""
+        import re
+        spec = ROOT / "spec" / "1.0"
+        ids = {f.name: set(re.findall(r'<a id="([^"]+)"></a>', f.read_text())) for f in spec.glob("*.md")}
+        checked = 0
+        for f in [*spec.glob("*.md"), CORPUS / "README.md", ROOT / "validators" / "README.md", ROOT / "README.md"]:
+            for target, anchor in re.findall(r"\]\(([^)#\s]*)#([^)\s]+)\)", f.read_text()):
+                name = Path(target).name if target else f.name
+                if name in ids:
+                    assert anchor in ids[name], f"{f.name}: {target}#{anchor}"
+                    checked += 1
+        assert checked > 150
 
     def test_every_code_has_an_anchor(self):
         prose = (ROOT / "spec" / "1.0" / "format.md").read_text()
@@ -506,9 +491,71 @@ class TestValidatorsForOtherProjects:
             args = entry.split()[1:] + [str(CORPUS / "valid" / "cylinder_with_samples.myosolid.json")]
             assert main(args) == 0
 
-    def test_action_runs_the_validator(self):
+    @staticmethod
+    def _action_step(action: str, step_id: str) -> str:
+        """The shell script of one step of the composite action (its ``run: |`` block)."""
+        lines = action.splitlines()
+        start = next(n for n, line in enumerate(lines) if line.strip() == f"id: {step_id}")
+        at = next(n for n in range(start, len(lines)) if lines[n].strip() == "run: |")
+        indent = len(lines[at + 1]) - len(lines[at + 1].lstrip())
+        body = []
+        for line in lines[at + 1:]:
+            if line.strip() and len(line) - len(line.lstrip()) < indent:
+                break
+            body.append(line[indent:])
+        return "\n".join(body)
+
+    @pytest.mark.parametrize("paths,status", [("good", 0), ("bad", 1), ("empty", 2)])
+    def test_action_runs_the_validator(self, tmp_path, paths, status):
         action = (ROOT / "validators" / "action.yml").read_text()
-        assert "using: composite" in action and "myosolid validate" in action and "--format sarif" in action
+        assert "using: composite" in action
+        work = tmp_path / "repo"
+        (work / "good").mkdir(parents=True)
+        (work / "bad").mkdir()
+        (work / "empty").mkdir()
+        (work / "good" / "m.myosolid.json").write_bytes((CORPUS / "valid" / "tube.myosolid.json").read_bytes())
+        (work / "bad" / "m.myosolid.json").write_bytes((CORPUS / "invalid" / "left_handed.myosolid.json").read_bytes())
+        script = self._action_step(action, "run")
+        script = script.replace("${{ inputs.paths }}", paths).replace("${{ inputs.strict }}", "true")
+        assert "${{" not in script
+        out = tmp_path / "github_output"
+        env = dict(os.environ, GITHUB_OUTPUT=str(out), PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+        r = subprocess.run(["bash", "-e", "-c", script], cwd=work, env=env, capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == status, r.stdout + r.stderr
+        outputs = dict(line.split("=", 1) for line in out.read_text().splitlines())
+        sarif = json.loads((work / outputs["sarif"]).read_text())
+        junit = ET.parse(work / outputs["junit"]).getroot()
+        results = sarif["runs"][0]["results"]
+        if status == 1:
+            assert [x["ruleId"] for x in results] == ["JACOBIAN_NEGATIVE"]
+            loc = results[0]["locations"][0]["physicalLocation"]
+            assert loc["region"]["startLine"] >= 1 and loc["artifactLocation"]["uri"].endswith("m.myosolid.json")
+            assert sarif["runs"][0]["tool"]["driver"]["rules"][0]["helpUri"].startswith("https://")
+            assert junit.find(".//failure") is not None
+        else:
+            assert results == [] and junit.find(".//failure") is None
+
+    @pytest.mark.parametrize("version", ["", "myosolid @ git+https://example.org/m@abc"])
+    def test_action_installs_from_its_own_repository_by_default(self, tmp_path, version):
+        action = (ROOT / "validators" / "action.yml").read_text()
+        assert 'default: ""' in action[action.index("  version:"):]
+        script = self._action_step(action, "install").replace("${{ inputs.version }}", version)
+        script = script.replace("${{ github.action_path }}", str(ROOT / "validators"))
+        fake = tmp_path / "bin"
+        fake.mkdir()
+        (fake / "python").write_text(f'#!/bin/sh\nprintf "%s\\n" "$@" > {tmp_path / "argv"}\n')
+        (fake / "python").chmod(0o755)
+        r = subprocess.run(["bash", "-e", "-c", script], env=dict(os.environ, PATH=f"{fake}:{os.environ['PATH']}"),
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        argv = (tmp_path / "argv").read_text().splitlines()
+        assert argv[:3] == ["-m", "pip", "install"]
+        target = argv[-1]
+        if version:
+            assert target == version
+        else:   # the repository the action lives in: the folder above validators/, a buildable project
+            assert (Path(target) / "pyproject.toml").is_file() and Path(target).resolve() == ROOT
 
 
 class TestLoadingEntryPoints:

@@ -10,9 +10,9 @@ inputs:
     required: false
     default: "false"
   version:
-    description: pip requirement for the validator, e.g. "myosolid==0.1.0" or a git URL
+    description: pip requirement for the validator, e.g. a wheel or "myosolid @ git+URL@COMMIT"; empty (the default) installs the validator from the repository and ref of this action
     required: false
-    default: "myosolid"
+    default: ""
   python-version:
     description: Python version used to run the validator
     required: false
@@ -31,8 +31,14 @@ runs:
       with:
         python-version: ${{ inputs.python-version }}
     - name: Install the Myosolid validator
+      id: install
       shell: bash
-      run: python -m pip install --quiet "${{ inputs.version }}"
+      run: |
+        if [ -n "${{ inputs.version }}" ]; then
+          python -m pip install --quiet "${{ inputs.version }}"
+        else
+          python -m pip install --quiet "${{ github.action_path }}/.."
+        fi
     - name: Validate
       id: run
       shell: bash

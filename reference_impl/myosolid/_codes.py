@@ -149,7 +149,7 @@ _ENTRIES = [
     # strict profile (SHOULD rules)
     Code("STRICT_MISSING", "strict", "warning", "the member \"{member}\" should be given ({why})", "strict-profile"),
     Code("LICENSE_UNKNOWN", "strict", "warning",
-         "the licence \"{license}\" is not an SPDX identifier this validator knows", "provenance"),
+         "the licence \"{license}\" is not an SPDX identifier this validator knows", "strict-profile"),
     # USD stages
     Code("USD_UNREADABLE", "usd", "error", "not a USD file that can be read: {reason}", "usd"),
     Code("USD_COMPOSITION_REFUSED", "usd", "error",
@@ -206,7 +206,7 @@ _ENTRIES = [
          "an STL, OBJ or PLY file, optionally compressed with xz or gzip", "reconstruction"),
     Code("MESH_TOO_LARGE", "library", "error",
          "the mesh file, or what it decompresses to, is larger than the reader's limit (512 MiB); decimate the "
-         "mesh or raise the limit knowingly", "limits"),
+         "mesh or raise the limit knowingly", "reconstruction"),
     Code("MESH_EMPTY", "library", "error",
          "the mesh file holds no triangles; pass a triangulated surface", "reconstruction"),
     Code("MESH_NOT_FINITE", "library", "error",

@@ -6,12 +6,13 @@ import json
 from xml.sax.saxutils import escape, quoteattr
 
 from ._codes import CODES
-from ._validate import Report
+from ._validate import SPEC_URL, Report
 from ._version import __version__
 
 __all__ = ["render", "FORMATS"]
 
 FORMATS = ("text", "json", "junit", "sarif")
+ROOT_POINTER = "(document)"   # how text and SARIF name the JSON Pointer "" (in JSON Pointer, "/" is another member)
 
 
 def _text(reports: list[Report], strict: bool) -> str:
@@ -23,7 +24,7 @@ def _text(reports: list[Report], strict: bool) -> str:
                      f"{c['hint']} hints)")
         for i in r.issues:
             times = f" (x{i.count})" if i.count > 1 else ""
-            lines.append(f"  {i.severity}: {i.code} at {i.pointer or '/'}: {i.message}{times}")
+            lines.append(f"  {i.severity}: {i.code} at {i.pointer or ROOT_POINTER}: {i.message}{times}")
     bad = sum(not r.valid for r in reports)
     lines.append(f"{len(reports)} files checked{' (strict)' if strict else ''}, {bad} failed")
     return "\n".join(lines) + "\n"
@@ -41,7 +42,7 @@ def _junit(reports: list[Report], strict: bool) -> str:
         body = ""
         if not r.valid:
             failures += 1
-            msgs = "\n".join(f"{i.severity} {i.code} at {i.pointer or '/'}: {i.message}" for i in r.issues)
+            msgs = "\n".join(f"{i.severity} {i.code} at {i.pointer or ROOT_POINTER}: {i.message}" for i in r.issues)
             first = next((i for i in r.issues if i.severity == "error"), r.issues[0] if r.issues else None)
             summary = f"{first.code}: {first.message}" if first else "invalid"
             body = f"<failure message={quoteattr(summary)} type=\"myosolid\">{escape(msgs)}</failure>"
@@ -60,7 +61,7 @@ _SARIF_LEVEL = {"error": "error", "warning": "warning", "info": "note", "hint": 
 def _sarif(reports: list[Report], strict: bool) -> str:
     used = sorted({i.code for r in reports for i in r.issues})
     rules = [{"id": c, "shortDescription": {"text": CODES[c].template},
-              "helpUri": f"spec/1.0/format.md#{CODES[c].anchor}",
+              "helpUri": f"{SPEC_URL}#{CODES[c].anchor}",
               "defaultConfiguration": {"level": _SARIF_LEVEL[CODES[c].severity]}} for c in used]
     results = []
     for r in reports:
@@ -68,11 +69,9 @@ def _sarif(reports: list[Report], strict: bool) -> str:
             level = _SARIF_LEVEL[i.severity]
             if strict and i.severity == "warning":
                 level = "error"
-            region = {"startLine": i.line} if i.line else None
-            loc = {"physicalLocation": {"artifactLocation": {"uri": r.path}},
-                   "logicalLocations": [{"fullyQualifiedName": i.pointer or "/", "kind": "member"}]}
-            if region:
-                loc["physicalLocation"]["region"] = region
+            # code scanning needs a region: the issue's line where it is known, else the file's first line
+            loc = {"physicalLocation": {"artifactLocation": {"uri": r.path}, "region": {"startLine": i.line or 1}},
+                   "logicalLocations": [{"fullyQualifiedName": i.pointer or ROOT_POINTER, "kind": "member"}]}
             results.append({"ruleId": i.code, "level": level, "message": {"text": i.message},
                             "locations": [loc], "properties": {"pointer": i.pointer, "count": i.count,
                                                                "args": i.args}})

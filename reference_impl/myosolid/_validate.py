@@ -38,6 +38,7 @@ SPDX_KNOWN = {
     "MIT", "BSD-3-Clause", "Apache-2.0", "ODbL-1.0", "PDDL-1.0", "LicenseRef-proprietary",
 }
 SPEC = "spec/1.0/format.md"
+SPEC_URL = "https://myosolid.org/spec/1.0/format.md"   # where the spec is published (the schemas' $id base)
 
 
 def schema_path(name: str = "document") -> Path:
@@ -848,7 +849,11 @@ def validate_bytes(data: bytes, *, path: str = "<bytes>", strict: bool = False, 
 
 def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issues: int = 100,
                   return_document: bool = False):
-    """Validate a document file. Never raises on bad input: an unreadable file is a FILE_UNREADABLE issue."""
+    """Validate a document file. Never raises on bad input: an unreadable file is a FILE_UNREADABLE issue.
+
+    ``certify`` is ``"auto"`` (prove det J > 0 within the default budget of 2,000,000 certificate nodes
+    per solid, sample beyond it), ``"auto:N"`` (a budget of N nodes), ``"all"`` or ``"none"``.
+    """
     p = Path(path)
     try:
         if p.exists() and not p.is_file():

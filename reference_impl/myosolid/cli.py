@@ -136,6 +136,12 @@ def _document_paths(paths: list[str]) -> list[Path]:
     return out
 
 
+def _certify_mode(text: str) -> str:
+    if text in ("auto", "all", "none") or (text.startswith("auto:") and text[5:].isdigit()):
+        return text
+    raise argparse.ArgumentTypeError(f"got {text!r}; need auto, all, none or auto:N (N a whole number)")
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     """Validate muscle documents: exit 0 if clean, 1 if errors (or warnings under --strict), 2 on usage errors."""
     from ._report_formats import render
@@ -145,6 +151,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     paths = _document_paths(args.paths)
     if not paths:
         print("myosolid validate: no documents found (looked for *.myosolid.json)", file=sys.stderr)
+        if args.output:   # an empty report, so that a CI step uploading it finds a file
+            from ._atomic import atomic_write_text
+            atomic_write_text(args.output, render([], args.format, strict=args.strict))
         return 2
     _not_an_input(args.output, *paths)
     reports = []
@@ -433,8 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("text", "json", "junit", "sarif"), default="text",
                    help="report format (default: text)")
     p.add_argument("--strict", action="store_true", help="apply the strict profile and fail on warnings")
-    p.add_argument("--certify", choices=("auto", "all", "none"), default="auto",
-                   help="det J certificate: within a work budget (auto), always (all) or never (none)")
+    p.add_argument("--certify", type=_certify_mode, default="auto", metavar="{auto,all,none,auto:N}",
+                   help="det J certificate: within the default work budget of 2,000,000 nodes per solid (auto), "
+                        "within N nodes (auto:N), always (all) or never (none)")
     p.add_argument("--max-issues", type=int, default=100, help="most issues listed per file (counts stay exact)")
     p.add_argument("-o", "--output", help="write the report to this file (a text summary still goes to stdout)")
     p.set_defaults(func=_cmd_validate)

@@ -123,6 +123,18 @@ def colliding_ids():
     return recs
 
 
+def split_block():
+    """A block (group whole) split at x = 10 into two compartments of its own (u, v, w) space."""
+    whole = ms.box((20.0, 30.0, 40.0), shape=(2, 2, 2), degree=1)
+    recs = [ms.SolidRecord("block", whole, fibre_group="whole")]
+    links = []
+    for sid, group, x0 in (("front", "anterior", 0.0), ("back", "posterior", 10.0)):
+        part = ms.box((10.0, 30.0, 40.0), origin=(x0, 0.0, 0.0), shape=(2, 2, 2), degree=1)
+        recs.append(ms.SolidRecord(sid, part, fibre_group=group))
+        links.append(ms.embed(part, whole, child_id=sid, parent_id="block"))
+    return recs, links
+
+
 def cases():
     """Yields (name, text or document, expected) where expected is {"valid", "codes", "options"}."""
     valid = muscle_doc([base_cylinder()])
@@ -181,6 +193,10 @@ def cases():
     yield "valid/sample_residual_euclidean", d, {"valid": True,
                                                  "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
 
+    recs, links = split_block()
+    split = muscle_doc(recs, links)
+    yield "valid/compartments", split, {"valid": True, "codes": [], "strict": True}
+
     text = dumps(valid)
     yield "invalid/parse_error", text[: len(text) // 2], {"codes": [["JSON_PARSE_ERROR", ""]]}
     yield "invalid/duplicate_key", text.replace('"units": "mm",', '"units": "mm",\n  "units": "mm",'), \
@@ -191,6 +207,18 @@ def cases():
         {"codes": [["JSON_NON_FINITE", ""]]}
     yield "invalid/not_object", "[1, 2, 3]\n", {"codes": [["JSON_NOT_OBJECT", ""]]}
     yield "invalid/too_large", text, {"codes": [["DOCUMENT_TOO_LARGE", ""]], "options": {"document_bytes": 1000}}
+
+    # read limits (#limits), each one past its limit
+    deep = copy.deepcopy(valid)
+    deep["extras"] = {"deep": json.loads("[" * 64 + "]" * 64)}       # 64 arrays in extras: depth 66
+    yield "invalid/too_deep", deep, {"codes": [["DOCUMENT_TOO_DEEP", ""]]}
+    yield "invalid/number_too_long", text.replace('"data": [\n', '"data": [\n        1' + "0" * 400 + ",\n", 1), \
+        {"codes": [["NUMBER_TOO_LONG", ""]]}
+    wide = copy.deepcopy(valid)
+    wide["extras"] = {"names": ["x"] * 1001}
+    yield "invalid/list_too_long", wide, {"codes": [["LIST_TOO_LONG", "/extras/names"]]}
+    yield "invalid/lone_surrogate", text.replace('"name": "synthetic"', '"name": "\\ud800"', 1), \
+        {"codes": [["STRING_NOT_UNICODE", "/muscle/name"]]}
 
     def mutate(name, fn, codes, **extra):
         d = copy.deepcopy(valid)
@@ -346,6 +374,53 @@ def cases():
         d["nesting"][0]["parameters"]["data"][4] = -0.25
     yield nest(ndomain, [["NESTING_OUT_OF_DOMAIN", "/nesting/0/parameters/data/3"]], "nesting_domain")
 
+    # document checks (#orientation, #compartments, #architecture-report)
+    yield mutate("origin_sense", lambda d: d["muscle"].update(origin="distal"),
+                 [["ORIGIN_SENSE", "/solids/0/knots/w"]])
+
+    def reversed_child(d):
+        # the child's fibres run from the parent's insertion to its origin: w (and v, to stay right-handed)
+        # reversed, in the child's lattice and in its nesting parameters alike
+        for arr in (d["solids"][1]["control_points"], d["nesting"][0]["parameters"]):
+            a = np.asarray(arr["data"]).reshape(arr["shape"])
+            arr["data"] = a[:, ::-1, ::-1].ravel().tolist()
+    yield nest(reversed_child, [["FIBRES_AGAINST_PARENT", "/solids/1/fibres"]], "fibres_against_parent")
+
+    def drop_back(d):
+        del d["solids"][2]
+        del d["nesting"][1]
+    d = copy.deepcopy(split)
+    drop_back(d)
+    d["solids"].append(dict(copy.deepcopy(split["solids"][1]), id="front_too", fibres={"direction": "w",
+                                                                                       "group": "marginal"}))
+    d["nesting"].append(dict(copy.deepcopy(split["nesting"][0]), child="front_too"))
+    # the volumes still add up (two halves), so only sampling finds the gap and the overlap
+    yield "invalid/compartments_gap_overlap", d, {"codes": [["COMPARTMENTS_GAP", "/solids/0"],
+                                                            ["COMPARTMENTS_OVERLAP", "/solids/0"]]}
+    d = copy.deepcopy(split)
+    drop_back(d)         # the back half only half filled: a quarter of the block has no compartment
+    quarter = ms.box((5.0, 30.0, 40.0), origin=(10.0, 0.0, 0.0), shape=(2, 2, 2), degree=1)
+    q = muscle_doc([ms.SolidRecord("back_half", quarter, fibre_group="posterior")])["solids"][0]
+    d["solids"].append(q)
+    d["nesting"].append(to_document(ms.Muscle(
+        solids={"block": recs[0], "back_half": ms.SolidRecord("back_half", quarter)},
+        nesting=[ms.embed(quarter, recs[0].solid, child_id="back_half", parent_id="block")]))["nesting"][0])
+    yield "invalid/compartment_missing", d, {"codes": [["COMPARTMENTS_VOLUME", "/solids/0"],
+                                                       ["COMPARTMENTS_GAP", "/solids/0"]]}
+    arch = copy.deepcopy(split)
+    report = {k: v for k, v in ms.architecture(from_document(arch), n_fibres=50, seed=3)["solids"]["front"].items()
+              if k != "fibre_group"}
+    arch["solids"][1]["architecture_report"] = report
+    yield "valid/architecture_report", copy.deepcopy(arch), {"valid": True, "codes": []}
+    bad = copy.deepcopy(arch)
+    bad["solids"][1]["architecture_report"]["volume_mm3"] *= 1.01
+    yield "invalid/architecture_mismatch", bad, {"codes": [["ARCHITECTURE_MISMATCH",
+                                                            "/solids/1/architecture_report/volume_mm3"]]}
+    bad = copy.deepcopy(arch)
+    bad["solids"][1]["architecture_report"]["method"]["n_fibres"] = 0
+    yield "invalid/architecture_invalid", bad, {"codes": [["ARCHITECTURE_INVALID",
+                                                           "/solids/1/architecture_report"]]}
+
     d = copy.deepcopy(valid)
     del d["provenance"]["license"]
     yield "invalid/strict_missing_license", d, {"codes": [["STRICT_MISSING", "/provenance"]], "strict": True,
@@ -364,7 +439,8 @@ def cases():
 
 # The JSON Schema's verdict on each case, stated by hand (README.md, "schema_valid"): cases refused before the
 # schema could judge them (bytes that are no JSON object) are None; these are the ones the schema refuses.
-READ_PHASE = {"invalid/parse_error", "invalid/duplicate_key", "invalid/nan", "invalid/overflow"}
+READ_PHASE = {"invalid/parse_error", "invalid/duplicate_key", "invalid/nan", "invalid/overflow", "invalid/too_large",
+              "invalid/too_deep", "invalid/number_too_long", "invalid/list_too_long", "invalid/lone_surrogate"}
 SCHEMA_INVALID = {"invalid/not_object", "invalid/format_unknown", "invalid/version_invalid", "invalid/missing_units",
                   "invalid/degree_type", "invalid/topology_enum", "invalid/units_const", "invalid/fma_pattern",
                   "invalid/degree_range", "invalid/degree_length", "invalid/extensions_unique", "invalid/data_type",
