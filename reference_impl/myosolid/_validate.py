@@ -31,7 +31,8 @@ __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_docum
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
 LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000, "depth": 64, "number_digits": 400,
-          "list_items": 100_000, "list_containers": 1_000, "solids": 256, "values": 3_000_000}
+          "list_items": 100_000, "list_containers": 1_000, "solids": 256, "values": 3_000_000,
+          "coordinate_mm": 1e9}
 CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
@@ -526,6 +527,16 @@ def _map_schema_error(err, col: _Collector, *, newer_minor: bool, strict: bool =
 
 
 # -------------------------------------------------------------------- semantic
+def _coordinates_ok(points, ptr: str, col: _Collector) -> bool:
+    """Coordinates (mm) within the limit: beyond it (1,000 km) geometry overflows float64 on the way to a volume."""
+    big = np.flatnonzero(np.abs(points.ravel()) > LIMITS["coordinate_mm"])
+    if big.size:
+        col.add("COORDINATE_TOO_LARGE", f"{ptr}/data/{int(big[0])}", value=float(points.ravel()[big[0]]),
+                count=int(big.size), limit=LIMITS["coordinate_mm"])
+        return False
+    return True
+
+
 def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None, need_last: int | None = None):
     """Checks shape against data before allocating; returns the ndarray or None."""
     shape, data = arr["shape"], arr["data"]
@@ -556,6 +567,8 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
 
     ptr = f"/solids/{i}"
     cp = _array_ok(s["control_points"], f"{ptr}/control_points", col, 4, 3)
+    if cp is not None and not _coordinates_ok(cp, f"{ptr}/control_points", col):
+        cp = None
     topo, per = s["topology"], s["periodic"]
     need = {"box": [False, False, False], "cylinder": [False, True, False], "tube": [False, True, False]}[topo]
     if per != need:
@@ -618,7 +631,7 @@ def _check_samples(ptr: str, s: dict, solid, col: _Collector) -> None:
         return
     if "points" in samples:
         pts = _array_ok(samples["points"], f"{ptr}/samples/points", col, 2, 3)
-        if pts is None:
+        if pts is None or not _coordinates_ok(pts, f"{ptr}/samples/points", col):
             return
         if pts.shape[0] != params.shape[0]:
             col.add("SAMPLES_POINTS_COUNT", f"{ptr}/samples/points/shape", points=pts.shape[0],

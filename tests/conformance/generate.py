@@ -263,6 +263,8 @@ def cases():
     yield mutate("array_shape", shape2, [["ARRAY_SHAPE", "/solids/0/control_points/shape"]])
     yield mutate("array_too_large", lambda d: d["solids"][0]["control_points"].update(shape=[100000, 1000, 1000, 3]),
                  [["ARRAY_TOO_LARGE", "/solids/0/control_points/shape"]])
+    yield mutate("coordinate_too_large", lambda d: d["solids"][0]["control_points"]["data"].__setitem__(15, 1e308),
+                 [["COORDINATE_TOO_LARGE", "/solids/0/control_points/data/15"]])
     yield mutate("duplicate_id", lambda d: d["solids"].append(copy.deepcopy(d["solids"][0])),
                  [["SOLID_ID_DUPLICATE", "/solids/1/id"]])
     yield mutate("topology_periodic", lambda d: d["solids"][0].update(periodic=[False, False, False]),
