@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench fuzz clean
+.PHONY: demo test lint bench fuzz clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,8 +20,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	@$(PY) -m pytest -q -rs tests reference_impl/myosolid
 
+lint: $(STAMP)
+	@$(PY) -m ruff check reference_impl tests benchmarks spec
+	@$(PY) -m mypy
+
 bench: $(STAMP)
-	@for f in benchmarks/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done
+	@$(PY) benchmarks/run_all.py
 
 fuzz: $(STAMP)
 	@$(PY) benchmarks/fuzz_documents.py 10000 0

@@ -1,9 +1,15 @@
 """Reconstruction speed and accuracy (issue: reconstruction).
 
-Goals: re-fit after moving all samples of a 10x12x10 cylinder solid in <= 0.5 ms (median) and at least
-2x faster than splipy's interpolation of a box lattice of the same size; a whole `reconstruct`
+Goals: re-fit after moving all samples of a 10x12x10 cylinder solid in <= 0.5 ms (median) and, with the
+factorised `Fit` built beforehand, at least 2x faster than splipy's interpolation of a box lattice of the
+same size; a whole `reconstruct`
 (slicing, CVSF, fit, report) under 10 s on one core. Also prints how accuracy trades against
 lattice size on the real Visible Human meshes (10 mm contours).
+
+Two rows are timed against splipy, which rebuilds and inverts its collocation matrices on every call:
+re-fit with a pre-built factorised `Fit` (direct manipulation and simulation, the paper's interactive
+use: the samples move, the lattice stays) carries the goal; build + re-fit (one-off fitting, the work
+splipy's `interpolate` does each call) is printed beside it with its ratio, without a goal.
 """
 
 from __future__ import annotations
@@ -53,13 +59,18 @@ def main() -> int:
     agree = np.abs(vol(*u) - box.evaluate_grid(*u)).max()
     t_splipy = median_time(lambda: vf.interpolate(pts, bases, u), repeat=51, number=5)
     t_box = median_time(lambda: gfit.refit(pts), repeat=51, number=20)
+    t_box_build = median_time(lambda: Fit.for_solid(box).refit(pts), repeat=11)
     t_part = median_time(lambda: fit.refit(moved, method="partitioned"), repeat=21, number=10)
     print(f"re-fit 10x12x10 cylinder with the kept factors: {t_refit * 1e3:.3f} ms (the partitioned sequence of "
           f"the method, same result: {t_part * 1e3:.3f} ms); first build of the factorisation {t_build * 1e3:.1f} ms")
-    print(f"box lattice 10x12x10: myosolid re-fit {t_box * 1e3:.3f} ms, splipy interpolate {t_splipy * 1e3:.3f} ms "
-          f"(agreement {agree:.1e} mm)")
+    print(f"box lattice 10x12x10 (agreement with splipy {agree:.1e} mm), splipy interpolate {t_splipy * 1e3:.3f} ms "
+          "per call (it builds and inverts its collocation matrices each call):")
+    print(f"  myosolid re-fit with a pre-built factorised Fit: {t_box * 1e3:.3f} ms = {t_splipy / t_box:.3g}x "
+          "splipy  <- the paper's use (direct manipulation, simulation: samples move, lattice fixed); goal row")
+    print(f"  myosolid build + re-fit (one-off fitting, the same work as splipy's call): {t_box_build * 1e3:.3f} ms "
+          f"= {t_splipy / t_box_build:.3g}x splipy ({t_box_build / t_splipy:.3g}x slower); no goal")
     goals.check("cylinder re-fit time", t_refit * 1e3, 0.5, unit=" ms", higher_is_better=False)
-    goals.check("re-fit vs splipy interpolation (box)", t_splipy / t_box, 2.0)
+    goals.check("re-fit with pre-built Fit vs splipy interpolation (box)", t_splipy / t_box, 2.0)
 
     print("\nwhole reconstruct from 10 mm contours (slicing, CVSF, fit, report with 20,000 points a side):")
     worst = 0.0

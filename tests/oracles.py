@@ -89,7 +89,7 @@ def random_solid(rng, shape=(5, 6, 7), degree=(3, 2, 3), periodic=(False, False,
     import myosolid as ms
 
     knots = []
-    for n, p, per in zip(shape, degree, periodic):
+    for n, p, per in zip(shape, degree, periodic, strict=True):
         if per:
             inner = np.sort(rng.random(n - 1)) if not uniform else np.linspace(0, 1, n + 1)[1:-1]
             knots.append(np.concatenate([[0.0], inner, [1.0]]) * 3.0 - 1.0)
@@ -135,3 +135,60 @@ def random_muscle(rng):
     return ms.Muscle(solids=solids, muscle={"name": "random", "side": "left"},
                      frame={"description": "random test frame"},
                      provenance={"method": "synthetic", "license": "CC0-1.0"})
+
+
+def basis_maximum(knots, p, periodic, j):
+    """Where basis function j (of the basis with these knots, degree and periodicity) is largest, and its value.
+
+    scipy's ``BSpline.basis_element`` on the normalised knots of the function's support (unrolled by the
+    documented convention for a periodic basis), sampled densely, then refined by bounded Brent search around
+    the best sample. Returns ``(x, value, f)``: the parameter, normalised and wrapped into [0, 1) for a periodic
+    basis, the maximum, and the function itself (of a normalised parameter).
+    """
+    from scipy.interpolate import BSpline
+    from scipy.optimize import minimize_scalar
+
+    t = np.asarray(knots, dtype=float)
+    if periodic:
+        ext, _, n = periodic_unrolled(t, p)
+        local = normalise(ext, t[0], t[-1])[j + p:j + 2 * p + 2]     # extended function j + p is function j
+    else:
+        n = t.size - p - 1
+        local = normalise(t, t[p], t[n])[j:j + p + 2]
+    element = BSpline.basis_element(local, extrapolate=False)
+    end = np.nextafter(local[-1], -np.inf)
+
+    def f(y):   # closed at the end of the support (the left limit: 1 at a clamped end); periodic: period 1
+        if periodic:
+            y = local[0] + np.mod(np.asarray(y, dtype=float) - local[0], 1.0)
+        return np.nan_to_num(element(np.minimum(y, end)))
+    grid = np.linspace(local[0], local[-1], 4001)
+    vals = f(grid)
+    i = int(np.argmax(vals))
+    best, fbest = float(grid[i]), float(vals[i])
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    if hi > lo:
+        res = minimize_scalar(lambda y: -float(f(y)), bounds=(lo, hi), method="bounded", options={"xatol": 1e-13})
+        if -res.fun > fbest:
+            best, fbest = float(res.x), -float(res.fun)
+    if periodic:
+        best -= np.floor(best)
+    return best, fbest, f
+
+
+def oracle_signed_volume(solid, points_per_span=8):
+    """The integral of det J over [0, 1]^3: det J from the scipy conversion's derivatives, integrated with
+    numpy's Gauss-Legendre rule on every span between the distinct normalised knots (8 points integrate
+    det J exactly up to degree 5: it has degree 3p - 1 per direction)."""
+    spl = to_scipy(solid)
+    g, gw = np.polynomial.legendre.leggauss(points_per_span)
+    xs, ws = [], []
+    for t in spl.t:
+        br = np.unique(t[(t >= 0.0) & (t <= 1.0)])
+        h = (br[1:] - br[:-1])[:, None]
+        xs.append((br[:-1, None] + 0.5 * h * (g + 1.0)).ravel())
+        ws.append((0.5 * h * gw).ravel())
+    pts = np.stack(np.meshgrid(*xs, indexing="ij"), -1).reshape(-1, 3)
+    J = np.stack([spl(pts, nu=nu) for nu in ((1, 0, 0), (0, 1, 0), (0, 0, 1))], axis=-1)
+    det = np.linalg.det(J).reshape(*(x.size for x in xs))
+    return float(np.einsum("abc,a,b,c->", det, *ws))

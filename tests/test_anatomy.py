@@ -20,7 +20,7 @@ def good():
 
 
 def _codes(doc) -> set:
-    report, _ = ms.validate_document(doc, strict=True)
+    report = ms.validate_document(doc, strict=True)
     return {i.code for i in report.issues if i.severity == "error"}
 
 
@@ -76,6 +76,6 @@ class TestAnatomy:
         doc = copy.deepcopy(good)
         rep = _solid(doc, "anterior_lateral_1")["architecture_report"]
         rep["fibre_length_mm"]["mean"] *= 1.01
-        report, _ = ms.validate_document(doc, strict=True)
+        report = ms.validate_document(doc, strict=True)
         bad = [i for i in report.issues if i.code == "ARCHITECTURE_MISMATCH"]
         assert len(bad) == 1 and bad[0].pointer.endswith("/architecture_report/fibre_length_mm/mean")

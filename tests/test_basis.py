@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from oracles import naive_basis_row, normalise, periodic_unrolled
 from scipy.interpolate import BSpline
 
 import myosolid as ms
-from oracles import naive_basis_row, normalise, periodic_unrolled
 
 
 def _open_knots(rng, n, p, clamped=True):
@@ -59,8 +59,7 @@ class TestBSplineBasis:
         n = p + 1 + extra
         if periodic:
             t = np.concatenate([[0.0], np.sort(rng.random(n - 1)), [1.0]])
-            if np.min(np.diff(t)) <= 1e-9:
-                return
+            assume(np.min(np.diff(t)) > 1e-9)   # a rejected example, not a silent pass
         else:
             t = _open_knots(rng, n, p)
         b = ms.BSplineBasis(p, t, periodic=periodic)
@@ -122,44 +121,55 @@ class TestBSplineBasis:
     def test_transfer_matrix_refuses_a_smaller_space(self):
         b = ms.BSplineBasis(3, ms.uniform_knots(9, 3))
         coarse = ms.BSplineBasis(3, ms.uniform_knots(5, 3))
-        with pytest.raises(ms.ParameterError, match="does not contain"):
+        with pytest.raises(ms.ParameterError) as info:
             ms.transfer_matrix(b, coarse)
+        assert info.value.code == "TRANSFER_NOT_EXACT"
 
 
 class TestBasisErrors:
     def test_degree_zero(self):
-        with pytest.raises(ms.ParameterError, match=r"degree in w: got 0; need an integer >= 1"):
+        with pytest.raises(ms.ParameterError, match=r"degree in w\b") as info:
             ms.BSplineBasis(0, [0, 1], axis="w")
+        assert info.value.code == "DEGREE_INVALID"
 
     def test_too_few_knots(self):
-        with pytest.raises(ms.KnotError, match=r"knots in v: got 6 for degree 3 .* need at least 8"):
+        with pytest.raises(ms.KnotError, match=r"knots in v\b") as info:
             ms.BSplineBasis(3, [0, 0, 0, 1, 1, 1], axis="v")
+        assert info.value.code == "KNOT_COUNT"
 
     def test_decreasing(self):
-        with pytest.raises(ms.KnotError, match=r"knots in u: decreasing at index 4"):
+        with pytest.raises(ms.KnotError, match=r"knots in u\b.* index 4\b") as info:
             ms.BSplineBasis(2, [0, 0, 0, 0.6, 0.5, 1, 1, 1])
+        assert info.value.code == "KNOT_DECREASING"
 
     def test_non_finite(self):
-        with pytest.raises(ms.KnotError, match="knot 3 is nan"):
+        with pytest.raises(ms.KnotError, match=r"knot 3\b") as info:
             ms.BSplineBasis(2, [0, 0, 0, np.nan, 1, 1, 1])
+        assert info.value.code == "KNOT_NOT_FINITE"
 
     def test_multiplicity(self):
-        with pytest.raises(ms.KnotError, match="interior knot 0.5 .* multiplicity 3; need at most 2"):
+        with pytest.raises(ms.KnotError, match=r"knot 0\.5\b") as info:
             ms.BSplineBasis(2, [0, 0, 0, 0.5, 0.5, 0.5, 1, 1, 1])
-        with pytest.raises(ms.KnotError, match=r"periodic\): knot .* multiplicity 3; need at most 2"):
+        assert info.value.code == "KNOT_MULTIPLICITY"
+        with pytest.raises(ms.KnotError, match=r"knot 0\.5\b") as info:
             ms.BSplineBasis(2, [0, 0.5, 0.5, 0.5, 1.0], periodic=True)
+        assert info.value.code == "KNOT_MULTIPLICITY"
 
     def test_empty_domain(self):
-        with pytest.raises(ms.KnotError, match="domain .* is empty"):
+        with pytest.raises(ms.KnotError) as info:
             ms.BSplineBasis(1, [0, 1, 1, 1, 2], axis="u")
+        assert info.value.code == "KNOT_DOMAIN_EMPTY"
 
     def test_periodic_too_few(self):
-        with pytest.raises(ms.KnotError, match=r"periodic\): got 3 for degree 2; need at least 4"):
+        with pytest.raises(ms.KnotError) as info:
             ms.BSplineBasis(2, [0, 0.5, 1], periodic=True)
+        assert info.value.code == "KNOT_COUNT"
 
     def test_parameters_out_of_domain(self):
         b = ms.BSplineBasis(2, ms.uniform_knots(4, 2))
-        with pytest.raises(ms.ParameterError, match=r"parameters in u: got values in \[-0.5, 1\]; need \[0, 1\]"):
+        with pytest.raises(ms.ParameterError, match=r"parameters in u\b") as info:
             b.evaluate([-0.5, 1.0])
-        with pytest.raises(ms.ParameterError, match="non-finite"):
+        assert info.value.code == "PARAMETER_OUT_OF_DOMAIN"
+        with pytest.raises(ms.ParameterError) as info:
             b.evaluate([np.inf])
+        assert info.value.code == "PARAMETER_NOT_FINITE"

@@ -31,7 +31,8 @@ class TestCatalogue:
         fresh = sorted(p.relative_to(out) for p in out.glob("*-*/*") if p.is_file())
         assert committed == fresh
         for rel in committed + [Path("index.json")]:
-            assert (MUSCLES / rel).read_bytes() == (out / rel).read_bytes(), f"{rel} differs: run myosolid catalogue build"
+            assert (MUSCLES / rel).read_bytes() == (out / rel).read_bytes(), \
+                f"{rel} differs: run myosolid catalogue build"
 
     def test_index_validates_and_checksums_match(self):
         index = json.loads((MUSCLES / "index.json").read_text())

@@ -165,7 +165,7 @@ class TestRegistry:
             s["knots"]["u"] = s["knots"]["u"][::-1]
         else:
             s["control_points"]["data"][0] = float("nan")
-        report, _ = ms.validate_document(doc)
+        report = ms.validate_document(doc)
         assert not report.valid and all(CODES[c].phase in VALIDATION_PHASES for c in report.codes()), \
             report.codes()
 
@@ -471,7 +471,7 @@ def _(tmp, mp):
 
 @trigger("USD_PRIM_NAME")
 def _(tmp, mp):
-    from myosolid._usd import prim_name
+    from myosolid._names import prim_name
     prim_name("")
 
 

@@ -1,5 +1,6 @@
 """Deformation, inversion, nesting and fibre architecture against analytic solids and independent checks."""
 
+import itertools
 import json
 
 import numpy as np
@@ -52,7 +53,8 @@ class TestPreserveVolume:
         ours = ms.preserve_volume(small, c1)
         res = minimize(lambda x: 0.5 * np.sum((x - c1.ravel()) ** 2), c1.ravel(), method="SLSQP",
                        jac=lambda x: x - c1.ravel(), constraints=[{
-                           "type": "eq", "fun": lambda x: small.with_control_points(x.reshape(c1.shape)).volume() - target,
+                           "type": "eq",
+                           "fun": lambda x: small.with_control_points(x.reshape(c1.shape)).volume() - target,
                            "jac": lambda x: small.with_control_points(x.reshape(c1.shape)).volume_gradient().ravel()}],
                        options={"ftol": 1e-14, "maxiter": 200})
         assert 0.5 * np.sum((ours.control_points - c1) ** 2) <= res.fun * (1 + 1e-6) + 1e-12
@@ -67,12 +69,14 @@ class TestPreserveVolume:
 
     def test_errors(self):
         s = ms.cylinder()
-        with pytest.raises(ms.ShapeError, match="need"):
+        with pytest.raises(ms.ShapeError, match=r"^control points\b") as info:
             ms.preserve_volume(s, np.zeros((2, 2, 2, 3)))
+        assert info.value.code == "SHAPE_INVALID"
         bad = np.array(s.control_points)
         bad[0, 1, 0] += 1.0
-        with pytest.raises(ms.ShapeError, match="collapsed"):
+        with pytest.raises(ms.ShapeError, match=r"u = 0") as info:
             ms.preserve_volume(s, bad)
+        assert info.value.code == "SHAPE_INVALID"
         with pytest.raises(ms.MyosolidError) as info:
             ms.preserve_volume(s, fixed=np.ones(s.shape, dtype=bool), target=2.0)
         assert info.value.code == "VOLUME_NOT_ADJUSTABLE"
@@ -102,7 +106,7 @@ class TestViscoelasticNetwork:
         for _ in range(60):
             net.step(0.02)
             e.append(net.energy())
-        assert all(b <= a * (1 + 1e-12) for a, b in zip(e, e[1:]))
+        assert all(b <= a * (1 + 1e-12) for a, b in itertools.pairwise(e))
         assert e[-1] < 0.5 * e[0]
 
     def test_stiff_network_is_stable_where_explicit_blows_up(self):
@@ -221,7 +225,8 @@ class TestNesting:
         assert len(link.pairs) == 16  # the 4 x 4 samples of the shared face
         moved_a = sa + [0.0, 0.0, 5.0] * (sa[:, 2:3] / 20.0)  # stretch a along z
         new_b = fb.solid(link.carry(moved_a, sb))
-        face = np.stack(np.meshgrid([0.0], np.linspace(0, 1, 7), np.linspace(0, 1, 9), indexing="ij"), -1).reshape(-1, 3)
+        face = np.stack(np.meshgrid([0.0], np.linspace(0, 1, 7), np.linspace(0, 1, 9), indexing="ij"),
+                        -1).reshape(-1, 3)
         other = face.copy()
         other[:, 0] = 1.0
         assert np.abs(new_b.evaluate(face) - fa.solid(moved_a).evaluate(other)).max() < 1e-9
@@ -334,7 +339,7 @@ class TestArchitecture:
             return ms.fibre_direction(s, p[None])[0][0]
 
         h = 0.5
-        for uv, want in zip(seeds[:3], exact[:3]):
+        for uv, want in zip(seeds[:3], exact[:3], strict=True):
             p = s.evaluate([[uv[0], uv[1], 0.0]])[0]
             length = 0.0
             while True:

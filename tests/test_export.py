@@ -165,8 +165,9 @@ class TestWholeMuscleMesh:
             assert vm.groups[vm.cell_data["fibre_group"][t][k]] == m.solids[vm.solids[sid[k]]].fibre_group
 
     def test_too_few_cells_around_is_refused_before_work(self, nested):
-        with pytest.raises(ms.ParameterError, match="at least 3"):
+        with pytest.raises(ms.ParameterError, match=r"^resolution\b.* direction v\b") as info:
             muscle_mesh(nested, (1, 1, 1))
+        assert info.value.code == "PARAMETER_INVALID"
 
     def test_a_folded_solid_is_refused_naming_the_element(self):
         s = ms.box((10.0, 10.0, 20.0), shape=(2, 2, 3), degree=1)

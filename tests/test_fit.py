@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import scipy.linalg
+from oracles import basis_maximum, random_solid
 
 import myosolid as ms
 from myosolid._fit import Fit, default_bases
@@ -51,11 +52,21 @@ class TestFit:
         fit = Fit(default_bases((4, 12, 10), 3, "cylinder"), "cylinder")
         assert fit.steps == ["cap rings", "axis", "outer shell", "inner caps", "interior"]
 
-    def test_samples_sit_at_basis_maxima(self):
-        fit = Fit(default_bases((4, 12, 10), 3, "cylinder"), "cylinder")
-        for b, x in zip(fit.bases, fit.sample_grid):
-            table = b.dense(x)
-            assert np.array_equal(np.argmax(table, axis=1), np.arange(b.n))
+    @pytest.mark.parametrize("which", ["default cylinder", "non-uniform box"])
+    def test_samples_sit_at_basis_maxima(self, which):
+        # each sample parameter is where its own basis function peaks: found here by scipy's basis_element, a
+        # dense grid and a bounded search (tests/oracles.py), not from the fit's or the basis's own tables
+        if which == "default cylinder":
+            fit = Fit(default_bases((4, 12, 10), 3, "cylinder"), "cylinder")
+        else:
+            fit = Fit.for_solid(random_solid(np.random.default_rng(5), shape=(6, 5, 7), degree=(3, 2, 3)))
+        for b, x in zip(fit.bases, fit.sample_grid, strict=True):
+            assert x.shape == (b.n,)
+            for j, xj in enumerate(x):
+                best, fbest, f = basis_maximum(b.knots, b.degree, b.periodic, j)
+                gap = abs(xj - best)
+                assert min(gap, 1.0 - gap if b.periodic else gap) < 1e-6, (b.axis, j, xj, best)
+                assert float(f(xj)) >= fbest - 1e-12, (b.axis, j)
 
     def test_refit_reuses_the_factorisation(self, monkeypatch):
         s = _perturbed(SOLIDS["cylinder"](), np.random.default_rng(2))
@@ -80,5 +91,6 @@ class TestFit:
 
     def test_bad_samples(self):
         fit = Fit.for_solid(SOLIDS["box"]())
-        with pytest.raises(ms.ShapeError, match=r"sample points: got shape \(7, 3\)"):
+        with pytest.raises(ms.ShapeError, match=r"^sample points\b") as info:
             fit.refit(np.zeros((7, 3)))
+        assert info.value.code == "SHAPE_INVALID"

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import subprocess
 import sys
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from oracles import random_muscle as _random_muscle
 
 import myosolid as ms
 from myosolid import _validate as V
 from myosolid.cli import main
-from oracles import random_muscle as _random_muscle
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "tests" / "conformance"
@@ -112,7 +112,7 @@ class TestConformance:
         class Err:
             validator, validator_value, absolute_path, instance, message, schema = "dependentRequired", {}, [], {}, \
                 "needs b when a", {}
-        col = V._Collector()
+        col = V.Collector()
         V._map_schema_error(Err(), col, newer_minor=False)
         assert [i.code for i in col.items.values()] == ["SCHEMA_OTHER"]
 
@@ -327,7 +327,7 @@ class TestLoadSave:
         for sid, rec in muscle.solids.items():
             got = loaded.solids[sid]
             assert np.array_equal(got.solid.control_points, rec.solid.control_points)
-            assert all(np.array_equal(x, y) for x, y in zip(got.solid.knots, rec.solid.knots))
+            assert all(np.array_equal(x, y) for x, y in zip(got.solid.knots, rec.solid.knots, strict=True))
             assert np.array_equal(got.sample_parameters, rec.sample_parameters)
             assert got.fit_report == rec.fit_report and got.solid.topology == rec.solid.topology
 
@@ -348,7 +348,7 @@ class TestLoadSave:
         rec.fit_report = {"residual": float("nan")}
         target = tmp_path / "x.myosolid.json"
         target.write_text("previous")
-        with pytest.raises(ms.MyosolidError, match="non-finite") as info:
+        with pytest.raises(ms.MyosolidError) as info:
             ms.save(muscle, target)
         assert info.value.code == "JSON_NON_FINITE"
         assert target.read_text() == "previous"
@@ -371,7 +371,9 @@ class TestLoadSave:
     def test_load_raises_with_report(self):
         with pytest.raises(ms.DocumentError) as info:
             ms.load(CORPUS / "invalid" / "knot_count.myosolid.json")
-        assert info.value.code == "KNOT_COUNT" and "/solids/0/knots/u" in str(info.value)
+        assert info.value.code == "KNOT_COUNT"
+        assert [(i.code, i.pointer) for i in info.value.report.issues if i.severity == "error"] == [
+            ("KNOT_COUNT", "/solids/0/knots/u")]          # where, from the report, not from the message text
         assert info.value.report.counts["error"] == 1
 
     def test_load_newer_minor_with_warning(self):
@@ -403,10 +405,11 @@ def _paths(doc, prefix=()):
 class TestValidatorRobustness:
     BASE = json.loads((CORPUS / "valid" / "nested.myosolid.json").read_text())
     PATHS = [p for p in _paths(BASE) if p]
+    DEPTH = inspect.signature(ms.BSplineSolid.jacobian_certificate).parameters["max_refinements"].default
 
     @settings(max_examples=150, deadline=None)
     @given(data=st.data())
-    def test_mutations_never_raise_and_stay_fast(self, data):
+    def test_mutations_never_raise_and_stay_bounded(self, data):
         import copy
         doc = copy.deepcopy(self.BASE)
         for _ in range(data.draw(st.integers(1, 3))):
@@ -424,11 +427,26 @@ class TestValidatorRobustness:
                     node[path[-1]] = data.draw(_LEAVES)
             except (KeyError, IndexError, TypeError):
                 continue
-        t = time.perf_counter()
-        report, _ = V.validate_document(doc)
-        assert time.perf_counter() - t < 1.0
+        certificates = []
+        real = ms.BSplineSolid.jacobian_certificate
+
+        def counted(solid, **kwargs):
+            cert = real(solid, **kwargs)
+            nodes = int(np.prod([b.n_spans * 3 * b.degree for b in solid.bases]))
+            certificates.append((nodes, cert.refinements))
+            return cert
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(ms.BSplineSolid, "jacobian_certificate", counted)
+            report = V.validate_document(doc)
         assert isinstance(report, V.Report)
         assert all(i.code in ms.CODES for i in report.issues)
+        # Bounded work, not wall-clock time (a timing here would flake on a loaded machine; speed is measured by
+        # benchmarks/bench_format.py and the 10,000-mutant campaign benchmarks/fuzz_documents.py): at most one
+        # det J certificate per solid, each within the node budget and the default refinement depth.
+        solids = doc.get("solids")
+        assert len(certificates) <= (len(solids) if isinstance(solids, list) else 0)
+        assert all(nodes <= V.CERTIFY_BUDGET and depth <= self.DEPTH for nodes, depth in certificates), certificates
 
     @settings(max_examples=60, deadline=None)
     @given(raw=st.binary(max_size=200))

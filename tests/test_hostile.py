@@ -17,7 +17,6 @@ import pytest
 
 import myosolid as ms
 from myosolid import _validate as V
-
 from myosolid.cli import main
 
 from .hostile import BASES, mutants
@@ -55,7 +54,7 @@ class TestLimits:
         # strings ending in escaped backslashes or holding escaped quotes, then real brackets
         body = json.dumps("x\\" * 10) + ", " + json.dumps('[[["' * 30) + ", " + "[" * 70 + "]" * 70
         data = b"[" + body.encode() + b"]"
-        assert V._max_depth(data, 64) == 71
+        assert V.max_depth(data, 64) == 71
 
     def test_numbers(self):
         limit = V.LIMITS["number_digits"]
@@ -150,6 +149,9 @@ class TestHostileCorpus:
             except Exception as exc:  # noqa: BLE001 - the finding is the point
                 bad.append((label, f"validate raised {type(exc).__name__}: {exc}"))
                 continue
+            # A generous hang guard, not a speed goal: these mutants take about 3 ms each and the slowest about
+            # 0.2 s, so 2 s only trips on a runaway check (speed is measured by benchmarks/fuzz_documents.py and
+            # benchmarks/bench_format.py).
             if time.perf_counter() - t > 2.0:
                 bad.append((label, "validate took over 2 s"))
             if "INTERNAL_CHECK_ERROR" in report.codes():
@@ -233,6 +235,7 @@ class TestOutputs:
 
     def test_a_read_only_install_caches_kernels_in_the_temporary_folder(self, tmp_path, monkeypatch):
         import os
+
         from myosolid._kernels import numba_cache_folder
         monkeypatch.setattr(os, "access", lambda path, mode: False)     # what a non-root user sees there
         got = numba_cache_folder(str(tmp_path), {"HOME": "/nonexistent"})
@@ -256,7 +259,8 @@ class TestOutputs:
         env = {k: v for k, v in os.environ.items() if k not in ("HOME", "NUMBA_CACHE_DIR")}
         env.update(PYTHONPATH=str(tmp_path / "site"), HOME="/nonexistent", TMPDIR=str(tmp_path))
         try:
-            out = subprocess.run([sys.executable, "-c", "import myosolid as ms; print(ms.cylinder(5.0, 20.0).volume())"],
+            script = "import myosolid as ms; print(ms.cylinder(5.0, 20.0).volume())"
+            out = subprocess.run([sys.executable, "-c", script],
                                  env=env, capture_output=True, text=True, timeout=300)
         finally:
             for d, _, _ in os.walk(tmp_path / "site"):

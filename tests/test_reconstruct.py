@@ -5,9 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 import myosolid as ms
-from myosolid._contours import read_mesh, slice_mesh
+from myosolid._contours import loops_at, read_mesh, slice_mesh
 from myosolid._cvsf import BundleCVSF, ContourCVSF, read_bundles
 from myosolid._fit import fit_solid
 from myosolid._reconstruct import closest_points, reconstruct_mesh
@@ -23,16 +24,39 @@ MESHES = {
 }
 
 
+def _perimeter(loop) -> float:
+    return float(np.linalg.norm(np.roll(loop, -1, axis=0) - loop, axis=1).sum())
+
+
 class TestSlicing:
     def test_cylinder_mesh_gives_circles(self):
         mesh = trimesh.creation.cylinder(radius=10.0, height=100.0, sections=256)
         stack = slice_mesh(mesh, 10.0)
         assert stack.heights[0] == pytest.approx(-49.5) and stack.heights[-1] == pytest.approx(49.5)
         assert np.allclose(np.diff(stack.heights[1:-1]), 10.0)
-        for c, h in zip(stack.contours, stack.heights):
+        for c, h in zip(stack.contours, stack.heights, strict=True):
             r = np.linalg.norm(c[:, :2], axis=1)
             assert r.max() <= 10.0 + 1e-9 and r.min() > 10.0 * np.cos(np.pi / 256) - 1e-9
             assert np.allclose(c[:, 2], h)
+
+    @pytest.mark.parametrize("name", ["VHF soleus", "VHM tibialis anterior"])
+    def test_cuts_agree_with_trimesh(self, name):
+        """The slicer against trimesh's own plane cut (a second algorithm): the same cut points, one loop edge per
+        cut face, the same length, at levels through a real muscle."""
+        mesh = read_mesh(MESHES[name])
+        z = mesh.vertices[:, 2]
+        heights = np.linspace(z.min(), z.max(), 14)[1:-1] + 0.37   # off any vertex, as trimesh needs
+        v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+        for h in heights:
+            ours = loops_at(v, e, fe, 2, float(h))
+            segs = trimesh.intersections.mesh_plane(mesh, plane_normal=[0.0, 0.0, 1.0], plane_origin=[0.0, 0.0, h])
+            edges_ours = np.concatenate([np.stack([lp, np.roll(lp, -1, axis=0)], 1) for lp in ours])
+            assert len(edges_ours) == len(segs)                      # one loop edge per face the plane cuts
+            length = float(np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1).sum())
+            assert sum(_perimeter(lp) for lp in ours) == pytest.approx(length, rel=1e-9)
+            # the same cut points: every segment end is a vertex of one of our loops
+            d, _ = cKDTree(np.concatenate(ours)).query(segs.reshape(-1, 3))
+            assert d.max() < 1e-9 * float(np.ptp(mesh.vertices))
 
     def test_multi_loop_policy_is_reported_or_refused(self):
         a = trimesh.creation.box((20, 20, 100))
@@ -61,8 +85,9 @@ class TestSlicing:
         with pytest.raises(ms.ReconstructionError) as info:
             read_mesh(bad)
         assert info.value.code == "MESH_UNREADABLE"
-        with pytest.raises(ms.ParameterError, match="spacing"):
+        with pytest.raises(ms.ParameterError, match=r"^spacing\b") as info:
             slice_mesh(trimesh.creation.box((1, 1, 10)), -1.0)
+        assert info.value.code == "PARAMETER_INVALID"
 
 
 class TestContourCVSF:
@@ -117,8 +142,9 @@ class TestContourCVSF:
         with pytest.raises(ms.ReconstructionError) as info:
             ContourCVSF([np.eye(3)] * 2)
         assert info.value.code == "CONTOUR_TOO_FEW"
-        with pytest.raises(ms.ShapeError, match="contour 1"):
+        with pytest.raises(ms.ShapeError, match=r"^contour 1\b") as info:
             ContourCVSF([np.ones((5, 3)), np.ones((5, 2)), np.ones((5, 3))])
+        assert info.value.code == "SHAPE_INVALID"
 
 
 class TestBundleCVSF:
@@ -188,6 +214,16 @@ class TestClosestPoints:
         assert np.abs(d[:50] - ref).max() < 1e-9
 
 
+def _source_mesh_volume(path: Path) -> float:
+    """The enclosed volume of a compressed STL, read here (lzma, trimesh's parser only) and summed as signed
+    tetrahedra from the origin (divergence theorem): independent of the library's mesh reading and report."""
+    import lzma
+    with lzma.open(path) as fh:
+        mesh = trimesh.load(trimesh.util.wrap_as_stream(fh.read()), file_type="stl", force="mesh", process=False)
+    a, b, c = (np.asarray(mesh.triangles)[:, k] for k in range(3))
+    return abs(float(np.einsum("ij,ij->", a, np.cross(b, c))) / 6.0)
+
+
 @pytest.fixture(scope="module")
 def reconstructions():
     cache = {}
@@ -215,7 +251,12 @@ class TestRealData:
         assert rep["jacobian"]["status"] == "positive"
         assert rec.solid.n_control_points <= 4000
         assert rep["sample_residual_relative"] <= 1e-9
-        assert rep["volume"]["mesh_mm3"] == pytest.approx(rec.mesh.volume)
+        # the volume goal against the source file read here, not against the report's (or the fit's) own mesh
+        mesh_mm3 = _source_mesh_volume(MESHES[name])
+        assert abs(rec.solid.volume() / mesh_mm3 - 1.0) <= 0.01
+        assert rep["volume"]["solid_mm3"] == pytest.approx(rec.solid.volume(), rel=1e-12)
+        assert rep["volume"]["mesh_mm3"] == pytest.approx(mesh_mm3, rel=1e-9)
+        assert rep["volume"]["relative_error"] == pytest.approx(rec.solid.volume() / mesh_mm3 - 1.0, abs=1e-9)
 
     def test_crescent_sections_take_the_harmonic_map(self, reconstructions):
         rec = reconstructions("VHM soleus")

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from oracles import naive_basis_row, oracle_signed_volume, random_solid, to_scipy
 
 import myosolid as ms
-from oracles import naive_basis_row, random_solid, to_scipy
 
 
 def _naive_point(solid, x):
-    rows = [naive_basis_row(b.knots, b.degree, b.periodic, xi) for b, xi in zip(solid.bases, x)]
+    rows = [naive_basis_row(b.knots, b.degree, b.periodic, xi) for b, xi in zip(solid.bases, x, strict=True)]
     return np.einsum("i,j,k,ijkd->d", *rows, solid.control_points)
 
 
@@ -135,12 +135,13 @@ class TestVolume:
 
     @pytest.mark.parametrize("case", CASES[:3] + CASES[4:])
     def test_exact_against_dense_quadrature(self, case):
+        # det J from the scipy oracle, integrated by numpy's Gauss-Legendre rule on the knot spans found here:
+        # neither the engine's Jacobian nor its quadrature tables (BSplineBasis.gauss_table) take part
         rng = np.random.default_rng(8)
         s = random_solid(rng, **case)
-        rules = [s._gauss_rule(a, 12) for a in range(3)]
-        det = np.linalg.det(s.jacobian_grid(*(r[0] for r in rules)))
-        dense = np.einsum("abc,a,b,c->", det, *(r[1] for r in rules))
+        dense = oracle_signed_volume(s)
         assert abs(s.signed_volume() - dense) < 1e-12 * abs(dense)
+        assert abs(s.signed_volume(method="jacobian") - dense) < 1e-12 * abs(dense)
 
     def test_exact_against_divergence_theorem(self):
         # V = 1/3 of the flux of x through the boundary: an independent integral over faces.
@@ -186,8 +187,9 @@ class TestVolume:
         s = random_solid(rng, **case)
         a, b = s.signed_volume(method="boundary"), s.signed_volume(method="jacobian")
         assert abs(a - b) < 1e-12 * abs(b)
-        with pytest.raises(ms.ParameterError, match="method: got 'x'"):
+        with pytest.raises(ms.ParameterError, match=r"^method\b") as info:
             s.signed_volume(method="x")
+        assert info.value.code == "PARAMETER_INVALID"
 
     def test_volume_gradient_matches_finite_differences(self):
         rng = np.random.default_rng(10)
@@ -228,18 +230,26 @@ class TestCertificate:
         assert cert.lower_bound <= dets.min() + 1e-12
 
     def test_refinement_decides_a_tight_case(self):
-        # A strongly non-uniform but valid map: the coarse bound fails, refinement proves it.
-        s = ms.box(shape=(4, 4, 4), degree=3)
+        # Two interior control points of a quadratic unit box pushed towards each other along x: det J stays
+        # positive, but the coarse Bernstein coefficients of the middle spans are negative, so only subdivision
+        # can prove it. Interior control points leave the volume at exactly 1, so det J needs no scaling.
+        s = ms.box(shape=(4, 4, 4), degree=2)
         cp = s.control_points.copy()
-        cp[1:3, :, :, 0] = cp[1:3, :, :, 0] ** 3 * 0.2 + 0.001 * np.arange(1, 3)[:, None, None]
-        cp[1, :, :, 0] = 0.0005
-        cp[2, :, :, 0] = 0.001
+        cp[1, 1, 1, 0] += 0.95
+        cp[2, 2, 2, 0] -= 0.95
         s2 = s.with_control_points(cp)
-        x = np.random.default_rng(0).random((20000, 3))
-        assert s2.det_jacobian(x).min() > 0
+        g = np.linspace(0.0, 1.0, 41)                       # det J by the scipy oracle on a dense grid
+        pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+        spl = to_scipy(s2)
+        J = np.stack([spl(pts, nu=nu) for nu in ((1, 0, 0), (0, 1, 0), (0, 0, 1))], axis=-1)
+        dense_min = float(np.linalg.det(J).min())
+        assert 0.02 < dense_min < 0.05                      # positive, but tight
+        coarse = s2.jacobian_certificate(max_refinements=0)
+        assert coarse.status == "undecided" and coarse.refinements == 0
+        assert coarse.lower_bound < 0.0 < coarse.min_sampled
         cert = s2.jacobian_certificate(max_refinements=3)
-        assert cert.status in ("positive", "undecided")
-        assert cert.lower_bound <= s2.det_jacobian(x).min() / s2.volume() + 1e-12
+        assert cert.status == "positive" and cert.positive and cert.refinements >= 1
+        assert 0.0 < cert.lower_bound <= dense_min          # a bound on the true minimum, below every sample
 
 
 class TestRefinement:
@@ -317,13 +327,15 @@ class TestTopology:
 
     def test_cylinder_needs_a_collapsed_axis(self):
         t = ms.tube()
-        with pytest.raises(ms.TopologyError, match="u = 0 layer must collapse"):
+        with pytest.raises(ms.TopologyError) as info:
             ms.BSplineSolid(t.degree, t.knots, t.control_points, t.periodic, topology="cylinder")
+        assert info.value.code == "AXIS_NOT_COLLAPSED"
 
     def test_box_cannot_be_periodic(self):
         c = ms.cylinder()
-        with pytest.raises(ms.TopologyError, match="need none periodic"):
+        with pytest.raises(ms.TopologyError) as info:
             ms.BSplineSolid(c.degree, c.knots, c.control_points, c.periodic, topology="box")
+        assert info.value.code == "TOPOLOGY_PERIODIC"
 
 
 class TestSolidErrors:
@@ -334,47 +346,56 @@ class TestSolidErrors:
     def test_wrong_lattice_shape_names_axis(self):
         a = self._args()
         a["control_points"] = np.zeros((4, 6, 6, 3))
-        with pytest.raises(ms.ShapeError, match=r"control points in v: got 6 for 8 knots of degree 2; need 5"):
+        with pytest.raises(ms.ShapeError, match=r"control points in v\b") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "LATTICE_SHAPE"
 
     def test_wrong_trailing_dimension(self):
         a = self._args()
         a["control_points"] = np.zeros((4, 5, 6, 2))
-        with pytest.raises(ms.ShapeError, match=r"need \(n_u, n_v, n_w, 3\)"):
+        with pytest.raises(ms.ShapeError, match=r"^control points\b") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "SHAPE_INVALID"
 
     def test_non_finite_control_point(self):
         a = self._args()
         cp = np.array(a["control_points"])
         cp[1, 2, 3, 0] = np.nan
         a["control_points"] = cp
-        with pytest.raises(ms.ShapeError, match=r"point \(1, 2, 3\) is not finite"):
+        with pytest.raises(ms.ShapeError, match=r"point \(1, 2, 3\)") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "CONTROL_POINT_NOT_FINITE"
 
     def test_bad_knots_name_axis(self):
         a = self._args()
         a["knots"][2] = [0, 0, 1, 0.5, 1, 1, 1, 1]
-        with pytest.raises(ms.KnotError, match="knots in w: decreasing"):
+        with pytest.raises(ms.KnotError, match=r"knots in w\b") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "KNOT_DECREASING"
         a = self._args()
         a["knots"][1] = [0, 0, 0, 1, 1]
-        with pytest.raises(ms.KnotError, match="knots in v: got 5 for degree 2"):
+        with pytest.raises(ms.KnotError, match=r"knots in v\b") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "KNOT_COUNT"
 
     def test_degree_zero_names_axis(self):
         a = self._args()
         a["degree"] = (3, 0, 1)
-        with pytest.raises(ms.ParameterError, match="degree in v: got 0"):
+        with pytest.raises(ms.ParameterError, match=r"degree in v\b") as info:
             ms.BSplineSolid(**a)
+        assert info.value.code == "DEGREE_INVALID"
 
     def test_bad_params(self):
         s = ms.box()
-        with pytest.raises(ms.ShapeError, match=r"params: got shape \(4, 2\)"):
+        with pytest.raises(ms.ShapeError, match=r"^params\b") as info:
             s.evaluate(np.zeros((4, 2)))
-        with pytest.raises(ms.ParameterError, match="parameters in w: got values in"):
+        assert info.value.code == "SHAPE_INVALID"
+        with pytest.raises(ms.ParameterError, match=r"parameters in w\b") as info:
             s.evaluate([[0.5, 0.5, 1.5]])
-        with pytest.raises(ms.ParameterError, match="non-finite"):
+        assert info.value.code == "PARAMETER_OUT_OF_DOMAIN"
+        with pytest.raises(ms.ParameterError, match=r"parameters in v\b") as info:
             s.jacobian([[0.5, np.nan, 0.5]])
+        assert info.value.code == "PARAMETER_NOT_FINITE"
 
     def test_errors_carry_codes(self):
         with pytest.raises(ms.MyosolidError) as info:

@@ -1,11 +1,13 @@
 """Boundary meshes and incremental display through basis tables."""
 
+import itertools
+
 import numpy as np
 import pytest
 import trimesh
+from oracles import random_solid
 
 import myosolid as ms
-from oracles import random_solid
 
 
 def _solids():
@@ -34,7 +36,7 @@ class TestBoundaryMesh:
         exact = solid.volume()
         errs = [abs(solid.boundary_mesh(r).volume - exact) / exact for r in (8, 16, 32, 64)]
         assert errs[-1] < 2e-3
-        assert all(b < a * 0.5 or b < 1e-13 for a, b in zip(errs, errs[1:]))  # second order
+        assert all(b < a * 0.5 or b < 1e-13 for a, b in itertools.pairwise(errs))  # second order
 
     def test_vertices_lie_on_the_solid(self):
         s = ms.cylinder(2.0, 6.0, shape=(4, 10, 6))
@@ -52,10 +54,12 @@ class TestBoundaryMesh:
         assert np.all(np.einsum("nd,nd->n", tris.face_normals[side, :2], radial) > 0.95)
 
     def test_bad_resolution(self):
-        with pytest.raises(ms.ParameterError, match="resolution"):
+        with pytest.raises(ms.ParameterError, match=r"^resolution\b") as info:
             ms.cylinder().boundary_mesh(0)
-        with pytest.raises(ms.ParameterError, match="periodic"):
+        assert info.value.code == "PARAMETER_INVALID"
+        with pytest.raises(ms.ParameterError, match=r"^resolution in v\b") as info:
             ms.cylinder().boundary_mesh((4, 2, 4))
+        assert info.value.code == "PARAMETER_INVALID"
 
 
 class TestIncrementalUpdate:
@@ -80,8 +84,9 @@ class TestIncrementalUpdate:
         buf = t.batch_buffer(3)
         got = t.full_positions(stack, out=buf)
         assert np.shares_memory(got, buf) and np.abs(got[2] - t.positions).max() < 1e-12
-        with pytest.raises(ms.ShapeError, match="see batch_buffer"):
+        with pytest.raises(ms.ShapeError, match=r"^out\b") as info:
             t.full_positions(stack, out=t.batch_buffer(2))
+        assert info.value.code == "SHAPE_INVALID"
 
     def test_batch_retessellation(self):
         s = ms.cylinder(20.0, 100.0, shape=(4, 12, 10))

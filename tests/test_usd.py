@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from oracles import random_muscle
 
 import myosolid as ms
-from myosolid import _usd
+from myosolid import _names, _usd
 from myosolid._document import dumps, to_document
 from myosolid.cli import main
-from oracles import random_muscle
 
 ROOT = Path(__file__).resolve().parents[1]
 NESTED = ROOT / "tests" / "conformance" / "valid" / "nested.myosolid.json"
@@ -90,7 +90,8 @@ class TestExport:
                 box = cache.ComputeWorldBound(root).ComputeAlignedRange()
                 xf = UsdGeom.Xformable(root).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
                 out[path] = dict(
-                    kind=Usd.ModelAPI(root).GetKind(), xform=solid.IsA(UsdGeom.Xformable), type=str(solid.GetTypeName()),
+                    kind=Usd.ModelAPI(root).GetKind(), xform=solid.IsA(UsdGeom.Xformable),
+                    type=str(solid.GetTypeName()),
                     mpu=UsdGeom.GetStageMetersPerUnit(stage), up=str(UsdGeom.GetStageUpAxis(stage)),
                     n=len(cp.Get()), times=list(cp.GetTimeSamples()),
                     authored=sorted(a.GetName() for a in solid.GetAuthoredAttributes()),
@@ -110,7 +111,7 @@ class TestExport:
                                             "wOrder", "uForm", "vForm", "wForm", "uKnots", "vKnots", "wKnots",
                                             "controlPoints", "sampleParameters", "samplePoints", "fibreDirection",
                                             "fibreGroup", "name", "fitReport", "architectureReport", "extras")}
-        for path, i in info.items():
+        for i in info.values():
             assert i["kind"] == "component" and i["mpu"] == 0.001 and i["up"] == "Z"
             assert i["type"] == "MyosolidBSplineSolid" and i["xform"]  # the fallback type: an Xform
             assert i["n"] == 96 and wanted <= set(i["authored"]) and "extent" in i["authored"]
@@ -175,15 +176,15 @@ class TestRoundTrip:
         st.from_regex(r"[A-Za-z][A-Za-z0-9_.-]{0,12}", fullmatch=True)), min_size=2, max_size=6, unique=True))
     def test_prim_names_are_injective_identifiers(self, ids):
         from pxr import Sdf
-        names = [_usd.prim_name(i) for i in ids]
+        names = [_names.prim_name(i) for i in ids]
         assert len(set(names)) == len(ids)
-        for i, n in zip(ids, names):
+        for i, n in zip(ids, names, strict=True):
             assert n.isascii() and Sdf.Path.IsValidIdentifier(n), (i, n)
-            assert _usd.solid_id_of(n) == i
+            assert _names.solid_id_of(n) == i
 
     def test_empty_id_has_no_prim_name(self):
         with pytest.raises(ms.MyosolidError) as info:
-            _usd.prim_name("")
+            _names.prim_name("")
         assert info.value.code == "USD_PRIM_NAME"
 
     def test_cli_export_import(self, tmp_path, capsys):
@@ -191,7 +192,9 @@ class TestRoundTrip:
         assert main(["export", str(NESTED), "--to", "usd", "-o", str(usd)]) == 0
         back = tmp_path / "back.myosolid.json"
         assert main(["import", str(usd), "-o", str(back)]) == 0
-        assert back.read_text() == NESTED.read_text().replace("myosolid conformance corpus", "myosolid conformance corpus")
+        # lossless: the document that comes back is the source, byte for byte (generator and provenance included)
+        assert back.read_text() == NESTED.read_text()
+        assert np.array_equal(ms.load(back)["whole"].control_points, ms.load(NESTED)["whole"].control_points)
         assert main(["validate", str(usd)]) == 0
         assert sorted(p.name for p in tmp_path.iterdir()) == ["back.myosolid.json", "m.usdc"]
 
@@ -232,10 +235,14 @@ class TestValidation:
         def group(stage):
             stage.GetPrimAtPath("/synthetic/whole").GetAttribute("myosolid:fibreGroup").Set("deep")
         report = ms.validate_usd(_broken(tmp_path, group))
-        assert [(i.code, i.pointer) for i in report.issues] == [("FIBRE_GROUP_UNKNOWN", "/synthetic#/solids/0/fibres/group")]
+        assert [(i.code, i.pointer) for i in report.issues] == [
+            ("FIBRE_GROUP_UNKNOWN", "/synthetic#/solids/0/fibres/group")]
 
     def test_untrusted_files_are_refused(self, tmp_path):
-        outside = tmp_path.parent / "outside_asset.usda"
+        # the documents sit in tmp_path/doc; "outside" is next to that folder, still inside tmp_path
+        folder = tmp_path / "doc"
+        folder.mkdir()
+        outside = tmp_path / "outside_asset.usda"
         outside.write_text("#usda 1.0\n")
 
         def reference(stage):
@@ -285,11 +292,12 @@ class TestValidation:
                            (variant_reference, "USD_COMPOSITION_REFUSED"), (variant_payload, "USD_COMPOSITION_REFUSED"),
                            (clips, "USD_COMPOSITION_REFUSED"), (custom_data, "USD_ASSET_OUTSIDE"),
                            (layer_data, "USD_ASSET_OUTSIDE"), (time_sample, "USD_ASSET_OUTSIDE")):
-            p = _broken(tmp_path, edit, f"{edit.__name__}.usda")
+            p = _broken(folder, edit, f"{edit.__name__}.usda")
             assert ms.validate_usd(p).codes() == [code], edit.__name__
             with pytest.raises(ms.DocumentError) as info:
                 ms.import_usd(p)
             assert info.value.code == code and code in info.value.report.codes()
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["doc", "outside_asset.usda"]   # nothing beyond
 
     def test_what_usd_can_hold_but_a_document_cannot(self, tmp_path):
         def nan_point(stage):
@@ -365,18 +373,27 @@ class TestValidation:
         assert ms.validate_usd(q).codes() == ["USD_UNREADABLE"]
 
     def test_validator_warnings_keep_their_severity(self, tmp_path):
-        from pxr import UsdValidation
-        reg = UsdValidation.ValidationRegistry()
-        name = "myosolidTest:AlwaysWarns"
-        if not reg.HasValidator(name):
-            md = UsdValidation.ValidatorMetadata(name=name, doc="test", keywords=["test"], schemaTypes=[],
-                                                 isTimeDependent=False, isSuite=False)
-            # registered for the whole process: it warns only on this test's file, so later tests see no warning
-            reg.RegisterStageValidator(md, lambda stage, *a: [UsdValidation.ValidationError(
-                "W", UsdValidation.ValidationErrorType.Warn,
-                [UsdValidation.ValidationErrorSite(stage, stage.GetPseudoRoot().GetPath())], "just a warning")]
-                if stage.GetRootLayer().identifier.endswith("warns.usda") else [])
-        p = ms.export_usd(ms.load(NESTED), tmp_path / "warns.usda", lods={"low": (2, 8, 8)}, n_fibres=4)
-        report = ms.validate_usd(p)
-        assert report.codes() == ["USD_VALIDATOR_WARNING"] and report.valid
-        assert not ms.validate_usd(p, strict=True).valid
+        # A validator registered with UsdValidation stays for the whole process (there is no unregister), so it
+        # is registered in a child process: no other test can see it, whatever the order.
+        code = textwrap.dedent("""
+            import json, sys
+            import myosolid as ms
+            ms.usd_register()
+            from pxr import UsdValidation
+            md = UsdValidation.ValidatorMetadata(name="myosolidTest:AlwaysWarns", doc="test", keywords=["test"],
+                                                 schemaTypes=[], isTimeDependent=False, isSuite=False)
+            UsdValidation.ValidationRegistry().RegisterStageValidator(md, lambda stage, *a: [
+                UsdValidation.ValidationError("W", UsdValidation.ValidationErrorType.Warn,
+                    [UsdValidation.ValidationErrorSite(stage, stage.GetPseudoRoot().GetPath())], "just a warning")])
+            p = ms.export_usd(ms.load(sys.argv[1]), sys.argv[2], lods={"low": (2, 8, 8)}, n_fibres=4)
+            report, strict = ms.validate_usd(p), ms.validate_usd(p, strict=True)
+            print(json.dumps({"codes": report.codes(), "valid": report.valid, "strict_valid": strict.valid,
+                              "severities": [i.severity for i in report.issues]}))
+        """)
+        r = subprocess.run([sys.executable, "-c", code, str(NESTED), str(tmp_path / "warns.usda")],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        got = json.loads(r.stdout.strip().splitlines()[-1])
+        assert got["codes"] == ["USD_VALIDATOR_WARNING"] and got["severities"] == ["warning"] and got["valid"]
+        assert not got["strict_valid"]
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["warns.usda"]

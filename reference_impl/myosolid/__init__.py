@@ -41,19 +41,19 @@ Numbers and errors
 Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 """
 
+from . import _anatomy  # noqa: F401  (registers the anatomical checks with the validator)
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
 from ._codes import CODES
-from ._document import FORMAT_VERSION, DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
+from ._compartments import partition_measures, soleus_compartments
 from ._contours import ContourStack, read_mesh, slice_mesh
 from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
-from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
 from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
+from ._document import DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
+from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
+from ._export import EXPORT_FORMATS, ExportResult, export
 from ._fibres import architecture, architecture_markdown, fibre_direction, fibre_polylines, seed_fibres
-from . import _anatomy  # noqa: F401  (registers the anatomical checks with the validator)
-from ._compartments import partition_measures, soleus_compartments
-from ._frames import frame_direction
-from ._export import EXPORT_FORMATS, export
 from ._fit import Fit, fit_solid
+from ._frames import frame_direction
 from ._nesting import CommonPoints, embed, invert, link_common_points, nested_solid, update_nested
 from ._reconstruct import Reconstruction, fit_contour_sets, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
@@ -66,16 +66,18 @@ from ._usd import plugin_path as usd_plugin_path
 from ._usd import register as usd_register
 from ._validate import Issue, Report, validate_bytes, validate_document, validate_file
 from ._version import __version__
+from ._versions import FORMAT_VERSION
 
 __all__ = [
-    "EXPORT_FORMATS", "export",
+    "EXPORT_FORMATS", "ExportResult", "export",
     "export_usd", "import_usd", "usd_plugin_path", "usd_register", "validate_usd",
     "ViscoelasticNetwork", "VolumeProjection", "architecture", "architecture_markdown", "embed", "frame_direction",
     "partition_measures", "soleus_compartments", "fibre_direction", "fibre_polylines",
     "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
-    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord", "from_document", "load",
+    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",
+    "from_document", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",
     "BoundaryTessellation", "DEFAULT_TOLERANCES", "JacobianCertificate", "KnotError", "MyosolidError",

@@ -27,6 +27,7 @@ adds issues with their codes; none raises on a document.
 from __future__ import annotations
 
 import math
+from typing import TypedDict
 
 import numpy as np
 
@@ -37,8 +38,20 @@ from ._validate import register_document_check
 __all__ = ["ARCHITECTURE_TOLERANCE", "PARTITION_LIMITS", "check_document"]
 
 ARCHITECTURE_TOLERANCE = {"relative": 1e-6, "absolute": 1e-9}
-PARTITION_LIMITS = {"coverage_min": 0.98, "overlap_max": 0.005, "volume_sum_relative": 0.01, "points": 400,
-                    "seed": 0}
+
+
+class _PartitionLimits(TypedDict):
+    """How well compartments must partition their parent, and the sampling that measures it."""
+
+    coverage_min: float
+    overlap_max: float
+    volume_sum_relative: float
+    points: int
+    seed: int
+
+
+PARTITION_LIMITS: _PartitionLimits = {"coverage_min": 0.98, "overlap_max": 0.005, "volume_sum_relative": 0.01,
+                                       "points": 400, "seed": 0}
 MAX_REPORT_FIBRES = 20000
 _COMPARED = (("volume_mm3",), ("fibre_length_mm", "mean"), ("pennation_line_of_action_deg", "mean"),
              ("attachment_angle_deg", "origin", "mean"), ("pcsa_mm2", "with_pennation"),
@@ -66,7 +79,8 @@ def _check_origin(doc, index, solids, parent_of, col) -> None:
     for sid, solid in solids.items():
         if sid in parent_of or not _has_fibres(doc["solids"][index[sid]]):
             continue
-        rise = float((face_centroid_area(solid, 0.0)[0] - face_centroid_area(solid, 1.0)[0]) @ sup)  # > 0: origin superior
+        # > 0: origin superior
+        rise = float((face_centroid_area(solid, 0.0)[0] - face_centroid_area(solid, 1.0)[0]) @ sup)
         if (rise <= 0) if origin == "proximal" else (rise >= 0):
             col.add("ORIGIN_SENSE", f"/solids/{index[sid]}/knots/w", id=sid, distance=abs(rise),
                     where="below" if rise < 0 else "above", origin=origin)
@@ -173,7 +187,7 @@ def _check_architecture(doc, index, solids, parent_of, col) -> None:
 def check_document(doc: dict, solids: dict, col) -> None:
     """Run the anatomical checks on a document whose solids the validator built (see the module notes)."""
     index = {s["id"]: i for i, s in enumerate(doc.get("solids", [])) if isinstance(s, dict) and "id" in s}
-    parent_of = {}
+    parent_of: dict[str, tuple[str, int]] = {}
     for i, n in enumerate(doc.get("nesting") or []):
         parent_of.setdefault(n["child"], (n["parent"], i))
     roots = {sid: root_of(sid, {c: p for c, (p, _) in parent_of.items()}) for sid in solids}

@@ -37,7 +37,7 @@ def _sweep(path: Path) -> None:
     write still in progress)."""
     import time
     now = time.time()
-    for p in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
+    for p in path.parent.glob(f".{glob_escape(path.name)}.*.tmp*"):
         try:
             if now - p.stat().st_mtime > STALE_SECONDS:
                 p.unlink()
@@ -50,26 +50,13 @@ def glob_escape(name: str) -> str:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; returns the path. A symbolic link is written through, and an
-    existing file keeps its mode."""
-    link, path = Path(path), _target(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _sweep(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, _mode(path))
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return link
+    """Write ``data`` to ``path`` atomically (flushed to disk before it takes the name); returns the path. A
+    symbolic link is written through, and an existing file keeps its mode."""
+    with replacing(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(path)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -87,7 +74,8 @@ def replacing(path: str | os.PathLike, *, exists: bool = True):
     """
     path = _target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    _sweep(path)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     tmp = Path(name)
     if not exists:

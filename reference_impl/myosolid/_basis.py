@@ -121,10 +121,10 @@ class BSplineBasis:
     >>> vals, idx = b.evaluate([0.0, 0.25, 1.0])
     >>> np.allclose(vals[0].sum(axis=1), 1.0)
     True
-    >>> BSplineBasis(2, [0, 0, 1, 1])
+    >>> BSplineBasis(2, [0, 0, 1, 1])  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    myosolid._errors.KnotError: knots in u: got 4 for degree 2 and 1 control points; need at least 6 (n >= 3 control points)
+    myosolid._errors.KnotError: knots in u: got 4 for degree 2 and 1 control points; need at least 6 ...
     """
 
     def __init__(self, degree: int, knots: ArrayLike, periodic: bool = False, *, axis: str = "u",
@@ -143,7 +143,8 @@ class BSplineBasis:
         if np.any(d < 0):
             bad = int(np.flatnonzero(d < 0)[0])
             raise KnotError(
-                f"knots in {axis}: decreasing at index {bad + 1} ({t[bad]} then {t[bad + 1]}); need non-decreasing knots",
+                f"knots in {axis}: decreasing at index {bad + 1} ({t[bad]} then {t[bad + 1]}); "
+                "need non-decreasing knots",
                 code="KNOT_DECREASING")
         self.degree = p
         self.periodic = bool(periodic)
@@ -213,6 +214,24 @@ class BSplineBasis:
         """The knot-vector domain ``(a, b)`` that the normalised [0, 1] maps to."""
         return self._a, self._b
 
+    # ------------------------------------------- internal interface (for _solid's kernels and _usd's patches)
+    @property
+    def unrolled_knots(self) -> FloatArray:
+        """Normalised open knots the evaluation runs on: the stored knots mapped to [0, 1], and for a periodic
+        basis one period unrolled to ``t_{-p} .. t_{n+p}`` (read-only; do not modify)."""
+        return self._t
+
+    @property
+    def function_map(self) -> IntArray:
+        """Control-point index of each unrolled basis function: ``arange(n)`` when open, ``(m - p) mod n`` when
+        periodic (the unrolled net is ``control_points[function_map]``)."""
+        return self._fmap
+
+    @property
+    def kernel_tables(self) -> tuple[IntArray, FloatArray]:
+        """The span lookup table and reciprocal knot differences of the compiled point kernels (_kernels)."""
+        return self._lut, self._inv
+
     @property
     def normalised_knots(self) -> FloatArray:
         """The stored knots mapped affinely so that the domain is [0, 1]."""
@@ -272,7 +291,7 @@ class BSplineBasis:
     def prepare(self, x: ArrayLike) -> FloatArray:
         """Check parameters and bring them into the domain (wrap if periodic).
 
-        Open directions accept [0, 1] (a rounding overshoot of 1e-12 is clipped);
+        Open directions accept [0, 1] (a rounding overshoot of ``tolerances.parameter`` is clipped);
         anything else raises :class:`ParameterError`.
         """
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -281,7 +300,8 @@ class BSplineBasis:
                                  code="PARAMETER_NOT_FINITE")
         if self.periodic:
             return x - np.floor(x)
-        if x.size and (x.min() < -1e-12 or x.max() > 1.0 + 1e-12):
+        slack = self.tolerances.parameter
+        if x.size and (x.min() < -slack or x.max() > 1.0 + slack):
             raise ParameterError(
                 f"parameters in {self.axis}: got values in [{x.min():.17g}, {x.max():.17g}]; need [0, 1]",
                 code="PARAMETER_OUT_OF_DOMAIN")
@@ -379,7 +399,8 @@ class BSplineBasis:
         out = np.empty(self.n)
         for j in range(self.n):
             ks = np.unique(t[j + off:j + off + p + 2])
-            xs = np.unique(np.concatenate([np.linspace(a, b, 33) for a, b in zip(ks[:-1], ks[1:]) if b > a]))
+            xs = np.unique(np.concatenate([np.linspace(a, b, 33)
+                                           for a, b in zip(ks[:-1], ks[1:], strict=True) if b > a]))
             if not self.periodic:
                 xs = xs[(xs >= 0.0) & (xs <= 1.0)]
             vals = self._single(j, xs, 0)
@@ -429,7 +450,7 @@ class BSplineBasis:
         return hit
 
     # -------------------------------------------------------------- refinement
-    def with_knots_inserted(self, new_knots: ArrayLike) -> "BSplineBasis":
+    def with_knots_inserted(self, new_knots: ArrayLike) -> BSplineBasis:
         """The basis with extra knots (normalised parameters in the domain) inserted."""
         x = np.atleast_1d(np.asarray(new_knots, dtype=np.float64))
         if x.size == 0:
@@ -443,7 +464,7 @@ class BSplineBasis:
             merged = np.sort(np.concatenate([t, x]))
         return BSplineBasis(self.degree, merged, self.periodic, axis=self.axis, tolerances=self.tolerances)
 
-    def elevated(self, times: int = 1) -> "BSplineBasis":
+    def elevated(self, times: int = 1) -> BSplineBasis:
         """The basis of degree ``degree + times`` containing this one (every knot one more time per step)."""
         times = operator.index(times)
         if times < 0:
@@ -465,7 +486,7 @@ class BSplineBasis:
             merged = np.sort(np.concatenate([t] + [distinct] * times))
         return BSplineBasis(self.degree + times, merged, self.periodic, axis=self.axis, tolerances=self.tolerances)
 
-    def restricted(self, lo: float, hi: float) -> "BSplineBasis":
+    def restricted(self, lo: float, hi: float) -> BSplineBasis:
         """Clamped open basis on the normalised sub-range [lo, hi] with this basis's interior knots.
 
         The restriction of any function of this space to [lo, hi] lies exactly

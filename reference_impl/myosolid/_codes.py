@@ -164,8 +164,8 @@ _ENTRIES = [
     Code("USD_VALIDATOR_WARNING", "usd", "warning", "USD validator {validator}: {message}", "usd"),
     Code("USD_SCHEMA_CHECK", "usd", "error", "{validator} ({check}): {message}", "usd"),
     # report
-    Code("REPORT_TRUNCATED", "read", "info", "{left_out} more issues were left out of this list (the counts include them)",
-         "reports"),
+    Code("REPORT_TRUNCATED", "read", "info",
+         "{left_out} more issues were left out of this list (the counts include them)", "reports"),
     # ======================================================================================================
     # Errors raised by the library (MyosolidError.code, phase "library") and usage errors of the command line
     # (phase "cli"). Not validation issues: they never appear in a report. The template says what the error

@@ -124,7 +124,7 @@ class _Septum:
 def _fit_region(parent: BSplineSolid, region, shape, degree, topology):
     per = (False, topology == "cylinder", False)
     bases = tuple(BSplineBasis(p, uniform_knots(n, p, periodic=q), q, axis=a)
-                  for n, p, q, a in zip(shape, degree, per, "uvw"))
+                  for n, p, q, a in zip(shape, degree, per, "uvw", strict=True))
     fit = Fit(bases, topology)
     params = region(fit.sample_parameters)
     solid = fit.solid(parent.evaluate(params))
@@ -144,7 +144,7 @@ def _fit_positive(parent: BSplineSolid, region, shape, degree, topology, tries: 
     raise ParameterError(f"the compartment lattice could not be made fold-free (last tried {tuple(shape)})")
 
 
-def _sector_shape(parent: BSplineSolid, region: "_Sector") -> tuple[int, int, int]:
+def _sector_shape(parent: BSplineSolid, region: _Sector) -> tuple[int, int, int]:
     # as fine across (V) as the parent is around, along (W) as the parent, and across its layer (U)
     n_across = max(4, int(np.ceil(2.0 * parent.shape[1] * (region.v1 - region.v0))) + 3)
     n_along = parent.shape[2] + 2
@@ -213,7 +213,7 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
             made[cid] = (group, *_fit_positive(parent, reg, _sector_shape(parent, reg), (2, 2, 2),
                                                "box"))
         per_group: dict = {}
-        for cid, (group, solid, _) in made.items():
+        for group, solid, _ in made.values():
             per_group.setdefault(group, []).append(solid)
         arch = {}
         for g, solids in per_group.items():
@@ -242,7 +242,8 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
     vol = {g: a["volume_mm3"] for g, a in arch.items()}
     a0, a1 = va - half_ant, va + half_ant
     per_group = {"anterior": (a0, a1), "marginal": (a1, a1 + margin), "posterior": (a1 + margin, a0 - margin + 1.0)}
-    layering = {g: dict(zip(("layers", "depth_mm"), layers_of(v0, v1, g))) for g, (v0, v1) in per_group.items()}
+    layering = {g: dict(zip(("layers", "depth_mm"), layers_of(v0, v1, g), strict=True))
+                for g, (v0, v1) in per_group.items()}
     calib = {"septum_u": u0, "layers": layering, "anterior_half_width_v": half_ant, "marginal_width_v": margin,
              "distal_shift_w": shifts, "anterior_v": va,
              "reached": {"posterior_share": (vol["posterior"] + vol["marginal"]) / sum(vol.values()),

@@ -10,6 +10,8 @@ it acted is reported.
 
 from __future__ import annotations
 
+import io
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,7 +19,7 @@ import numpy as np
 from ._errors import ParameterError, ReconstructionError
 from ._typing import FloatArray
 
-__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "MULTI_LOOP_POLICIES"]
+__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "MULTI_LOOP_POLICIES"]
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -29,7 +31,8 @@ MESH_LIMITS = {"bytes": 512 * 1024 * 1024}
 def _read_capped(fh, limit: int, path) -> bytes:
     """At most ``limit`` bytes from a (decompressing) stream, read in chunks: a small file that inflates past
     the limit is refused before it fills memory."""
-    chunks, total = [], 0
+    chunks: list[bytes] = []
+    total = 0
     while True:
         b = fh.read(1 << 22)
         if not b:
@@ -55,7 +58,8 @@ def read_mesh(path):
 
     p = Path(path)
     name = p.name.lower()
-    opener = {".xz": lzma.open, ".gz": gzip.open}.get(p.suffix.lower())
+    openers: dict[str, Callable[[Path], io.BufferedIOBase]] = {".xz": lzma.open, ".gz": gzip.open}
+    opener = openers.get(p.suffix.lower())
     try:
         if opener is not None:
             with opener(p) as fh:
@@ -73,6 +77,7 @@ def read_mesh(path):
     except Exception as exc:  # trimesh raises many kinds on bad files
         raise ReconstructionError(f"{path}: not a mesh trimesh can read ({type(exc).__name__}: {exc})",
                                   code="MESH_UNREADABLE") from None
+    assert isinstance(mesh, trimesh.Trimesh)  # force="mesh" makes trimesh.load return one (typed as any Geometry)
     if len(mesh.faces) == 0:
         raise ReconstructionError(f"{path}: the mesh has no triangles", code="MESH_EMPTY")
     if not np.all(np.isfinite(mesh.vertices)):   # before processing, which would drop them silently
@@ -95,7 +100,7 @@ def loop_area(loop: FloatArray, axis: int) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _loops_at(vertices, edges, face_edges, axis: int, h: float) -> list[FloatArray]:
+def loops_at(vertices, edges, face_edges, axis: int, h: float) -> list[FloatArray]:
     d = vertices[:, axis] - h
     span = float(np.ptp(vertices[:, axis])) or 1.0
     eps = 1e-9 * span
@@ -204,7 +209,7 @@ def slice_mesh(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5
     face_edges = np.asarray(mesh.faces_unique_edges)
     contours, events, keep_h = [], [], []
     for h in heights:
-        loops = _loops_at(v, edges, face_edges, a, float(h))
+        loops = loops_at(v, edges, face_edges, a, float(h))
         if not loops:
             continue
         areas = np.array([abs(loop_area(lp, a)) for lp in loops])

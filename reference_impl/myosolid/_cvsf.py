@@ -6,7 +6,9 @@ Two constructions, both from the original method:
   contours are oriented alike, re-indexed against their neighbour to remove
   twist, resampled by arc length, and joined by quadratic interpolating splines
   around each contour (v, periodic) and through the stack (w); the axis ``a(w)``
-  interpolates the contour centroids, and ``s(u, v, w) = (1 - u) a(w) + u l(v, w)``.
+  interpolates one point per contour (its centroid, moved towards the deepest point
+  of the contour's kernel where the centroid does not see the whole contour: see
+  :class:`ContourCVSF`), and ``s(u, v, w) = (1 - u) a(w) + u l(v, w)``.
 * :class:`BundleCVSF`, from digitised fibre bundles (dissection style): profile
   curves through the bundles' start points and end points, parameterised so that
   one v gives both ends of one bundle, an axis between their centroids, and
@@ -21,6 +23,7 @@ import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +31,9 @@ from ._basis import BSplineBasis, uniform_knots
 from ._errors import ParameterError, ReconstructionError, ShapeError
 from ._surfaces import BSplineCurve, BSplineSurface
 from ._typing import ArrayLike, FloatArray
+
+if TYPE_CHECKING:
+    from ._solid import BSplineSolid
 
 __all__ = ["ContourCVSF", "BundleCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
 
@@ -283,7 +289,7 @@ class ContourCVSF:
             raise ReconstructionError("the first and last contours share a centroid; need a stack",
                                       code="CONTOUR_DEGENERATE")
         direction /= np.linalg.norm(direction)
-        for k, (c, (_, n, _)) in enumerate(zip(loops, info)):
+        for k, (c, (_, n, _)) in enumerate(zip(loops, info, strict=True)):
             if n @ direction < 0:
                 loops[k] = c[::-1]
         self.direction = direction
@@ -333,7 +339,7 @@ class ContourCVSF:
         dense_v = np.arange(8 * ring_points) / (8 * ring_points)
         dense_rings = self.lateral.evaluate_grid(dense_v, self.w_params).transpose(1, 0, 2)
         centres, margins = [], []
-        for ring, c, (_, nrm, _) in zip(dense_rings, cents, info):
+        for ring, c, (_, nrm, _) in zip(dense_rings, cents, info, strict=True):
             nrm = nrm if nrm @ direction >= 0 else -nrm
             if axis == "centroid":
                 centres.append(c)
@@ -348,7 +354,7 @@ class ContourCVSF:
         if radial == "auto":
             radial = "linear" if axis == "centroid" or np.all(self.star_margins > 0) else "harmonic"
         self.radial = radial
-        self.volume_map = None
+        self.volume_map: BSplineSolid | None = None
         if radial == "harmonic":
             self._build_harmonic(dense_v, dense_rings, [i[1] for i in info], direction, bv, bw, nv, nw,
                                  int(radial_points))
@@ -361,7 +367,7 @@ class ContourCVSF:
         u = bu.maxima()
         v = bv.maxima()
         grids = []
-        for ring, nrm in zip(dense_rings, normals):
+        for ring, nrm in zip(dense_rings, normals, strict=True):
             nrm = nrm if nrm @ direction >= 0 else -nrm
             grids.append(harmonic_disk_map(ring, nrm, u, v))
         g = np.array(grids)                                     # (K, n_u, n_v, 3)
@@ -373,7 +379,7 @@ class ContourCVSF:
         x = np.linalg.solve(nw, x.transpose(2, 0, 1, 3).reshape(nw.shape[0], -1)).reshape(
             nw.shape[0], n_u, nv.shape[0], 3).transpose(1, 2, 0, 3)
         x[0] = x[0].mean(axis=0, keepdims=True)                 # the disk centre: one point per contour
-        self.volume_map = BSplineSolid._from_bases((bu, bv, bw), np.ascontiguousarray(x), "cylinder")
+        self.volume_map = BSplineSolid.from_bases((bu, bv, bw), np.ascontiguousarray(x), "cylinder")
         self.axis = self.volume_map.isocurve("w", (0.0, 0.0))
 
     @property
@@ -508,7 +514,7 @@ class BundleCVSF:
         return self(g.reshape(-1, 3)).reshape(*g.shape)
 
     @classmethod
-    def from_bundles(cls, bundles: list[Bundle], **kw) -> "BundleCVSF":
+    def from_bundles(cls, bundles: list[Bundle], **kw) -> BundleCVSF:
         starts = np.array([b.points[0] for b in bundles])
         ends = np.array([b.points[-1] for b in bundles])
         return cls(starts, ends, **kw)

@@ -92,9 +92,10 @@ def preserve_volume(solid: BSplineSolid, control_points: ArrayLike | None = None
     if spread.max() > solid.tolerances.collapse * scale:
         raise ShapeError("control points: the cylinder's axis layer (u = 0) must stay collapsed")
     x = c0.copy()
-    current = BSplineSolid._from_bases(solid.bases, x, solid.topology)
+    current = BSplineSolid.from_bases(solid.bases, x, solid.topology)
     it = 0
-    for it in range(1, max_iter + 1):
+    for _ in range(max_iter):
+        it += 1
         v = current.signed_volume()
         g = current.volume_gradient() * free[..., None]
         if cyl:
@@ -107,12 +108,12 @@ def preserve_volume(solid: BSplineSolid, control_points: ArrayLike | None = None
                                 code="VOLUME_NOT_ADJUSTABLE")
         mu = (t - v - float(np.vdot(g, c0 - x))) / gg
         x = c0 + mu * g
-        current = BSplineSolid._from_bases(solid.bases, x, solid.topology)
+        current = BSplineSolid.from_bases(solid.bases, x, solid.topology)
         err = abs(current.signed_volume() - t) / abs(t)
         if err <= tol:
             break
     vol = current.signed_volume()
-    result = BSplineSolid._from_bases(solid.bases, np.ascontiguousarray(x), solid.topology)
+    result = BSplineSolid.from_bases(solid.bases, np.ascontiguousarray(x), solid.topology)
     if not full_output:
         return result
     info = VolumeProjection(it, abs(t), abs(vol), abs(vol - t) / abs(t), float(np.sqrt(np.mean((x - c0) ** 2))))
@@ -239,7 +240,8 @@ class ViscoelasticNetwork:
         eye = np.eye(3)[None]
         k, c, l0 = self.stiffness, self.damping, self.rest_lengths
         rel = np.einsum("ij,ij->i", v[b] - v[a], n)
-        # spring: k [nn + (1 - l0/l)(I - nn)]; damper's geometric part ignored (small), its velocity part c nn
+        # spring: k [nn + (1 - l0/l)(I - nn)]; damper: its geometric part c (rel / l)(I - nn) (the direction n
+        # turns as the unit moves) and its velocity part c nn
         kx = k[:, None, None] * (nn + (1.0 - l0 / ln)[:, None, None] * (eye - nn))
         kx += (c * rel / ln)[:, None, None] * (eye - nn)
         kv = c[:, None, None] * nn
@@ -312,4 +314,6 @@ class ViscoelasticNetwork:
                 self.x = corrected[self._sample_of_node]
             if callback is not None:
                 callback(n, self, solid)
+        if solid is None:   # no step taken
+            raise ParameterError(f"steps: got {steps}; need at least 1")
         return solid

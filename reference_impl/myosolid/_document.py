@@ -23,15 +23,15 @@ from ._atomic import atomic_write_text
 from ._errors import MyosolidError
 from ._solid import BSplineSolid
 from ._typing import FloatArray
+from ._validate import validate_document, validate_file
 from ._version import __version__
+from ._versions import FORMAT_VERSION
 
 __all__ = [
-    "FORMAT_VERSION", "SolidRecord", "NestingLink", "Muscle", "DocumentError",
-    "load", "save", "to_document", "from_document", "build_muscle", "document_error", "dumps", "migrate",
+    "SolidRecord", "NestingLink", "Muscle", "DocumentError",
+    "load", "save", "to_document", "from_document", "build_muscle", "document_error", "dumps", "canonical_order",
 ]
 
-FORMAT_VERSION = "1.0"
-SUPPORTED_EXTENSIONS: frozenset[str] = frozenset()
 
 
 class DocumentError(MyosolidError):
@@ -160,7 +160,7 @@ def to_document(muscle: Muscle) -> dict:
         entry["topology"] = s.topology
         entry["degree"] = list(s.degree)
         entry["periodic"] = list(s.periodic)
-        entry["knots"] = {a: b.knots.tolist() for a, b in zip("uvw", s.bases)}
+        entry["knots"] = {a: b.knots.tolist() for a, b in zip("uvw", s.bases, strict=True)}
         entry["control_points"] = _array(s.control_points)
         if rec.sample_parameters is not None:
             entry["samples"] = {"parameters": _array(rec.sample_parameters)}
@@ -173,7 +173,7 @@ def to_document(muscle: Muscle) -> dict:
             val = getattr(rec, key)
             if val is not None:
                 entry[key] = copy.deepcopy(val)
-        solids.append(entry)
+        solids.append(canonical_order(entry, "solid"))
     doc["solids"] = solids
     if muscle.nesting:
         doc["nesting"] = [{"child": n.child, "parent": n.parent, "stores": n.stores,
@@ -195,9 +195,7 @@ def from_document(doc: dict, *, strict: bool = False) -> Muscle:
     DocumentError
         If validation finds an error (or, with ``strict``, a warning), with the report.
     """
-    from ._validate import validate_document
-
-    report, migrated = validate_document(doc, strict=strict)
+    report, migrated = validate_document(doc, strict=strict, return_document=True)
     if migrated is None or not report.valid:
         raise document_error("<document>", report, strict)
     return build_muscle(migrated)
@@ -231,25 +229,6 @@ def build_muscle(doc: dict) -> Muscle:
                   nesting=nesting, units=doc["units"], generator=doc["generator"],
                   format_version=doc["format_version"], extensions_used=list(doc.get("extensions_used", [])),
                   extensions_required=list(doc.get("extensions_required", [])), extras=doc.get("extras"))
-
-
-# Upgrades from older versions: {"MAJOR.MINOR": function(doc) -> doc of the next version}. Each works
-# on a copy. Format 1.0 is the first released version, so none is registered yet.
-MIGRATIONS: dict[str, Any] = {}
-
-
-def migrate(doc: dict) -> dict:
-    """Bring a document of an older version to the current one; never mutates its input.
-
-    Every entry point (:func:`load`, the validators, :func:`from_document` through
-    them) calls this, so an upgrade registered in ``MIGRATIONS`` applies everywhere.
-    A document of the current (or a newer minor) version is returned as it is.
-    """
-    version = doc.get("format_version")
-    while version in MIGRATIONS:
-        doc = MIGRATIONS[version](copy.deepcopy(doc))
-        version = doc.get("format_version")
-    return doc
 
 
 # ------------------------------------------------------------ canonical JSON
@@ -286,6 +265,12 @@ def _number(x) -> str:
 
 def _is_scalar(x) -> bool:
     return x is None or isinstance(x, (bool, int, float, str))
+
+
+def canonical_order(obj: dict, kind: str = "") -> dict:
+    """``obj`` with its members in canonical order (spec ``#canonical``): the schema's order for ``kind``
+    (``""`` the document, ``"solid"``, ``"frame"``, ...), then unknown members sorted. Shallow."""
+    return {k: obj[k] for k in _ordered_keys(obj, kind)}
 
 
 def _ordered_keys(obj: dict, kind: str) -> list:
@@ -402,8 +387,6 @@ def load(path, *, strict: bool = False) -> Muscle:
         If validation finds an error (or, with ``strict``, a warning); its
         ``report`` lists every issue with codes and JSON Pointers.
     """
-    from ._validate import validate_file
-
     report, doc = validate_file(path, strict=strict, return_document=True)
     if not report.valid:
         raise document_error(path, report, strict)

@@ -82,7 +82,7 @@ def _shape_gradients(cell_type: str, nodes: np.ndarray, xi: np.ndarray) -> np.nd
     if cell_type == "tetra":
         bary_grad = np.array([[-1, -1, -1], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
         # node a sits at the reference corner nodes[a]; its shape function is that corner's barycentric
-        corner = [int(np.flatnonzero((_TET_NODES == n).all(1))[0]) for n in nodes]
+        corner = [int(np.flatnonzero((n == _TET_NODES).all(1))[0]) for n in nodes]
         return np.broadcast_to(bary_grad[corner][None], (q, len(nodes), 3)).copy()
     raise ValueError(f"cell type {cell_type!r}")
 

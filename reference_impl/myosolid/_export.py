@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +34,10 @@ from ._document import Muscle
 from ._elements import element_quality
 from ._errors import MyosolidError, ParameterError
 from ._frames import frame_direction
+from ._names import identifier, prim_name
+from ._outputs import EXPORT_FORMATS, SUFFIXES, ExportResult, check_suffix, format_of
+from ._simulators import export_mujoco, export_opensim
+from ._usd import export_usd, register
 from ._version import __version__
 from ._volmesh import DEFAULT_RESOLUTION, VOLUME_TOLERANCE, MeshSummary, VolumeMesh, in_format, muscle_mesh, roots
 
@@ -42,11 +45,6 @@ __all__ = ["EXPORT_FORMATS", "SUFFIXES", "ExportResult", "export", "export_bound
            "export_febio", "export_exr", "export_usd_tetmesh", "check_suffix", "MUSCLE_MATERIAL_DEFAULTS",
            "ELASTIC_DEFAULTS", "gltf_rotation", "boundary_faces", "adequate_boundary", "read_febio_mesh"]
 
-EXPORT_FORMATS = ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "osim", "mjcf", "exr", "usd",
-                  "usd-tetmesh")
-SUFFIXES = {"obj": (".obj",), "stl": (".stl",), "ply": (".ply",), "glb": (".glb",), "vtu": (".vtu",),
-            "msh": (".msh",), "inp": (".inp",), "feb": (".feb",), "osim": (".osim",), "mjcf": (".xml", ".mjcf"),
-            "exr": (".exr",), "usd": (".usda", ".usdc", ".usd"), "usd-tetmesh": (".usda", ".usdc", ".usd")}
 # FEBio "muscle material" (Blemker et al. 2005), in MPa with mm: Blemker's values
 MUSCLE_MATERIAL_DEFAULTS = {"g1": 5.0e-4, "g2": 5.0e-4, "p1": 0.05, "p2": 6.6, "Lofl": 1.4, "smax": 0.3,
                             "lam_max": 1.4, "k": 0.5}
@@ -56,21 +54,10 @@ _UNITS_NOTE = "units: mm; frame: the document's"
 _FEB_TYPE = {"hexahedron": "hex8", "wedge": "penta6", "tetra": "tet4"}
 _INP_TYPE = {"hexahedron": "C3D8", "wedge": "C3D6", "tetra": "C3D4"}
 # faces of the canonical cells, outward for a positive cell (to find the origin and insertion faces)
-_FACES = {"hexahedron": [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)],
-          "wedge": [(0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)],
-          "tetra": [(0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)]}
-
-
-@dataclass
-class ExportResult:
-    """What an export wrote: the file, lines for a person and the numbers behind them."""
-
-    path: Path
-    summary: list = field(default_factory=list)
-    details: dict = field(default_factory=dict)
-
-    def __fspath__(self) -> str:
-        return str(self.path)
+_FACES: dict[str, list[tuple[int, ...]]] = {
+    "hexahedron": [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)],
+    "wedge": [(0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)],
+    "tetra": [(0, 2, 1), (0, 1, 3), (1, 2, 3), (0, 3, 2)]}
 
 
 def _f(x) -> str:
@@ -81,23 +68,6 @@ def _f(x) -> str:
 def _header(muscle: Muscle, units: str = _UNITS_NOTE) -> str:
     return (f"Myosolid {__version__} export of '{muscle.muscle.get('name')}'; {units} "
             f"({muscle.frame.get('description', '')})")
-
-
-def _safe(name: str) -> str:
-    out = "".join(c if c.isalnum() or c == "_" else "_" for c in str(name))
-    return out if out and out[0].isalpha() else f"g_{out}"
-
-
-def check_suffix(fmt: str, path) -> None:
-    """Refuse an output name whose suffix says another format than ``fmt`` (code ``EXPORT_SUFFIX_MISMATCH``)."""
-    if fmt not in EXPORT_FORMATS:
-        raise ParameterError(f"format: got {fmt!r}; need one of {', '.join(EXPORT_FORMATS)}")
-    suffix = Path(path).suffix.lower()
-    if suffix not in SUFFIXES[fmt]:
-        others = [f for f, sx in SUFFIXES.items() if suffix in sx]
-        hint = f" ({suffix} is {' or '.join(others)}: pass --to {others[0]})" if others else ""
-        raise MyosolidError(f"{path}: --to {fmt} writes {' or '.join(SUFFIXES[fmt])}, not {suffix or 'no suffix'}"
-                            f"{hint}", code="EXPORT_SUFFIX_MISMATCH")
 
 
 def _bodies(muscle: Muscle, solids) -> list[str]:
@@ -126,11 +96,12 @@ def gltf_rotation(frame: dict, side: str | None = None) -> tuple[np.ndarray, str
         return (np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]]),
                 "assumed (+z superior, +y anterior: the frame declares too little)")
     L, S, A = d["left"], d["superior"], d["anterior"]
-    if L is None:
+    # at most one is missing: the cross product of the other two
+    if L is None and S is not None and A is not None:
         L = np.cross(S, A)
-    if S is None:
+    elif S is None and A is not None and L is not None:
         S = np.cross(A, L)
-    if A is None:
+    elif A is None and L is not None and S is not None:
         A = np.cross(L, S)
     return np.array([L, S, A], dtype=float), "declared"
 
@@ -190,23 +161,21 @@ def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None
     import trimesh
 
     path = Path(path)
-    fmt = path.suffix.lstrip(".").lower()
-    if fmt not in ("obj", "stl", "ply", "glb"):
-        raise ParameterError(f"{path}: boundary formats are .obj, .stl, .ply, .glb")
+    fmt = format_of(path, ("obj", "stl", "ply", "glb"))
     ids = _bodies(muscle, solids)
     meshes, infos = _boundary_meshes(muscle, ids, resolution)
     summary = [f"{len(ids)} {'bodies' if len(ids) > 1 else 'body'}: {', '.join(ids)}"
                + (" (separate bodies, as asked; they may overlap)" if solids is not None and len(ids) > 1 else "")]
     worst = max(infos, key=lambda i: abs(i["volume_error"]))
-    summary.append(f"{sum(i['faces'] for i in infos)} triangles; worst enclosed volume {100 * worst['volume_error']:+.2f} "
-                   f"% of exact ({worst['solid']})")
+    summary.append(f"{sum(i['faces'] for i in infos)} triangles; "
+                   f"worst enclosed volume {100 * worst['volume_error']:+.2f} % of exact ({worst['solid']})")
     details: dict = {"bodies": ids, "separate_bodies": solids is not None, "meshes": infos}
     if fmt == "glb":
         R, how = gltf_rotation(muscle.frame, muscle.muscle.get("side"))
         mirror = np.linalg.det(R) < 0
         scene = trimesh.Scene()
         materials = {}
-        for sid, m in zip(ids, meshes):
+        for sid, m in zip(ids, meshes, strict=True):
             g = m.metadata["fibre_group"]
             if g not in materials:
                 rgb = _GROUP_COLOURS.get(g, (0.6, 0.6, 0.6))
@@ -223,11 +192,12 @@ def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None
         details.update({"frame": how, "materials": list(materials)})
     elif fmt == "obj":
         scene = trimesh.Scene()
-        for sid, m in zip(ids, meshes):
+        for sid, m in zip(ids, meshes, strict=True):
             scene.add_geometry(m, geom_name=sid, node_name=sid)
         data = scene.export(file_type="obj")
     else:
         merged = trimesh.util.concatenate(meshes)
+        assert isinstance(merged, trimesh.Trimesh)  # concatenated Trimesh bodies (typed as any Geometry)
         if fmt == "ply":
             merged.face_attributes["solid"] = np.concatenate(
                 [np.full(len(m.faces), i, dtype=np.int32) for i, m in enumerate(meshes)])
@@ -242,13 +212,14 @@ def boundary_faces(vm: VolumeMesh, node_set: str) -> dict:
     "triangle": ..}``."""
     inset = np.zeros(len(vm.points), dtype=bool)
     inset[vm.point_sets[node_set]] = True
-    quads, tris = [], []
+    quads: list[np.ndarray] = []
+    tris: list[np.ndarray] = []
     for t, c in vm.cells.items():
         for f in _FACES[t]:
             nodes = c[:, list(f)]
             keep = inset[nodes].all(axis=1)
             (quads if len(f) == 4 else tris).append(nodes[keep])
-    out = {}
+    out: dict[str, np.ndarray] = {}
     if quads and sum(len(q) for q in quads):
         out["quad"] = np.concatenate(quads)
     if tris and sum(len(q) for q in tris):
@@ -260,6 +231,7 @@ def _check_read_back(points, cells: dict, fmt: str, summary: MeshSummary, path: 
     """The written file, read through its format's own convention: no non-positive element, same volume."""
     q = element_quality(points, cells, fmt)
     if not q.positive:
+        assert q.first_nonpositive is not None  # set whenever an element is not positive
         t, i = q.first_nonpositive
         raise MyosolidError(f"{path}: read back as {fmt}, {q.n_nonpositive} elements are not positive (first: {t} "
                             f"{i}); nothing was written", code="EXPORT_ELEMENT_INVERTED")
@@ -331,8 +303,8 @@ def _write_gmsh(vm: VolumeMesh, tmp: Path) -> None:
     for i in range(n3, len(blocks)):
         dim_tags[blocks[i][1].ravel()] = entity[i]
     key = dim_tags[:, 0] * (len(blocks) + 1) + dim_tags[:, 1]
-    count = dict(zip(*np.unique(key, return_counts=True)))
-    for i, (t, c) in enumerate(blocks):
+    count = dict(zip(*np.unique(key, return_counts=True), strict=True))
+    for i, (_t, c) in enumerate(blocks):
         mine = entity[i][0] * (len(blocks) + 1) + entity[i][1]
         if count.get(mine, 0):
             continue
@@ -359,28 +331,29 @@ def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> N
     node sets, per-element fibre axes (a *DISTRIBUTION behind one *ORIENTATION), one material per group."""
     cells = in_format(vm.cells, "abaqus")
     out = [f"** {_header(muscle)}", "** node order: Abaqus (C3D8, C3D6, C3D4); local axis 1 = fibre, 2 = cross-fibre",
-           "*HEADING", f"Myosolid export of {_safe(muscle.muscle.get('name', 'muscle'))}", "*NODE, NSET=NALL"]
+           "*HEADING", f"Myosolid export of {identifier(muscle.muscle.get('name'), fallback='muscle')}",
+           "*NODE, NSET=NALL"]
     out += [f"{i + 1}, {_inp_number(p[0])}, {_inp_number(p[1])}, {_inp_number(p[2])}"
             for i, p in enumerate(vm.points)]
     eid = 0
     ids_by_group: dict = {g: [] for g in vm.groups}
-    axes = []
+    axis_blocks = []
     for t, c in cells.items():
         out.append(f"*ELEMENT, TYPE={_INP_TYPE[t]}, ELSET=E{_INP_TYPE[t]}")
         grp = vm.cell_data["fibre_group"][t]
-        for row, g in zip(c, grp):
+        for row, g in zip(c, grp, strict=True):
             eid += 1
             out.append(", ".join([str(eid)] + [str(int(n) + 1) for n in row]))
             ids_by_group[vm.groups[g]].append(eid)
-        axes.append(np.hstack([vm.cell_data["fiber"][t], vm.cell_data["cross_fiber"][t]]))
-    axes = np.concatenate(axes)
+        axis_blocks.append(np.hstack([vm.cell_data["fiber"][t], vm.cell_data["cross_fiber"][t]]))
+    axes = np.concatenate(axis_blocks)
 
     def id_lines(ids):
         return [", ".join(str(int(i)) for i in ids[k:k + 16]) for k in range(0, len(ids), 16)]
 
     for g, ids in ids_by_group.items():
         if ids:
-            out.append(f"*ELSET, ELSET={_safe(g).upper()}")
+            out.append(f"*ELSET, ELSET={identifier(g, prefix='g_').upper()}")
             out += id_lines(ids)
     for name in ("origin", "insertion"):
         out.append(f"*NSET, NSET={name.upper()}")
@@ -397,14 +370,14 @@ def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> N
     for g, ids in ids_by_group.items():
         if not ids:
             continue
-        name = _safe(g).upper()
+        name = identifier(g, prefix="g_").upper()
         # E1 E2 E3 nu12 nu13 nu23 G12 G13 / G23 (1 = fibre); G23 from the isotropic cross-section
         out += [f"*MATERIAL, NAME=M_{name}", "*ELASTIC, TYPE=ENGINEERING CONSTANTS",
                 ", ".join(_inp_number(x) for x in (e["E_fibre"], e["E_cross"], e["E_cross"], e["nu_fibre"],
                                                    e["nu_fibre"], e["nu_cross"], e["G_fibre"], e["G_fibre"])),
                 _inp_number(e["E_cross"] / (2 * (1 + e["nu_cross"]))),
                 f"*SOLID SECTION, ELSET={name}, MATERIAL=M_{name}, ORIENTATION=FIBRE", ""]
-    atomic_write_text(tmp, "\n".join(out) + "\n")
+    tmp.write_text("\n".join(out) + "\n", encoding="utf-8")   # the caller's temporary name (replacing)
 
 
 def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: str = "hex", solids=None,
@@ -420,9 +393,7 @@ def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: 
     import meshio
 
     path = Path(path)
-    fmt = {".vtu": "vtk", ".msh": "gmsh", ".inp": "abaqus"}.get(path.suffix.lower())
-    if fmt is None:
-        raise ParameterError(f"{path}: volumetric formats are .vtu, .msh, .inp")
+    fmt = {"vtu": "vtk", "msh": "gmsh", "inp": "abaqus"}[format_of(path, ("vtu", "msh", "inp"))]
     vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None)
     with replacing(path) as tmp:
         if fmt == "gmsh":
@@ -434,7 +405,7 @@ def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: 
             mesh.point_sets = {}
             meshio.write(str(tmp), mesh, file_format="vtu")
         back = meshio.read(str(tmp), file_format={"vtk": "vtu", "gmsh": "gmsh", "abaqus": "abaqus"}[fmt])
-        cells = {}
+        cells: dict[str, np.ndarray] = {}
         for block in back.cells:
             if block.type in ("hexahedron", "wedge", "tetra"):
                 cells[block.type] = np.concatenate([cells[block.type], block.data]) if block.type in cells \
@@ -446,28 +417,53 @@ def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: 
 
 
 # ----------------------------------------------------------------------- FEBio
+def _feb_missing(path, what: str) -> ParameterError:
+    return ParameterError(f"{path}: read back as febio, the file has no {what}; need a FEBio 4.0 model")
+
+
+def _feb_child(parent: ET.Element, tag: str, path) -> ET.Element:
+    """The first ``tag`` child of ``parent`` (a file could lack it: refused by name)."""
+    child = parent.find(tag)
+    if child is None:
+        raise _feb_missing(path, f"<{tag}> in <{parent.tag}>")
+    return child
+
+
+def _feb_text(e: ET.Element, path) -> str:
+    if e.text is None:
+        raise _feb_missing(path, f"text in a <{e.tag}>")
+    return e.text
+
+
+def _feb_attr(e: ET.Element, name: str, path) -> str:
+    value = e.get(name)
+    if value is None:
+        raise _feb_missing(path, f"{name} attribute on a <{e.tag}>")
+    return value
+
+
 def read_febio_mesh(path) -> tuple[np.ndarray, dict, dict]:
     """Nodes, elements ``{meshio type: (n, k) zero-based}`` and ``mat_axis`` ``{elem_set: (a, d)}`` of a .feb."""
     root = ET.parse(path).getroot()
-    mesh = root.find("Mesh")
-    nodes = mesh.find("Nodes")
-    ids = [int(n.get("id")) for n in nodes]
-    pts = np.array([[float(x) for x in n.text.split(",")] for n in nodes])
+    mesh = _feb_child(root, "Mesh", path)
+    nodes = _feb_child(mesh, "Nodes", path)
+    ids = [int(_feb_attr(n, "id", path)) for n in nodes]
+    pts = np.array([[float(x) for x in _feb_text(n, path).split(",")] for n in nodes])
     index = np.full(max(ids) + 1, -1)
     index[ids] = np.arange(len(ids))
     back = {v: k for k, v in _FEB_TYPE.items()}
     cells: dict = {}
     for part in mesh.findall("Elements"):
-        t = back[part.get("type")]
-        c = np.array([[index[int(x)] for x in e.text.split(",")] for e in part])
+        t = back[_feb_attr(part, "type", path)]
+        c = np.array([[index[int(x)] for x in _feb_text(e, path).split(",")] for e in part])
         cells[t] = np.concatenate([cells[t], c]) if t in cells else c
     axes = {}
     data = root.find("MeshData")
     for ed in (data.findall("ElementData") if data is not None else []):
         if ed.get("type") == "mat_axis":
-            a = np.array([[float(x) for x in e.find("a").text.split(",")] for e in ed])
-            d = np.array([[float(x) for x in e.find("d").text.split(",")] for e in ed])
-            axes[ed.get("elem_set")] = (a, d)
+            a = np.array([[float(x) for x in _feb_text(_feb_child(e, "a", path), path).split(",")] for e in ed])
+            d = np.array([[float(x) for x in _feb_text(_feb_child(e, "d", path), path).split(",")] for e in ed])
+            axes[_feb_attr(ed, "elem_set", path)] = (a, d)
     return pts, cells, axes
 
 
@@ -508,13 +504,13 @@ def export_febio(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: s
     for name in ("origin", "insertion"):
         ET.SubElement(mesh, "NodeSet", name=name).text = ",".join(str(int(i) + 1) for i in vm.point_sets[name])
     domains = ET.SubElement(root, "MeshDomains")
-    for name, g, t, sel in parts:
+    for name, g, _t, _sel in parts:
         ET.SubElement(domains, "SolidDomain", name=name, mat=g)
     data = ET.SubElement(root, "MeshData")
-    for name, g, t, sel in parts:
+    for name, _g, t, sel in parts:
         ed = ET.SubElement(data, "ElementData", type="mat_axis", elem_set=name)
         a, d = vm.cell_data["fiber"][t][sel], vm.cell_data["cross_fiber"][t][sel]
-        for lid, (x, y) in enumerate(zip(a.tolist(), d.tolist()), 1):
+        for lid, (x, y) in enumerate(zip(a.tolist(), d.tolist(), strict=True), 1):
             e = ET.SubElement(ed, "elem", lid=str(lid))
             ET.SubElement(e, "a").text = f"{x[0]!r},{x[1]!r},{x[2]!r}"
             ET.SubElement(e, "d").text = f"{y[0]!r},{y[1]!r},{y[2]!r}"
@@ -600,7 +596,7 @@ def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, s
             sel = np.flatnonzero(body == bi)
             used, local = np.unique(tets[sel], return_inverse=True)
             t = local.reshape(-1, 4)
-            tm = UsdGeom.TetMesh.Define(stage, f"/Muscle/{_safe(bid)}")
+            tm = UsdGeom.TetMesh.Define(stage, f"/Muscle/{prim_name(bid)}")
             pts = vm.points[used]
             tm.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
             tm.CreateTetVertexIndicesAttr().Set(Vt.Vec4iArray.FromNumpy(t.astype(np.int32)))
@@ -619,11 +615,11 @@ def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, s
             for gi, g in enumerate(vm.groups):
                 members = np.flatnonzero(grp == gi)
                 if members.size:
-                    UsdGeom.Subset.CreateGeomSubset(tm, _safe(g), UsdGeom.Tokens.tetrahedron,
+                    UsdGeom.Subset.CreateGeomSubset(tm, identifier(g, prefix="g_"), UsdGeom.Tokens.tetrahedron,
                                                     Vt.IntArray.FromNumpy(members.astype(np.int32)), "fibreGroup",
                                                     UsdGeom.Tokens.partition)
             UsdGeom.Subset.SetFamilyType(tm, "fibreGroup", UsdGeom.Tokens.partition)
-            disp = UsdGeom.Mesh.Define(stage, f"/Muscle/{_safe(bid)}_display")
+            disp = UsdGeom.Mesh.Define(stage, f"/Muscle/{prim_name(bid)}_display")
             disp.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
             faces = np.asarray(surf).reshape(-1, 3)
             disp.CreateFaceVertexCountsAttr().Set(Vt.IntArray([3] * len(faces)))
@@ -643,10 +639,10 @@ def export(muscle: Muscle, fmt: str, path, **kw) -> ExportResult:
     if fmt in ("vtu", "msh", "inp"):
         return export_volume(muscle, path, **kw)
     if fmt == "usd":
-        from ._usd import export_usd, register
         register()
-        return ExportResult(Path(export_usd(muscle, path, **kw)), [], {})
+        out = Path(export_usd(muscle, path, **kw))
+        return ExportResult(out, [f"wrote {out.name}: the muscle's solids as a Myosolid USD stage (lossless)"],
+                            {"solids": list(muscle.solids)})
     if fmt in ("osim", "mjcf"):
-        from ._simulators import export_mujoco, export_opensim
         return (export_opensim if fmt == "osim" else export_mujoco)(muscle, path, **kw)
     return {"feb": export_febio, "exr": export_exr, "usd-tetmesh": export_usd_tetmesh}[fmt](muscle, path, **kw)

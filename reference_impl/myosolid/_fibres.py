@@ -39,7 +39,8 @@ SOLEUS_REFERENCES = {
 
 
 def _face_grid(solid: BSplineSolid, w: float, n: int = 48):
-    """Cells of the face w on a uniform (u, v) grid: centres, corner params and exact areas (mm^2)."""
+    """Cells of the face w on a uniform (u, v) grid: centres, corner params and areas (mm^2) by the midpoint
+    rule (|dV/du x dV/dv| at the centre times the cell's parameter area)."""
     u = (np.arange(n) + 0.5) / n
     v = (np.arange(2 * n) + 0.5) / (2 * n)
     g = np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
@@ -150,18 +151,21 @@ def group_architecture(solids: list[BSplineSolid], n_fibres: int, seed: int, lin
     areas = [face_centroid_area(s, 0.0)[1] for s in solids]
     total = sum(areas)
     counts = [max(1, int(round(n_fibres * a / total))) for a in areas]
-    lengths, pen, ao, ai = [], [], [], []
+    length_parts: list[np.ndarray] = []
+    pen_parts: list[np.ndarray] = []
+    ao: list[np.ndarray] = []
+    ai: list[np.ndarray] = []
     a_origin = sum(areas)
     if line is None:
         line = line_of_action(solids)
-    for i, (s, k) in enumerate(zip(solids, counts)):
+    for i, (s, k) in enumerate(zip(solids, counts, strict=True)):
         uv = seed_fibres(s, k, seed=seed + i)
         m = _fibre_measures(s, uv)
-        lengths.append(m["length"])
-        pen.append(np.degrees(np.arccos(np.clip(np.abs(m["direction"] @ line), 0.0, 1.0))))
+        length_parts.append(m["length"])
+        pen_parts.append(np.degrees(np.arccos(np.clip(np.abs(m["direction"] @ line), 0.0, 1.0))))
         ao.append(m["attach_origin"])
         ai.append(m["attach_insertion"])
-    lengths, pen = np.concatenate(lengths), np.concatenate(pen)
+    lengths, pen = np.concatenate(length_parts), np.concatenate(pen_parts)
     volume = float(sum(s.volume() for s in solids))
     lf = float(lengths.mean())
     theta = float(np.radians(pen.mean()))

@@ -26,7 +26,7 @@ import scipy.linalg
 
 from ._basis import BSplineBasis, uniform_knots
 from ._errors import ParameterError, ShapeError
-from ._solid import BSplineSolid, _triple, grid_contract
+from ._solid import BSplineSolid, as_triple, grid_contract
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["Fit", "fit_solid", "default_bases"]
@@ -34,10 +34,11 @@ __all__ = ["Fit", "fit_solid", "default_bases"]
 
 def default_bases(shape, degree, topology: str) -> tuple[BSplineBasis, BSplineBasis, BSplineBasis]:
     """Uniform bases of a muscle lattice: clamped u and w, v periodic for cylinders and tubes."""
-    shape, degree = _triple(shape, "shape"), _triple(degree, "degree")
+    shape, degree = as_triple(shape, "shape"), as_triple(degree, "degree")
     per = (False, topology in ("cylinder", "tube"), False)
-    return tuple(BSplineBasis(p, uniform_knots(n, p, periodic=q), q, axis=a)
-                 for n, p, q, a in zip(shape, degree, per, "uvw"))
+    bu, bv, bw = (BSplineBasis(p, uniform_knots(n, p, periodic=q), q, axis=a)
+                  for n, p, q, a in zip(shape, degree, per, "uvw", strict=True))
+    return bu, bv, bw
 
 
 class Fit:
@@ -65,13 +66,13 @@ class Fit:
         self.topology = topology
         self.shape = tuple(b.n for b in self.bases)
         self.sample_grid = tuple(b.maxima() for b in self.bases)
-        self.collocation = [b.dense(x) for b, x in zip(self.bases, self.sample_grid)]
+        self.collocation = [b.dense(x) for b, x in zip(self.bases, self.sample_grid, strict=True)]
         g = np.meshgrid(*self.sample_grid, indexing="ij")
         self.sample_parameters = np.stack(g, -1).reshape(-1, 3)
         # Boundary and interior index sets per direction. A clamped open direction's end
         # samples see only its end control points, which decouples them.
         sets = []
-        for a, (b, n) in enumerate(zip(self.bases, self.shape)):
+        for a, (b, n) in enumerate(zip(self.bases, self.shape, strict=True)):
             if b.clamped and n >= 3:
                 ends = [0, n - 1]
                 if a == 0 and topology == "cylinder":
@@ -82,13 +83,13 @@ class Fit:
                 sets.append({"b": np.array(ends), "i": np.array(inner)})
             else:
                 sets.append({"b": np.array([], dtype=int), "i": np.arange(n)})
-        self._sets = sets
         blocks = [k for k in itertools.product("bi", repeat=3)
                   if all(sets[a][k[a]].size for a in range(3))]
         blocks.sort(key=lambda k: (k.count("i"), [{"b": 0, "i": 1}[c] for c in k]))
         self._blocks = []
         self.steps = []
-        self._lu = {}
+        # LU factors by (direction, block: 'b'oundary or 'i'nterior), and ('axis', 'w') for a cylinder's axis
+        self._lu: dict[tuple[int | str, str], tuple[np.ndarray, np.ndarray]] = {}
         for k in blocks:
             idx = tuple(sets[a][k[a]] for a in range(3))
             for a in range(3):
@@ -101,7 +102,7 @@ class Fit:
         # LU factors, and their inverses formed once from those factors, for the direct re-fit.
         self._lu_full = [scipy.linalg.lu_factor(m, check_finite=False) for m in self.collocation]
         self._inverse = [scipy.linalg.lu_solve(lu, np.eye(m.shape[0]), check_finite=False)
-                         for lu, m in zip(self._lu_full, self.collocation)]
+                         for lu, m in zip(self._lu_full, self.collocation, strict=True)]
         self._axis = topology == "cylinder"
         if self._axis:
             self._lu[("axis", "w")] = scipy.linalg.lu_factor(self.collocation[2], check_finite=False)
@@ -172,8 +173,8 @@ class Fit:
                 a = scipy.linalg.lu_solve(self._lu[("axis", "w")], s[0, 0], check_finite=False)
                 cp[0] = a[None, :, :]
                 axis_done = True
-            tabs = [self.collocation[a][idx[a]] for a in range(3)]
-            rhs = s[np.ix_(*idx)] - grid_contract(*tabs, cp)
+            tu, tv, tw = (self.collocation[a][idx[a]] for a in range(3))
+            rhs = s[np.ix_(*idx)] - grid_contract(tu, tv, tw, cp)
             x = rhs
             for a in range(3):
                 x = self._solve_axis(x, self._lu[(a, k[a])], a)
@@ -182,10 +183,10 @@ class Fit:
 
     def solid(self, sample_points: ArrayLike, *, method: str = "kronecker") -> BSplineSolid:
         """The solid through the samples (see :meth:`refit`)."""
-        return BSplineSolid._from_bases(self.bases, self.refit(sample_points, method=method), self.topology)
+        return BSplineSolid.from_bases(self.bases, self.refit(sample_points, method=method), self.topology)
 
     @classmethod
-    def for_solid(cls, solid: BSplineSolid) -> "Fit":
+    def for_solid(cls, solid: BSplineSolid) -> Fit:
         """The fit of an existing solid's lattice (its bases and topology)."""
         return cls(solid.bases, solid.topology)
 

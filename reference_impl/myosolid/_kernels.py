@@ -215,7 +215,7 @@ def basis_table(t, p, nfun, x, nd, values, first):
                 values[r, i, j] = ders[r, j]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def point_kernels(pu: int, pv: int, pw: int):
     """Evaluation kernels specialised to one degree triple (compiled once per machine, cached on disk).
 

@@ -26,7 +26,7 @@ from ._typing import ArrayLike, FloatArray
 __all__ = ["invert", "embed", "nested_solid", "update_nested", "CommonPoints", "link_common_points"]
 
 def _start_tree(solid: BSplineSolid, per_span: int = 3):
-    hit = getattr(solid, "_inversion_tree", None)
+    hit = solid.derived.get("inversion_tree")
     if hit is not None:
         return hit
     grids = []
@@ -41,19 +41,19 @@ def _start_tree(solid: BSplineSolid, per_span: int = 3):
     pts = solid.evaluate_grid(*grids).reshape(-1, 3)
     params = np.stack(np.meshgrid(*grids, indexing="ij"), -1).reshape(-1, 3)
     tree = (cKDTree(pts), params)
-    solid._inversion_tree = tree  # cached on the solid: its control points never change
+    solid.derived["inversion_tree"] = tree  # kept with the solid: its control points never change
     return tree
 
 
-def invert(solid: BSplineSolid, points: ArrayLike, *, tol: float = 1e-10, max_iter: int = 60,
+def invert(solid: BSplineSolid, points: ArrayLike, *, tol: float | None = None, max_iter: int = 60,
            candidates: int = 8) -> tuple[FloatArray, np.ndarray]:
     """Parameters (u, v, w) of points inside a solid.
 
     Parameters
     ----------
     points : array_like, shape (N, 3)
-    tol : float
-        Distance (mm) under which a point counts as recovered.
+    tol : float, optional
+        Distance (mm) under which a point counts as recovered (default: ``solid.tolerances.inversion``).
     candidates : int
         Starting points tried (the nearest grid nodes), for points the first
         start does not bring in.
@@ -77,6 +77,7 @@ def invert(solid: BSplineSolid, points: ArrayLike, *, tol: float = 1e-10, max_it
     idx = np.asarray(idx).reshape(len(q), k)
     params = grid[idx[:, 0]].copy()
     per = np.array(solid.periodic)
+    tol = solid.tolerances.inversion if tol is None else float(tol)
     best, res = _levenberg_marquardt(solid, q, params, tol, max_iter, per)
     for c in range(1, k):
         todo = np.flatnonzero(res > tol)
@@ -130,7 +131,7 @@ def _levenberg_marquardt(solid, q, p, tol, max_iter, per):
 
 
 def embed(child: BSplineSolid, parent: BSplineSolid, *, stores: str = "control_points", child_id: str = "child",
-          parent_id: str = "parent", tol: float = 1e-10) -> NestingLink:
+          parent_id: str = "parent", tol: float | None = None) -> NestingLink:
     """Store a child solid in its parent's (u, v, w) space.
 
     Parameters
@@ -139,8 +140,9 @@ def embed(child: BSplineSolid, parent: BSplineSolid, *, stores: str = "control_p
         Locate the child's control points (they must lie inside the parent) or
         the child's fit samples (they lie on the child, so inside a parent that
         contains it); the latter is refitted when the parent moves.
-    tol : float
-        Distance (mm) within which each stored point must be recovered.
+    tol : float, optional
+        Distance (mm) within which each stored point must be recovered (default: the parent's
+        ``tolerances.inversion``).
 
     Raises
     ------
@@ -172,7 +174,7 @@ def nested_solid(link: NestingLink, parent: BSplineSolid, child: BSplineSolid) -
         cp = pts.reshape(child.control_points.shape)
         if child.topology == "cylinder":
             cp[0] = cp[0].mean(axis=0, keepdims=True)
-        return BSplineSolid._from_bases(child.bases, cp, child.topology)
+        return BSplineSolid.from_bases(child.bases, cp, child.topology)
     return Fit.for_solid(child).solid(pts)
 
 

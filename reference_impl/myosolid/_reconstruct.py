@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._contours import ContourStack, loop_area, read_mesh, slice_mesh, _loops_at
+from ._contours import ContourStack, loop_area, loops_at, read_mesh, slice_mesh
 from ._cvsf import ContourCVSF
 from ._document import Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
-from ._frames import frame_direction
 from ._fit import Fit, fit_solid
-from ._solid import BSplineSolid
+from ._frames import frame_direction
+from ._solid import BSplineSolid, sample_residual
 from ._tessellate import BoundaryTessellation
 from ._version import __version__
 
@@ -148,10 +148,8 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
                certificate=None) -> dict:
     """Measure a fitted solid against its source mesh (see the module notes)."""
     out: dict = {}
-    res = np.abs(solid.evaluate(fit.sample_parameters) - samples).max()
-    size = float(np.linalg.norm(np.ptp(samples, axis=0)))
-    out["sample_residual_mm"] = float(res)
-    out["sample_residual_relative"] = float(res / size)
+    out["sample_residual_mm"], out["sample_residual_relative"] = sample_residual(solid, fit.sample_parameters,
+                                                                                  samples)
     nv = solid.shape[1]
     tess = BoundaryTessellation(solid, (4, 8 * nv, 8 * (solid.shape[2] - solid.degree[2])))
     sp, suvw = _sample_solid_surface(tess, solid, n_surface, seed)
@@ -179,8 +177,8 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
     bv, be, bfe = np.asarray(bmesh.vertices), np.asarray(bmesh.edges_unique), np.asarray(bmesh.faces_unique_edges)
     rows = []
     for h in mids:
-        la = sum(abs(loop_area(lp, stack.axis)) for lp in _loops_at(v, e, fe, stack.axis, float(h)))
-        lb = sum(abs(loop_area(lp, stack.axis)) for lp in _loops_at(bv, be, bfe, stack.axis, float(h)))
+        la = sum(abs(loop_area(lp, stack.axis)) for lp in loops_at(v, e, fe, stack.axis, float(h)))
+        lb = sum(abs(loop_area(lp, stack.axis)) for lp in loops_at(bv, be, bfe, stack.axis, float(h)))
         if la > 0:
             rows.append((float(h), la, lb, lb / la - 1.0))
     errs = np.abs([r[3] for r in rows])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from xml.sax.saxutils import escape, quoteattr
+import xml.etree.ElementTree as ET
 
 from ._codes import CODES
 from ._validate import SPEC_URL, Report
@@ -36,23 +36,21 @@ def _json(reports: list[Report], strict: bool) -> str:
 
 
 def _junit(reports: list[Report], strict: bool) -> str:
-    cases = []
-    failures = 0
+    """One JUnit ``testcase`` per file, built with ElementTree (which escapes what XML needs)."""
+    suite = ET.Element("testsuite", name="myosolid validate", tests=str(len(reports)),
+                       failures=str(sum(not r.valid for r in reports)), errors="0")
     for r in reports:
-        body = ""
+        case = ET.SubElement(suite, "testcase", classname="myosolid.validate", name=r.path)
         if not r.valid:
-            failures += 1
-            msgs = "\n".join(f"{i.severity} {i.code} at {i.pointer or ROOT_POINTER}: {i.message}" for i in r.issues)
             first = next((i for i in r.issues if i.severity == "error"), r.issues[0] if r.issues else None)
-            summary = f"{first.code}: {first.message}" if first else "invalid"
-            body = f"<failure message={quoteattr(summary)} type=\"myosolid\">{escape(msgs)}</failure>"
+            fail = ET.SubElement(case, "failure", message=f"{first.code}: {first.message}" if first else "invalid",
+                                 type="myosolid")
+            fail.text = "\n".join(f"{i.severity} {i.code} at {i.pointer or ROOT_POINTER}: {i.message}"
+                                  for i in r.issues)
         elif r.issues:
-            body = "<system-out>" + escape("\n".join(f"{i.severity} {i.code}: {i.message}" for i in r.issues)) + \
-                "</system-out>"
-        cases.append(f'  <testcase classname="myosolid.validate" name={quoteattr(r.path)}>{body}</testcase>')
-    head = (f'<?xml version="1.0" encoding="UTF-8"?>\n<testsuite name="myosolid validate" tests="{len(reports)}" '
-            f'failures="{failures}" errors="0">')
-    return "\n".join([head, *cases, "</testsuite>"]) + "\n"
+            ET.SubElement(case, "system-out").text = "\n".join(f"{i.severity} {i.code}: {i.message}" for i in r.issues)
+    ET.indent(suite)
+    return ET.tostring(suite, encoding="unicode", xml_declaration=True) + "\n"
 
 
 _SARIF_LEVEL = {"error": "error", "warning": "warning", "info": "note", "hint": "note"}

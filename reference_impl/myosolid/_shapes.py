@@ -10,7 +10,7 @@ import numpy as np
 
 from ._basis import BSplineBasis, uniform_knots
 from ._errors import ParameterError
-from ._solid import BSplineSolid, _triple
+from ._solid import BSplineSolid, as_triple
 from ._typing import ArrayLike
 
 __all__ = ["box", "cylinder", "tube", "ring_radius_factor"]
@@ -38,9 +38,9 @@ def box(size: ArrayLike = (1.0, 1.0, 1.0), *, origin: ArrayLike = (0.0, 0.0, 0.0
     """
     size = np.broadcast_to(np.asarray(size, dtype=np.float64), (3,))
     origin = np.asarray(origin, dtype=np.float64)
-    shape, degree = _triple(shape, "shape"), _triple(degree, "degree")
-    knots = [uniform_knots(n, p) for n, p in zip(shape, degree)]
-    g = [BSplineBasis(p, k).greville() for p, k in zip(degree, knots)]
+    shape, degree = as_triple(shape, "shape"), as_triple(degree, "degree")
+    knots = [uniform_knots(n, p) for n, p in zip(shape, degree, strict=True)]
+    g = [BSplineBasis(p, k).greville() for p, k in zip(degree, knots, strict=True)]
     gu, gv, gw = np.meshgrid(*g, indexing="ij")
     cp = origin + np.stack([gu, gv, gw], axis=-1) * size
     return BSplineSolid(degree, knots, cp, (False, False, False), topology="box")
@@ -86,7 +86,7 @@ def cylinder(radius: float = 1.0, length: float = 1.0, *, shape=(4, 8, 4), degre
     """
     radius = _check_positive("radius", radius)
     length = _check_positive("length", length)
-    (nu, nv, nw), (pu, pv, pw) = _triple(shape, "shape"), _triple(degree, "degree")
+    (nu, nv, nw), (pu, pv, pw) = as_triple(shape, "shape"), as_triple(degree, "degree")
     if nu < 2:
         raise ParameterError(f"shape in u: got {nu}; a cylinder needs at least 2 (axis and surface)")
     ku, kw = uniform_knots(nu, pu), uniform_knots(nw, pw)
@@ -107,7 +107,7 @@ def tube(inner_radius: float = 0.5, outer_radius: float = 1.0, length: float = 1
     if ro <= ri:
         raise ParameterError(f"outer_radius: got {ro} for inner radius {ri}; need outer > inner")
     length = _check_positive("length", length)
-    (nu, nv, nw), (pu, pv, pw) = _triple(shape, "shape"), _triple(degree, "degree")
+    (nu, nv, nw), (pu, pv, pw) = as_triple(shape, "shape"), as_triple(degree, "degree")
     ku, kw = uniform_knots(nu, pu), uniform_knots(nw, pw)
     gu = BSplineBasis(pu, ku).greville()
     gw = BSplineBasis(pw, kw).greville()

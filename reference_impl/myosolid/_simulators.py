@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TypedDict
 
 import numpy as np
 
@@ -40,11 +40,10 @@ from ._document import Muscle
 from ._errors import MyosolidError, ParameterError
 from ._fibres import architecture, face_centroid_area
 from ._frames import frame_direction
+from ._names import identifier
+from ._outputs import ExportResult
 from ._version import __version__
 from ._volmesh import roots
-
-if TYPE_CHECKING:
-    from ._export import ExportResult
 
 __all__ = ["ankle_model", "AnkleModel", "export_opensim", "export_mujoco", "SPECIFIC_TENSION_PA", "MOMENT_ARM_M",
            "DEFAULT_FREE_TENDON_M", "ANKLE_STIFFNESS_NM_PER_RAD", "ANKLE_DAMPING_NMS_PER_RAD"]
@@ -54,8 +53,15 @@ MOMENT_ARM_M = 0.05                # heel behind the ankle axis at the neutral p
 DEFAULT_FREE_TENDON_M = 0.06       # free tendon beyond the belly when no muscle-tendon length is given
 ANKLE_STIFFNESS_NM_PER_RAD = 10.0  # passive ankle: tau = -k q - c qdot
 ANKLE_DAMPING_NMS_PER_RAD = 0.5
-SHANK = {"mass_kg": 3.0, "inertia_kg_m2": (0.041, 0.041, 0.0024)}
-FOOT = {"mass_kg": 1.0, "inertia_kg_m2": (0.0057, 0.0014, 0.006)}
+
+
+class _Segment(TypedDict):
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]   # Ixx, Iyy, Izz
+
+
+SHANK: _Segment = {"mass_kg": 3.0, "inertia_kg_m2": (0.041, 0.041, 0.0024)}
+FOOT: _Segment = {"mass_kg": 1.0, "inertia_kg_m2": (0.0057, 0.0014, 0.006)}
 CONTRACTILE_EXCLUDED = ("aponeurosis", "whole")
 
 
@@ -140,9 +146,9 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
                     guess = (f"; {mtu:g} looks like {unit}: try {x:g}" if x > belly_length else
                              f"; {mtu:g} looks like {unit} ({x:g} m), but that is shorter than the belly")
                     break
-            raise MyosolidError(f"--mtu-length {mtu:g} m: the belly runs {belly_length:.3f} m from origin to insertion, "
-                                f"so the muscle-tendon length (metres) must be more than that and at most "
-                                f"{3 * belly_length:.3f} m{guess}", code="EXPORT_MTU_LENGTH")
+            raise MyosolidError(f"--mtu-length {mtu:g} m: the belly runs {belly_length:.3f} m "
+                                f"from origin to insertion, so the muscle-tendon length (metres) must be more than "
+                                f"that and at most {3 * belly_length:.3f} m{guess}", code="EXPORT_MTU_LENGTH")
     side = muscle.muscle.get("side")
     S, A = frame_direction(muscle.frame, "superior", side), frame_direction(muscle.frame, "anterior", side)
     how = "declared"
@@ -157,7 +163,7 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
     axis = _unit(np.cross(A, S))
     heel = c1 - (mtu - belly_length) * S
     ankle = heel + MOMENT_ARM_M * A
-    name = "".join(c if c.isalnum() else "_" for c in str(muscle.muscle.get("name", "muscle")))
+    name = identifier(muscle.muscle.get("name"), fallback="muscle")
     model = AnkleModel(name, S, A, axis, heel, ankle, belly_length, mtu, frame=how)
 
     arch = architecture(muscle, n_fibres=n_fibres)
@@ -275,7 +281,7 @@ def _osim_add_muscles(osim, m, model: AnkleModel, origin_body: str, insertion_bo
         paths.append([(ib if k == len(pts) - 1 else ob,
                        ground.findStationLocationInAnotherFrame(state, V(p), ib if k == len(pts) - 1 else ob))
                       for k, p in enumerate(pts)])
-    for a, path in zip(model.actuators, paths):
+    for a, path in zip(model.actuators, paths, strict=True):
         mus = osim.Millard2012EquilibriumMuscle(a.name, a.max_force_N, a.optimal_fibre_length_m,
                                                 a.tendon_slack_length_m, a.pennation_rad)
         mus.setMinimumActivation(0.0)  # no excitation, no active force (the damped fibre model allows 0)
@@ -287,14 +293,12 @@ def _osim_add_muscles(osim, m, model: AnkleModel, origin_body: str, insertion_bo
 
 def export_opensim(muscle: Muscle, path, *, mtu_length_m: float | None = None, actuators: str = "groups",
                    into=None, origin_body: str = "shank", insertion_body: str = "foot",
-                   n_fibres: int = 1000) -> "ExportResult":
+                   n_fibres: int = 1000) -> ExportResult:
     """OpenSim 4 model built with the ``opensim`` API: the minimal ankle model of the module notes with one
     ``Millard2012EquilibriumMuscle`` per fibre group, or the muscle(s) added to the model ``into`` (points
     taken in its ground frame at its default pose, on ``origin_body`` and ``insertion_body``). The model is
     finalized and initialised, written, and read back and initialised again before it takes its name."""
     import opensim as osim
-
-    from ._export import ExportResult
 
     osim.Logger.setLevelString("error")
     osim.Logger.removeFileSink()
@@ -323,7 +327,7 @@ def export_opensim(muscle: Muscle, path, *, mtu_length_m: float | None = None, a
 
 # ---------------------------------------------------------------------- MuJoCo
 def export_mujoco(muscle: Muscle, path, *, mtu_length_m: float | None = None, actuators: str = "groups",
-                  n_fibres: int = 1000) -> "ExportResult":
+                  n_fibres: int = 1000) -> ExportResult:
     """MJCF built with ``mujoco.MjSpec``: the minimal ankle model of the module notes, sites along each
     actuator's path, a spatial tendon and a ``muscle`` actuator per fibre group (force = PCSA x specific
     tension x cos(pennation), along the tendon), optimal fibre length, pennation and tendon slack length as
@@ -332,8 +336,6 @@ def export_mujoco(muscle: Muscle, path, *, mtu_length_m: float | None = None, ac
     tendon, so it moves the joint further than OpenSim's compliant one). Compiled, written, and read back
     from the file before it takes its name."""
     import mujoco
-
-    from ._export import ExportResult
 
     path = Path(path)
     model = ankle_model(muscle, mtu_length_m=mtu_length_m, actuators=actuators, n_fibres=n_fibres)

@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import scipy.linalg
 
 from . import _kernels
 from ._basis import BSplineBasis, transfer_matrix
@@ -27,10 +26,24 @@ from ._surfaces import BSplineCurve, BSplineSurface
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
 from ._typing import ArrayLike, FloatArray
 
-__all__ = ["BSplineSolid", "JacobianCertificate", "TOPOLOGIES", "AXES", "grid_contract"]
+__all__ = ["as_triple", "sample_residual", "lattice_mismatch", "TOPOLOGY_PERIODIC", "BSplineSolid",
+           "JacobianCertificate", "TOPOLOGIES", "AXES", "grid_contract"]
 
 AXES = ("u", "v", "w")
 TOPOLOGIES = ("box", "cylinder", "tube")
+# The periodic flags each topology has (spec #topology): the one table the constructor and the validator use.
+TOPOLOGY_PERIODIC = {"box": (False, False, False), "cylinder": (False, True, False), "tube": (False, True, False)}
+
+
+def lattice_mismatch(bases, shape) -> tuple[int, str] | None:
+    """The first direction whose lattice size disagrees with its knot vector, with the message (spec
+    ``#lattice``, code ``LATTICE_SHAPE``); None when the lattice fits the bases."""
+    for a, b in enumerate(bases):
+        if shape[a] != b.n:
+            kind = f"one period of {b.knots.size} knots holds n + 1" if b.periodic else "n + degree + 1 knots"
+            return a, (f"control points in {AXES[a]}: got {shape[a]} for {b.knots.size} knots of degree "
+                       f"{b.degree}; need {b.n} ({kind})")
+    return None
 
 
 def _axis_index(axis) -> int:
@@ -44,7 +57,8 @@ def _axis_index(axis) -> int:
     return a
 
 
-def _triple(value, name: str) -> tuple:
+def as_triple(value, name: str) -> tuple:
+    """One value per direction (u, v, w): a sequence of 3 as a tuple, a scalar repeated (shapes and degrees)."""
     if isinstance(value, (list, tuple)):
         if len(value) != 3:
             raise ParameterError(f"{name}: got {len(value)} entries; need 3 (one per direction u, v, w)")
@@ -66,7 +80,8 @@ def _contract_axis(x: FloatArray, table: FloatArray, axis: int) -> FloatArray:
 @functools.lru_cache(maxsize=4096)
 def _contraction_order(shape: tuple, rows: tuple) -> tuple:
     """Cheapest order of the three contractions under a flops + per-product-call cost model."""
-    best, best_cost = (0, 1, 2), float("inf")
+    best: tuple[int, ...] = (0, 1, 2)
+    best_cost = float("inf")
     d = shape[3]
     for order in itertools.permutations(range(3)):
         dims = list(shape[:3])
@@ -111,6 +126,16 @@ def axis_spread(control_points) -> tuple[FloatArray, float]:
     cp = np.asarray(control_points, dtype=np.float64)
     scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
     return np.linalg.norm(cp[0] - cp[0, :1], axis=-1).max(axis=0), scale
+
+
+def sample_residual(solid: BSplineSolid, params, points) -> tuple[float, float]:
+    """How far a solid misses points it was fitted through (spec ``#samples``, one rule for the validator's
+    ``SAMPLE_RESIDUAL`` and the fit report): the largest Euclidean distance ``|V(params[n]) - points[n]|`` in
+    mm, and that over the diagonal of the control lattice's bounding box."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    res = float(np.linalg.norm(solid.evaluate(params) - pts, axis=1).max()) if pts.size else 0.0
+    diag = float(np.linalg.norm(np.diff(solid.bounding_box(), axis=0))) or 1.0
+    return res, res / diag
 
 
 @dataclass(frozen=True)
@@ -183,8 +208,8 @@ class BSplineSolid:
 
     def __init__(self, degree, knots, control_points: ArrayLike, periodic=False, *, topology: str | None = None,
                  tolerances: Tolerances = DEFAULT_TOLERANCES) -> None:
-        degree = _triple(degree, "degree")
-        periodic = tuple(bool(p) for p in _triple(periodic, "periodic"))
+        degree = as_triple(degree, "degree")
+        periodic = tuple(bool(p) for p in as_triple(periodic, "periodic"))
         if not isinstance(knots, (list, tuple)) or len(knots) != 3:
             raise ParameterError("knots: need a sequence of 3 knot vectors (u, v, w)")
         bases = tuple(BSplineBasis(degree[a], knots[a], periodic[a], axis=AXES[a], tolerances=tolerances)
@@ -201,15 +226,9 @@ class BSplineSolid:
             raise ShapeError("control points: could not be read as an array of numbers") from None
         if cp.ndim != 4 or cp.shape[3] != 3:
             raise ShapeError(f"control points: got shape {cp.shape}; need (n_u, n_v, n_w, 3)")
-        for a, b in enumerate(bases):
-            if cp.shape[a] != b.n:
-                if b.periodic:
-                    need = f"need {b.n} (one period of {b.knots.size} knots holds n + 1)"
-                else:
-                    need = f"need {b.n} (= knots - degree - 1)"
-                raise ShapeError(
-                    f"control points in {AXES[a]}: got {cp.shape[a]} for {b.knots.size} knots of degree "
-                    f"{b.degree}; {need}", code="LATTICE_SHAPE")
+        wrong = lattice_mismatch(bases, cp.shape)
+        if wrong is not None:
+            raise ShapeError(wrong[1], code="LATTICE_SHAPE")
         if not np.all(np.isfinite(cp)):
             bad = tuple(int(i) for i in np.argwhere(~np.isfinite(cp))[0][:3])
             raise ShapeError(f"control points: point {bad} is not finite; need finite coordinates",
@@ -221,13 +240,18 @@ class BSplineSolid:
         self._cp = cp
         self._cp.flags.writeable = False
         self.tolerances = tolerances
+        # Internal interface: data later stages derive from this (immutable) solid and keep with it, by name
+        # (e.g. _nesting's inversion start tree); never part of the solid's value.
+        self.derived: dict = {}
         if check:
             topology = self._resolve_topology(topology)
         self.topology = topology
 
     @classmethod
-    def _from_bases(cls, bases, cp, topology, tolerances=DEFAULT_TOLERANCES, check=False) -> "BSplineSolid":
-        """Fast path for data already checked (no copy, no validation unless asked)."""
+    def from_bases(cls, bases, cp, topology, tolerances=DEFAULT_TOLERANCES, check=False) -> BSplineSolid:
+        """The internal interface for building a solid from data already checked: bases built, a lattice of the
+        right shape (no copy, no validation unless ``check``). Later stages (fit, deformation, nesting, the
+        validator) call it on their own results; anything from outside goes through the constructor."""
         obj = cls.__new__(cls)
         obj._init(tuple(bases), np.ascontiguousarray(cp, dtype=np.float64), topology, tolerances, check)
         return obj
@@ -247,11 +271,8 @@ class BSplineSolid:
                                 code="TOPOLOGY_PERIODIC")
         if topology not in TOPOLOGIES:
             raise ParameterError(f"topology: got {topology!r}; need one of {', '.join(TOPOLOGIES)}")
-        if topology == "box" and any(per):
-            raise TopologyError(f"topology box: got periodic flags {per}; need none periodic",
-                                code="TOPOLOGY_PERIODIC")
-        if topology in ("cylinder", "tube") and per != (False, True, False):
-            raise TopologyError(f"topology {topology}: got periodic flags {per}; need (False, True, False)",
+        if per != TOPOLOGY_PERIODIC[topology]:
+            raise TopologyError(f"topology {topology}: got periodic flags {per}; need {TOPOLOGY_PERIODIC[topology]}",
                                 code="TOPOLOGY_PERIODIC")
         if topology == "cylinder" and not self._axis_collapsed():
             spread, _ = axis_spread(self._cp)
@@ -261,10 +282,10 @@ class BSplineSolid:
                 f"with u clamped at 0; w index {k} is spread by {spread[k]:.3g}", code="AXIS_NOT_COLLAPSED")
         return topology
 
-    def with_control_points(self, control_points: ArrayLike) -> "BSplineSolid":
+    def with_control_points(self, control_points: ArrayLike) -> BSplineSolid:
         """A solid with the same bases and topology and new control points (shape checked)."""
         cp = self._check_control_points(control_points, self.bases)
-        return BSplineSolid._from_bases(self.bases, cp, self.topology, self.tolerances)
+        return BSplineSolid.from_bases(self.bases, cp, self.topology, self.tolerances)
 
     # ---------------------------------------------------------------- accessors
     @property
@@ -317,13 +338,13 @@ class BSplineSolid:
     def _kernel_args(self):
         args = []
         for b in self.bases:
-            args += [b._t, b._lut, b._inv]
+            args += [b.unrolled_knots, *b.kernel_tables]
         return args
 
     @cached_property
     def _cp_ext(self) -> FloatArray:
         """Control lattice padded along periodic directions (for the compiled point kernels)."""
-        return np.ascontiguousarray(self._cp[np.ix_(*(b._fmap for b in self.bases))])
+        return np.ascontiguousarray(self._cp[np.ix_(*(b.function_map for b in self.bases))])
 
     def evaluate(self, params: ArrayLike) -> FloatArray:
         """Points of the solid at parameters.
@@ -362,8 +383,8 @@ class BSplineSolid:
         out = np.empty((x.shape[0], orders.shape[0], 3))
         args = []
         for b in self.bases:
-            args += [b._t, b.degree, b._fmap]
-        _kernels.eval_points_ders(*args, self._cp, x, orders, out)
+            args += [b.unrolled_knots, b.degree, b.function_map]
+        _kernels.eval_points_ders(*args, self._cp, x, orders, out)  # type: ignore[call-arg]  # numba Dispatcher stub
         return out.reshape(*lead, orders.shape[0], 3)
 
     def jacobian(self, params: ArrayLike) -> FloatArray:
@@ -394,14 +415,14 @@ class BSplineSolid:
         -------
         points : ndarray, shape (len(u), len(v), len(w), 3)
         """
-        tables = [b.dense(np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel(), operator.index(d))
-                  for b, x, d in zip(self.bases, (u, v, w), nderiv)]
-        return grid_contract(*tables, self._cp)
+        tu, tv, tw = (b.dense(np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel(), operator.index(d))
+                      for b, x, d in zip(self.bases, (u, v, w), nderiv, strict=True))
+        return grid_contract(tu, tv, tw, self._cp)
 
     def jacobian_grid(self, u: ArrayLike, v: ArrayLike, w: ArrayLike) -> FloatArray:
         """Jacobians on the grid u x v x w, shape (len(u), len(v), len(w), 3, 3)."""
         g = [np.atleast_1d(np.asarray(x, dtype=np.float64)).ravel() for x in (u, v, w)]
-        t = [[b.dense(x, 0), b.dense(x, 1)] for b, x in zip(self.bases, g)]
+        t = [[b.dense(x, 0), b.dense(x, 1)] for b, x in zip(self.bases, g, strict=True)]
         cols = [grid_contract(t[0][1], t[1][0], t[2][0], self._cp),
                 grid_contract(t[0][0], t[1][1], t[2][0], self._cp),
                 grid_contract(t[0][0], t[1][0], t[2][1], self._cp)]
@@ -523,7 +544,7 @@ class BSplineSolid:
     def _certify(self, max_depth: int) -> JacobianCertificate:
         q = [3 * p for p in self.degree]  # coefficients per direction
         nodes, inv = [], []
-        for b, qa in zip(self.bases, q):
+        for b, qa in zip(self.bases, q, strict=True):
             br = b.breakpoints
             s = 0.5 - 0.5 * np.cos(np.pi * np.arange(qa) / (qa - 1))  # Chebyshev-Lobatto on [0, 1]
             nodes.append((br[:-1, None] + (br[1:] - br[:-1])[:, None] * s).ravel())
@@ -551,7 +572,7 @@ class BSplineSolid:
         on_axis = np.zeros(len(blocks), dtype=bool)
         if cyl:
             on_axis = (np.arange(len(blocks)) // (nsp[1] * nsp[2])) == 0
-            if np.any(np.abs(blocks[on_axis][:, 0]) > 1e-9 * scale):
+            if np.any(np.abs(blocks[on_axis][:, 0]) > self.tolerances.collapse * scale):
                 on_axis[:] = False  # not actually collapsed: nothing to skip
         lower, undecided, depth = self._bound_blocks(blocks, on_axis, scale, q, max_depth)
         if min_sampled <= 0.0:
@@ -571,7 +592,6 @@ class BSplineSolid:
         """Smallest Bernstein bound over the cells, subdividing the undecided ones (de Casteljau at 1/2)."""
         splits = []
         for qa in q:
-            m = qa - 1
             left = np.array([[math.comb(i, j) / 2.0 ** i if j <= i else 0.0 for j in range(qa)] for i in range(qa)])
             right = left[::-1, ::-1]
             splits.append((left, right))
@@ -606,7 +626,7 @@ class BSplineSolid:
         undecided = bool(np.any(todo))
         return worst, undecided, depth
 
-    def invert(self, points: ArrayLike, *, tol: float = 1e-10) -> tuple[FloatArray, np.ndarray]:
+    def invert(self, points: ArrayLike, *, tol: float | None = None) -> tuple[FloatArray, np.ndarray]:
         """Parameters of points inside the solid: ``(params (N, 3), converged (N,))``.
 
         A KD-tree start on a parameter grid, then damped Newton (Levenberg-Marquardt);
@@ -625,7 +645,7 @@ class BSplineSolid:
         """
         a = _axis_index(axis)
         others = [o for o in range(3) if o != a]
-        weights = [self.bases[o].dense(np.atleast_1d(float(x)))[0] for o, x in zip(others, at)]
+        weights = [self.bases[o].dense(np.atleast_1d(float(x)))[0] for o, x in zip(others, at, strict=True)]
         cp = np.moveaxis(self._cp, a, 0)  # (n_a, n_o1, n_o2, 3)
         ccp = np.einsum("aijd,i,j->ad", cp, weights[0], weights[1])
         return BSplineCurve(self.bases[a], ccp)
@@ -679,15 +699,15 @@ class BSplineSolid:
 
     # ------------------------------------------------------------- refinement
     def _transformed_axis(self, axis: int, new_basis: BSplineBasis, lo: float = 0.0, hi: float = 1.0,
-                          topology: str | None = None) -> "BSplineSolid":
+                          topology: str | None = None) -> BSplineSolid:
         a = transfer_matrix(self.bases[axis], new_basis, lo=lo, hi=hi, tolerances=self.tolerances)
         cp = np.moveaxis(np.tensordot(a, np.moveaxis(self._cp, axis, 0), axes=(1, 0)), 0, axis)
         bases = list(self.bases)
         bases[axis] = new_basis
-        return BSplineSolid._from_bases(bases, np.ascontiguousarray(cp), topology or self.topology,
+        return BSplineSolid.from_bases(bases, np.ascontiguousarray(cp), topology or self.topology,
                                         self.tolerances)
 
-    def insert_knots(self, axis, values: ArrayLike) -> "BSplineSolid":
+    def insert_knots(self, axis, values: ArrayLike) -> BSplineSolid:
         """Exact knot insertion: the same solid with more control points along ``axis``.
 
         ``values`` are normalised parameters in [0, 1].
@@ -695,12 +715,12 @@ class BSplineSolid:
         a = _axis_index(axis)
         return self._transformed_axis(a, self.bases[a].with_knots_inserted(values))
 
-    def elevate_degree(self, axis, times: int = 1) -> "BSplineSolid":
+    def elevate_degree(self, axis, times: int = 1) -> BSplineSolid:
         """Exact degree elevation along ``axis``: the same solid at degree + times."""
         a = _axis_index(axis)
         return self._transformed_axis(a, self.bases[a].elevated(times))
 
-    def refined(self, splits: int = 2) -> "BSplineSolid":
+    def refined(self, splits: int = 2) -> BSplineSolid:
         """Split every knot span into ``splits`` equal parts in every direction (exact)."""
         solid = self
         for a in range(3):
@@ -709,7 +729,7 @@ class BSplineSolid:
             solid = solid.insert_knots(a, new)
         return solid
 
-    def subvolume(self, u=(0.0, 1.0), v=(0.0, 1.0), w=(0.0, 1.0)) -> "BSplineSolid":
+    def subvolume(self, u=(0.0, 1.0), v=(0.0, 1.0), w=(0.0, 1.0)) -> BSplineSolid:
         """The part of the solid over a parameter box, re-parameterised to [0, 1]^3 (exact).
 
         A direction restricted to less than its whole range becomes clamped and
@@ -731,7 +751,7 @@ class BSplineSolid:
         return solid
 
     # ------------------------------------------------------------------ affine
-    def transformed(self, matrix: ArrayLike | None = None, offset: ArrayLike | None = None) -> "BSplineSolid":
+    def transformed(self, matrix: ArrayLike | None = None, offset: ArrayLike | None = None) -> BSplineSolid:
         """The affine image ``x -> matrix @ x + offset`` (exact: applied to the control points)."""
         a = np.eye(3) if matrix is None else np.asarray(matrix, dtype=np.float64)
         b = np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64)
@@ -743,4 +763,4 @@ class BSplineSolid:
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise ShapeError("affine transform: need finite numbers")
         cp = self._cp @ a.T + b
-        return BSplineSolid._from_bases(self.bases, cp, self.topology, self.tolerances)
+        return BSplineSolid.from_bases(self.bases, cp, self.topology, self.tolerances)

@@ -121,13 +121,13 @@ class BoundaryTessellation:
         per = solid.periodic
         if per[1] and res[1] < 3:
             raise ParameterError(f"resolution in v (periodic): got {res[1]}; need at least 3")
-        counts = [r if p else r + 1 for r, p in zip(res, per)]
-        grids = [np.arange(c) / r for c, r in zip(counts, res)]
+        counts = [r if p else r + 1 for r, p in zip(res, per, strict=True)]
+        grids = [np.arange(c) / r for c, r in zip(counts, res, strict=True)]
         node = np.full(counts, -1, dtype=np.int64)
         faces = solid.boundary_faces()
         on = np.zeros(counts, dtype=bool)
         for f in faces:
-            sl = [slice(None)] * 3
+            sl: list[slice | int] = [slice(None)] * 3
             sl[_FACE_AXES[f[0]]] = 0 if f[1] == "0" else counts[_FACE_AXES[f[0]]] - 1
             on[tuple(sl)] = True
         node[on] = np.arange(int(on.sum()))
@@ -226,7 +226,7 @@ class BoundaryTessellation:
         elif out.shape != (self.params.shape[0], nb * 3) or out.dtype != np.float64:
             raise ShapeError(f"out: got {out.shape}; need {(self.params.shape[0], nb * 3)} float64 "
                              "(see batch_buffer)")
-        for f, (a, side, block, owned) in self._face_blocks.items():
+        for f, (a, _side, block, owned) in self._face_blocks.items():
             row, b1, b2 = self._tables[f]
             net = np.einsum(self._FACE_SUBSCRIPTS[a], row, lat)          # (n_e1, n_e2, batch, 3)
             n1, n2 = net.shape[:2]

@@ -26,11 +26,19 @@ class Tolerances:
     transfer : float
         Largest residual accepted when expressing one spline space exactly in a
         refined one (knot insertion, degree elevation, sub-volume extraction).
+    parameter : float
+        How far outside [0, 1] an open direction's parameter may stray by rounding
+        before it is an error (it is clipped); spec ``#parameters``.
+    inversion : float
+        Distance (mm) within which inversion (x to (u, v, w)) and nesting must
+        recover a point.
     """
 
     knot: float = 1e-12
     collapse: float = 1e-9
     transfer: float = 1e-9
+    parameter: float = 1e-12
+    inversion: float = 1e-10
 
 
 DEFAULT_TOLERANCES = Tolerances()

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Sequence, Union
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["ArrayLike", "FloatArray", "IntArray", "Triple"]
+__all__ = ["ArrayLike", "FloatArray", "IntArray"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-Triple = Union[Sequence[int], tuple[int, int, int]]

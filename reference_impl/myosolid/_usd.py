@@ -24,10 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import replacing
 from ._codes import CODES
-from ._document import Muscle, SolidRecord, build_muscle, document_error, to_document
+from ._document import Muscle, SolidRecord, build_muscle, canonical_order, document_error, to_document
 from ._errors import MyosolidError
 from ._fit import Fit
+from ._names import identifier, prim_name
+from ._outputs import SUFFIXES
 from ._solid import axis_spread
 from ._tolerances import DEFAULT_TOLERANCES
 
@@ -146,7 +149,7 @@ def _nurbs_faces(solid):
         surf = solid.boundary_surface(f)
         b1, b2 = surf.bases
         cp = surf.control_points
-        idx1, idx2 = b1._fmap, b2._fmap  # extended (wrapped) control nets for periodic directions
+        idx1, idx2 = b1.function_map, b2.function_map  # extended (wrapped) control nets for periodic directions
         net = cp[np.ix_(idx1, idx2)]
         faces.append((f, b1, b2, net))
     return faces
@@ -168,28 +171,23 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
     from pxr import Kind, Sdf, Usd, UsdGeom, Vt
 
     path = Path(path)
-    if path.suffix not in (".usda", ".usdc", ".usd"):
+    if path.suffix.lower() not in SUFFIXES["usd"]:
         raise MyosolidError(f"{path}: need a .usda, .usdc or .usd file name", code="USD_EXTENSION")
     lods = lods or {"low": (2, 24, 24), "medium": (4, 48, 64), "high": (8, 96, 128)}
     doc = to_document(muscle)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent or ".")
-    os.close(fd)
-    os.unlink(tmp)
-    try:
-        stage = Usd.Stage.CreateNew(tmp)
+    with replacing(path, exists=False) as tmp:
+        stage = Usd.Stage.CreateNew(str(tmp))
         UsdGeom.SetStageMetersPerUnit(stage, 0.001 if doc["units"] == "mm" else 1.0)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if up_axis == "Z" else UsdGeom.Tokens.y)
-        name = "".join(c if c.isalnum() else "_" for c in str(doc["muscle"].get("name", "Muscle"))) or "Muscle"
-        if not name[0].isalpha():
-            name = "M_" + name
-        root = UsdGeom.Xform.Define(stage, f"/{name}")
+        root = UsdGeom.Xform.Define(stage, f"/{identifier(doc['muscle'].get('name'), fallback='Muscle')}")
         stage.SetDefaultPrim(root.GetPrim())
         Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
         header = {k: v for k, v in doc.items() if k not in ("solids", "nesting")}
         _attr(root.GetPrim(), _NS + "document", Sdf.ValueTypeNames.String, _canonical(header), uniform=True)
-        times = sorted((sequence or {}).keys())
+        frames = sequence or {}
+        times = sorted(frames.keys())
         paths = {}
-        for entry, rec in zip(doc["solids"], muscle.solids.values()):
+        for entry, rec in zip(doc["solids"], muscle.solids.values(), strict=True):
             p = root.GetPath().AppendChild(prim_name(rec.id))
             paths[rec.id] = p
             prim = stage.DefinePrim(p, USD_PRIM_TYPE)
@@ -197,7 +195,7 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             sample_params = Fit.for_solid(rec.solid).sample_parameters
             _write_previews(stage, prim, rec.solid, lods, n_fibres, None, sample_params)
             for t in times:
-                s_t = sequence[t].get(rec.id)
+                s_t = frames[t].get(rec.id)
                 if s_t is not None:
                     _attr(prim, _NS + "controlPoints", Sdf.ValueTypeNames.Point3dArray, _vec3d(s_t.control_points),
                           time=t)
@@ -217,53 +215,7 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             stage.WriteFallbackPrimTypes()
         stage.GetRootLayer().Save()
         del stage
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
-
-
-def _alnum(c: str) -> bool:
-    return c.isascii() and c.isalnum()
-
-
-def prim_name(solid_id: str) -> str:
-    """The USD prim name of a solid id (spec ``#usd-names``): an ASCII identifier, injective and reversible.
-
-    ASCII letters and digits are kept (a leading digit is escaped); ``_`` is kept between two of them; every
-    other character ``c`` becomes ``__`` + the lower-case hex code point of ``c`` + ``_``. Ids that are plain
-    identifiers (``posterior``, ``marginal_2_1``) keep their name; ``part-a`` is ``part__2d_a`` and
-    ``part_a`` stays ``part_a``. :func:`solid_id_of` reverses it.
-
-    >>> [prim_name(i) for i in ("part_a", "part-a", "part.a", "1st", "a__b")]
-    ['part_a', 'part__2d_a', 'part__2e_a', '__31_st', 'a__5f___5f_b']
-    """
-    if not isinstance(solid_id, str) or not solid_id:
-        raise MyosolidError(f"solid id {solid_id!r}: need a non-empty string to name its USD prim",
-                            code="USD_PRIM_NAME")
-    out = []
-    for i, c in enumerate(solid_id):
-        keep = _alnum(c) and not (i == 0 and c.isdigit())
-        if c == "_" and 0 < i < len(solid_id) - 1 and _alnum(solid_id[i - 1]) and _alnum(solid_id[i + 1]):
-            keep = True
-        out.append(c if keep else f"__{ord(c):x}_")
-    return "".join(out)
-
-
-def solid_id_of(name: str) -> str:
-    """The solid id a prim name was made from by :func:`prim_name` (its inverse)."""
-    out, i = [], 0
-    while i < len(name):
-        if name.startswith("__", i):
-            end = name.index("_", i + 2)
-            out.append(chr(int(name[i + 2:end], 16)))
-            i = end + 1
-        else:
-            out.append(name[i])
-            i += 1
-    return "".join(out)
 
 
 def _write_solid(prim, entry, rec: SolidRecord) -> None:
@@ -350,8 +302,8 @@ def _write_previews(stage, prim, solid, lods, n_fibres, time, sample_params) -> 
             patch.CreateVVertexCountAttr().Set(int(net.shape[1]))
             patch.CreateUOrderAttr().Set(int(b1.degree + 1))
             patch.CreateVOrderAttr().Set(int(b2.degree + 1))
-            patch.CreateUKnotsAttr().Set(_doubles(b1._t))
-            patch.CreateVKnotsAttr().Set(_doubles(b2._t))
+            patch.CreateUKnotsAttr().Set(_doubles(b1.unrolled_knots))
+            patch.CreateVKnotsAttr().Set(_doubles(b2.unrolled_knots))
             patch.CreateUFormAttr().Set(UsdGeom.Tokens.periodic if b1.periodic else UsdGeom.Tokens.open)
             patch.CreateVFormAttr().Set(UsdGeom.Tokens.periodic if b2.periodic else UsdGeom.Tokens.open)
             patch.CreateURangeAttr().Set((0.0, 1.0))
@@ -411,8 +363,8 @@ def _untrusted_check(layer, folder: Path) -> None:
     from pxr import Sdf
 
     if layer.subLayerPaths:
-        raise MyosolidError(f"{layer.identifier}: sublayers are not accepted in a muscle file ({list(layer.subLayerPaths)})",
-                            code="USD_COMPOSITION_REFUSED")
+        raise MyosolidError(f"{layer.identifier}: sublayers are not accepted in a muscle file "
+                            f"({list(layer.subLayerPaths)})", code="USD_COMPOSITION_REFUSED")
     arcs, outside = [], []
     root = folder.resolve()
 
@@ -446,7 +398,7 @@ def _untrusted_check(layer, folder: Path) -> None:
             for kind, attr in _ARC_LISTS:
                 if getattr(prim, attr).GetAddedOrExplicitItems():
                     arcs.append(f"{path} has {kind}")
-        if isinstance(spec, (Sdf.PrimSpec, Sdf.PropertySpec, Sdf.VariantSetSpec)) or isinstance(spec, Sdf.VariantSpec):
+        if isinstance(spec, (Sdf.PrimSpec, Sdf.PropertySpec, Sdf.VariantSetSpec, Sdf.VariantSpec)):
             target = prim if isinstance(spec, Sdf.VariantSpec) else spec
             check_metadata(str(path), target)
         if isinstance(spec, Sdf.AttributeSpec):
@@ -472,9 +424,9 @@ def _untrusted_check(layer, folder: Path) -> None:
 
 def _text_depth(data: bytes) -> int:
     """Deepest nesting of braces, brackets and parentheses of a .usda text outside double-quoted strings."""
-    from ._validate import _max_depth
+    from ._validate import max_depth
     table = bytes.maketrans(b"()", b"[]")   # one scanner: parentheses count like brackets
-    return _max_depth(data.translate(table), USD_LIMITS["depth"])
+    return max_depth(data.translate(table), USD_LIMITS["depth"])
 
 
 def _precheck(path: Path) -> None:
@@ -505,12 +457,12 @@ def _issue(code: str, message: str):
 
 def _embedded_json(text, where: str):
     """JSON held in a string attribute, read by the document parser (duplicate keys, NaN, limits refused)."""
-    from ._validate import _Collector, _parse
+    from ._validate import Collector, parse_bytes
 
     if not isinstance(text, str):
         raise MyosolidError(f"{where}: not a string", code="USD_NOT_MYOSOLID")
-    col = _Collector()
-    data = _parse(text.encode("utf-8", "surrogatepass"), col)
+    col = Collector()
+    data = parse_bytes(text.encode("utf-8", "surrogatepass"), col)
     if data is None:
         first = next(iter(col.items.values()))
         raise MyosolidError(f"{where}: {first.message}", code=first.code)
@@ -566,7 +518,7 @@ def _stage_to_document(stage) -> dict:
             text = g(_NS + attr).Get()
             if text:
                 entry[key] = _embedded_json(text, f"{prim.GetPath()}.myosolid:{attr}")
-        solids.append(entry)
+        solids.append(canonical_order(entry, "solid"))
         if NESTING_API in prim.GetAppliedSchemas():
             targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
             parent = stage.GetPrimAtPath(targets[0]) if targets else None
@@ -578,11 +530,9 @@ def _stage_to_document(stage) -> dict:
                             "parameters": {"shape": shape, "data": par.ravel().tolist()}})
     out = dict(doc)
     out["solids"] = solids
-    order = ["format", "format_version", "min_reader_version", "generator", "units", "frame", "muscle", "provenance",
-             "solids", "nesting", "extensions_used", "extensions_required", "extras"]
     if nesting:
         out["nesting"] = nesting
-    return {k: out[k] for k in order if k in out} | {k: v for k, v in out.items() if k not in order}
+    return canonical_order(out)
 
 
 def _open_checked(path):
@@ -649,7 +599,7 @@ def _register_validators() -> None:
         if not reg.HasValidator(name):
             reg.RegisterStageValidator(md, task)
 
-    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis)):
+    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis), strict=True):
         make(name, check)
 
 
@@ -667,7 +617,8 @@ def _check_knots(stage):
             knots = prim.GetAttribute(f"{_NS}{a}Knots").Get() or []
             need = n + 1 if per else n + order
             if len(knots) != need:
-                yield prim, "KNOT_COUNT", f"knots in {a}: got {len(knots)} for {n} control points of order {order}; need {need}"
+                yield (prim, "KNOT_COUNT",
+                       f"knots in {a}: got {len(knots)} for {n} control points of order {order}; need {need}")
 
 
 def _check_lattice(stage):
@@ -705,21 +656,22 @@ def _check_axis(stage):
             yield prim, "AXIS_NOT_COLLAPSED", "the u = 0 layer is not one point per w index"
 
 
-def validate_usd(path, *, strict: bool = False, max_issues: int = 100):
+def validate_usd(path, *, strict: bool = False, max_issues: int = 100, return_document: bool = False):
     """Validate a USD muscle file: built-in UsdValidation validators, the project's, then the document checks.
 
     Returns a :class:`Report` with the same codes and format as for JSON documents;
     pointers are prim paths (and, for the document checks, the JSON Pointer of
     the converted document after a ``#``).
     """
-    return _validate_usd(path, strict=strict, max_issues=max_issues)[0]
+    report, doc = _validate_usd(path, strict=strict, max_issues=max_issues)
+    return (report, doc) if return_document else report
 
 
 def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_validators: bool = True):
     """``(report, migrated document or None)``; ``usd_validators`` False skips USD's own validators (import)."""
-    from ._validate import _Collector, _finish, validate_document
+    from ._validate import Collector, finish_report, validate_document
 
-    col = _Collector()
+    col = Collector()
     if usd_validators:
         try:
             register()
@@ -730,10 +682,10 @@ def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_vali
     except MyosolidError as exc:
         if exc.code in ("DOCUMENT_TOO_LARGE", "DOCUMENT_TOO_DEEP", "ARRAY_TOO_LARGE"):
             col.add("USD_UNREADABLE", "", reason=f"[{exc.code}] {exc.args[0]}")
-            return _finish(col, str(path), None, strict, max_issues), None
+            return finish_report(col, str(path), None, strict, max_issues), None
         code = exc.code if exc.code in ("USD_COMPOSITION_REFUSED", "USD_ASSET_OUTSIDE") else "USD_UNREADABLE"
         col.add(code, "", reason=exc.args[0])
-        return _finish(col, str(path), None, strict, max_issues), None
+        return finish_report(col, str(path), None, strict, max_issues), None
     from pxr import UsdValidation
 
     reg = UsdValidation.ValidationRegistry()
@@ -764,16 +716,17 @@ def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_vali
             col.items[(exc.code, "", exc.args[0])] = _issue(exc.code, exc.args[0])
         else:
             col.add("USD_NOT_MYOSOLID", "", reason=exc.args[0])
-        return _finish(col, str(path), None, strict, max_issues), None
+        return finish_report(col, str(path), None, strict, max_issues), None
     except Exception as exc:
         col.add("USD_NOT_MYOSOLID", "", reason=f"{type(exc).__name__}: {exc}")
-        return _finish(col, str(path), None, strict, max_issues), None
+        return finish_report(col, str(path), None, strict, max_issues), None
     migrated = None
     if not any(i.code == "USD_SCHEMA_CHECK" for i in col.items.values()):
-        sub, migrated = validate_document(doc, path=str(path), strict=strict, max_issues=10_000)
+        sub, migrated = validate_document(doc, path=str(path), strict=strict, max_issues=10_000,
+                                          return_document=True)
         root = str(stage.GetDefaultPrim().GetPath())
         for i in sub.issues:
             c = col.items.setdefault((i.code, f"{root}#{i.pointer}", i.message), i)
             c.pointer = f"{root}#{i.pointer}"
-    report = _finish(col, str(path), doc.get("format_version"), strict, max_issues)
+    report = finish_report(col, str(path), doc.get("format_version"), strict, max_issues)
     return report, (migrated if report.valid else None)

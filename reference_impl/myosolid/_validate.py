@@ -14,25 +14,45 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TypedDict
 
 import numpy as np
 
-from ._codes import CODES
-from ._document import FORMAT_VERSION, SUPPORTED_EXTENSIONS, migrate
-from ._errors import MyosolidError
-from ._version import __version__
+from ._basis import BSplineBasis
+from ._codes import CODES, SEVERITIES
+from ._errors import KnotError, MyosolidError
+from ._solid import TOPOLOGY_PERIODIC, BSplineSolid, axis_spread, lattice_mismatch, sample_residual
+from ._tolerances import DEFAULT_TOLERANCES
+from ._versions import FORMAT_VERSION, SUPPORTED_EXTENSIONS, migrate, parse_version
 
 __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_document", "schema_path",
            "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "register_document_check"]
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
-LIMITS = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000, "depth": 64, "number_digits": 400,
-          "list_items": 100_000, "list_containers": 1_000, "solids": 256, "values": 3_000_000,
-          "coordinate_mm": 1e9}
+
+
+class _Limits(TypedDict):
+    """The reader's resource limits: counts and sizes are integers; ``coordinate_mm`` is a magnitude in mm."""
+
+    document_bytes: int
+    array_values: int
+    depth: int
+    number_digits: int
+    list_items: int
+    list_containers: int
+    solids: int
+    values: int
+    coordinate_mm: float
+
+
+LIMITS: _Limits = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_000, "depth": 64,
+                   "number_digits": 400, "list_items": 100_000, "list_containers": 1_000, "solids": 256,
+                   "values": 3_000_000, "coordinate_mm": 1e9}
+SAMPLE_RESIDUAL_RELATIVE = 1e-6   # of the control lattice's bounding-box diagonal (spec #samples)
 CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
@@ -47,7 +67,7 @@ def schema_path(name: str = "document") -> Path:
     return Path(__file__).parent / "schemas" / "1.0" / f"{name}.schema.json"
 
 
-@lru_cache(maxsize=None)
+@cache
 def _validators():
     import jsonschema
     from referencing import Registry, Resource
@@ -136,7 +156,11 @@ class Report:
                 "issues": [i.to_json() for i in self.issues]}
 
 
-class _Collector:
+class Collector:
+    """The issues of one validation, folded by (code, pointer, message). Internal interface: the USD reader
+    (``_usd``) and the document checks (``register_document_check``) add to it; reports come from
+    :func:`finish_report`."""
+
     def __init__(self) -> None:
         self.items: dict[tuple, Issue] = {}
 
@@ -233,7 +257,7 @@ def _float_checked(text: str):
 _STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 
-def _max_depth(data: bytes, limit: int) -> int:
+def max_depth(data: bytes, limit: int) -> int:
     """Deepest nesting of arrays and objects in JSON bytes, brackets inside strings ignored, found before the
     parser sees the bytes: strings are blanked by one linear regular expression, then the brackets alone are
     counted (no recursion)."""
@@ -246,7 +270,7 @@ def _max_depth(data: bytes, limit: int) -> int:
     return int(level.max()) if level.size else 0
 
 
-def _check_tree(doc, col: _Collector) -> bool:
+def _check_tree(doc, col: Collector) -> bool:
     """Lists too long and lone surrogates, walked without recursion; numeric ``data`` arrays are left to the
     array checks. Returns False when the document cannot be read further."""
     ok = True
@@ -297,7 +321,9 @@ def _escape(k: str) -> str:
     return k.replace("~", "~0").replace("/", "~1")
 
 
-def _parse(data: bytes, col: _Collector):
+def parse_bytes(data: bytes, col: Collector):
+    """The read phase (spec #reading, #limits): bytes to a JSON value, or None with the issue added to ``col``.
+    Internal interface: every document parse goes through it, the JSON held in USD attributes included."""
     if len(data) > LIMITS["document_bytes"]:
         col.add("DOCUMENT_TOO_LARGE", size=len(data), limit=LIMITS["document_bytes"])
         return None
@@ -312,16 +338,17 @@ def _parse(data: bytes, col: _Collector):
     if values > LIMITS["values"]:
         col.add("DOCUMENT_TOO_LARGE", size=f"about {values} values", limit=f"{LIMITS['values']} values")
         return None
-    depth = _max_depth(data, LIMITS["depth"])
+    depth = max_depth(data, LIMITS["depth"])
     if depth > LIMITS["depth"]:
         col.add("DOCUMENT_TOO_DEEP", depth=depth, limit=LIMITS["depth"])
         return None
     # Only a number with a three-digit exponent or 300 digits can overflow to infinity: the per-number hook
     # that catches it runs only when the raw text has one (it costs as much as the parse itself).
     lower = data.lower()
-    hook = {"parse_float": _float_checked} if _BIG_EXPONENT.search(lower) or _LONG_DIGITS.search(data) else {}
+    parse_float = _float_checked if _BIG_EXPONENT.search(lower) or _LONG_DIGITS.search(data) else None
     try:
-        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, parse_int=_int, **hook)
+        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, parse_int=_int,
+                         parse_float=parse_float)
     except _TooLong as exc:
         col.add("NUMBER_TOO_LONG", digits=exc.digits, limit=LIMITS["number_digits"])
         return None
@@ -346,21 +373,16 @@ def _parse(data: bytes, col: _Collector):
 
 
 # --------------------------------------------------------------------- version
-def _version(s) -> tuple[int, int] | None:
-    if isinstance(s, str) and len(s) <= 21:
-        parts = s.split(".")
-        if len(parts) == 2 and all(p.isdigit() for p in parts):
-            return int(parts[0]), int(parts[1])
-    return None
 
 
-def _check_version(doc: dict, col: _Collector) -> bool:
+def _check_version(doc: dict, col: Collector) -> bool:
     """Returns False when the document cannot be read further (unknown format or major version)."""
     if doc.get("format") != "myosolid":
         col.add("FORMAT_UNKNOWN", "/format" if "format" in doc else "", got=doc.get("format"))
         return False
-    mine = _version(FORMAT_VERSION)
-    v = _version(doc.get("format_version"))
+    mine = parse_version(FORMAT_VERSION)
+    assert mine is not None  # FORMAT_VERSION is a valid "MAJOR.MINOR"
+    v = parse_version(doc.get("format_version"))
     if v is None:
         col.add("VERSION_INVALID", "/format_version" if "format_version" in doc else "", member="format_version",
                 got=doc.get("format_version"))
@@ -372,7 +394,7 @@ def _check_version(doc: dict, col: _Collector) -> bool:
     if v > mine:
         col.add("VERSION_MINOR_NEWER", "/format_version", got=doc["format_version"], supported=FORMAT_VERSION)
     if "min_reader_version" in doc:
-        m = _version(doc["min_reader_version"])
+        m = parse_version(doc["min_reader_version"])
         if m is None:
             col.add("VERSION_INVALID", "/min_reader_version", member="min_reader_version",
                     got=doc["min_reader_version"])
@@ -400,10 +422,9 @@ def _check_version(doc: dict, col: _Collector) -> bool:
 
 
 # ---------------------------------------------------------------------- schema
-_BIG_ARRAYS = (("control_points",), ("samples", "parameters"), ("samples", "points"))
 
 
-def _stub_arrays(doc: dict, col: _Collector) -> dict:
+def _stub_arrays(doc: dict, col: Collector) -> dict:
     """A shallow copy with the large numeric ``data`` arrays checked natively and replaced by []."""
     out = dict(doc)
 
@@ -474,7 +495,7 @@ def _integers(doc: dict) -> dict:
     return out
 
 
-def _check_schema(doc: dict, col: _Collector, *, newer_minor: bool) -> None:
+def _check_schema(doc: dict, col: Collector, *, newer_minor: bool) -> None:
     validator = _validators()["document"]
     stub = _stub_arrays(doc, col)
     for err in validator.iter_errors(stub):
@@ -485,7 +506,7 @@ _TYPE_NAMES = {"object": "an object", "array": "an array", "string": "a string",
                "integer": "an integer", "boolean": "true or false", "null": "null"}
 
 
-def _map_schema_error(err, col: _Collector, *, newer_minor: bool, strict: bool = False) -> None:
+def _map_schema_error(err, col: Collector, *, newer_minor: bool, strict: bool = False) -> None:
     ptr = _pointer(err.absolute_path)
     kind = err.validator
     if strict:
@@ -506,8 +527,8 @@ def _map_schema_error(err, col: _Collector, *, newer_minor: bool, strict: bool =
             col.add("SCHEMA_UNKNOWN_MEMBER", f"{ptr}/{m}", member=m)
     elif kind == "type":
         need = err.validator_value
-        need = " or ".join(_TYPE_NAMES.get(t, t) for t in (need if isinstance(need, list) else [need]))
-        col.add("SCHEMA_TYPE", ptr, got=_describe(err.instance), need=need)
+        types: list[str] = need if isinstance(need, list) else [need]
+        col.add("SCHEMA_TYPE", ptr, got=_describe(err.instance), need=" or ".join(_TYPE_NAMES.get(t, t) for t in types))
     elif kind == "enum":
         col.add("SCHEMA_ENUM", ptr, got=_describe(err.instance), choices=", ".join(map(str, err.validator_value)))
     elif kind == "const":
@@ -527,7 +548,7 @@ def _map_schema_error(err, col: _Collector, *, newer_minor: bool, strict: bool =
 
 
 # -------------------------------------------------------------------- semantic
-def _coordinates_ok(points, ptr: str, col: _Collector) -> bool:
+def _coordinates_ok(points, ptr: str, col: Collector) -> bool:
     """Coordinates (mm) within the limit: beyond it (1,000 km) geometry overflows float64 on the way to a volume."""
     big = np.flatnonzero(np.abs(points.ravel()) > LIMITS["coordinate_mm"])
     if big.size:
@@ -537,7 +558,7 @@ def _coordinates_ok(points, ptr: str, col: _Collector) -> bool:
     return True
 
 
-def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None, need_last: int | None = None):
+def _array_ok(arr: dict, ptr: str, col: Collector, need_ndim: int | None = None, need_last: int | None = None):
     """Checks shape against data before allocating; returns the ndarray or None."""
     shape, data = arr["shape"], arr["data"]
     size = math.prod(shape)
@@ -559,18 +580,13 @@ def _array_ok(arr: dict, ptr: str, col: _Collector, need_ndim: int | None = None
     return out.reshape(shape)
 
 
-def _check_solid(i: int, s: dict, col: _Collector, certify: str):
-    from ._basis import BSplineBasis
-    from ._errors import KnotError
-    from ._solid import BSplineSolid, axis_spread
-    from ._tolerances import DEFAULT_TOLERANCES
-
+def _check_solid(i: int, s: dict, col: Collector, certify: str):
     ptr = f"/solids/{i}"
     cp = _array_ok(s["control_points"], f"{ptr}/control_points", col, 4, 3)
     if cp is not None and not _coordinates_ok(cp, f"{ptr}/control_points", col):
         cp = None
     topo, per = s["topology"], s["periodic"]
-    need = {"box": [False, False, False], "cylinder": [False, True, False], "tube": [False, True, False]}[topo]
+    need = list(TOPOLOGY_PERIODIC[topo])
     if per != need:
         col.add("TOPOLOGY_PERIODIC", f"{ptr}/periodic", topology=topo, need=need, got=per)
         return None
@@ -589,13 +605,10 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
             col.add("KNOT_COUNT", f"{ptr}/knots/{axis}", message=str(exc))
     if len(bases) < 3 or cp is None:
         return None
-    for a, b in enumerate(bases):
-        if cp.shape[a] != b.n:
-            kind = "one period of n + 1 knots" if b.periodic else "n + degree + 1 knots"
-            col.add("LATTICE_SHAPE", f"{ptr}/control_points/shape", message=(
-                f"control points in {'uvw'[a]}: got {cp.shape[a]} for {b.knots.size} knots of degree {b.degree}; "
-                f"need {b.n} ({kind})"))
-            return None
+    wrong = lattice_mismatch(bases, cp.shape)
+    if wrong is not None:
+        col.add("LATTICE_SHAPE", f"{ptr}/control_points/shape", message=wrong[1])
+        return None
     if topo == "cylinder":
         if not bases[0].clamped_start:
             col.add("AXIS_NOT_CLAMPED", f"{ptr}/knots/u")
@@ -605,7 +618,7 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
         if spread[worst] > DEFAULT_TOLERANCES.collapse * scale:
             col.add("AXIS_NOT_COLLAPSED", f"{ptr}/control_points", k=worst, spread=float(spread[worst]))
             return None
-    solid = BSplineSolid._from_bases(bases, cp, topo)
+    solid = BSplineSolid.from_bases(bases, cp, topo)
     _check_samples(ptr, s, solid, col)
     _check_jacobian(ptr, solid, col, certify)
     group = (s.get("fibres") or {}).get("group")
@@ -614,7 +627,7 @@ def _check_solid(i: int, s: dict, col: _Collector, certify: str):
     return solid
 
 
-def _check_samples(ptr: str, s: dict, solid, col: _Collector) -> None:
+def _check_samples(ptr: str, s: dict, solid, col: Collector) -> None:
     samples = s.get("samples")
     if not samples:
         return
@@ -637,13 +650,12 @@ def _check_samples(ptr: str, s: dict, solid, col: _Collector) -> None:
             col.add("SAMPLES_POINTS_COUNT", f"{ptr}/samples/points/shape", points=pts.shape[0],
                     params=params.shape[0])
             return
-        size = float(np.linalg.norm(np.ptp(solid.control_points.reshape(-1, 3), axis=0))) or 1.0
-        res = float(np.linalg.norm(solid.evaluate(params) - pts, axis=1).max()) if pts.size else 0.0
-        if res > 1e-6 * size:
-            col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=res / size)
+        res, relative = sample_residual(solid, params, pts)
+        if relative > SAMPLE_RESIDUAL_RELATIVE:
+            col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=relative)
 
 
-def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
+def _check_jacobian(ptr: str, solid, col: Collector, certify: str) -> None:
     nodes = int(np.prod([b.n_spans * 3 * b.degree for b in solid.bases]))
     budget = CERTIFY_BUDGET
     if certify.startswith("auto:"):
@@ -678,7 +690,7 @@ def _check_jacobian(ptr: str, solid, col: _Collector, certify: str) -> None:
                 nodes=nodes, budget=budget)
 
 
-def _check_nesting(doc: dict, shapes: dict, col: _Collector) -> None:
+def _check_nesting(doc: dict, shapes: dict, col: Collector) -> None:
     links = doc.get("nesting") or []
     parent_of: dict[str, tuple[str, int]] = {}
     for i, n in enumerate(links):
@@ -728,7 +740,7 @@ def _check_nesting(doc: dict, shapes: dict, col: _Collector) -> None:
             seen.append(cur)
 
 
-def _check_semantics(doc: dict, col: _Collector, certify: str) -> dict:
+def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
     solids: dict = {}
     shapes: dict = {}
     first_index: dict[str, int] = {}
@@ -780,7 +792,7 @@ def register_document_check(check) -> None:
         _DOCUMENT_CHECKS.append(check)
 
 
-def _check_strict(doc: dict, col: _Collector) -> None:
+def _check_strict(doc: dict, col: Collector) -> None:
     for err in _validators()["strict"].iter_errors(doc):
         _map_schema_error(err, col, newer_minor=False, strict=True)
     lic = (doc.get("provenance") or {}).get("license")
@@ -792,10 +804,11 @@ def _check_strict(doc: dict, col: _Collector) -> None:
 
 
 # ------------------------------------------------------------------ entry points
-def _finish(col: _Collector, path: str, version, strict: bool, max_issues: int) -> Report:
-    issues = sorted(col.items.values(), key=lambda i: (("error", "warning", "info", "hint").index(i.severity),
-                                                         i.pointer, i.code))
-    counts = {"error": 0, "warning": 0, "info": 0, "hint": 0}
+def finish_report(col: Collector, path: str, version, strict: bool, max_issues: int) -> Report:
+    """The :class:`Report` of a collector: issues sorted by severity, pointer and code, counts of every one,
+    the list cut at ``max_issues`` (``REPORT_TRUNCATED``). Internal interface (``_usd``)."""
+    issues = sorted(col.items.values(), key=lambda i: (SEVERITIES.index(i.severity), i.pointer, i.code))
+    counts = dict.fromkeys(SEVERITIES, 0)
     for i in issues:
         counts[i.severity] += i.count
     report = Report(path=path, format_version=version, counts=counts, strict=strict)
@@ -810,16 +823,26 @@ def _finish(col: _Collector, path: str, version, strict: bool, max_issues: int) 
 
 
 def validate_document(doc, *, path: str = "<document>", strict: bool = False, certify: str = "auto",
-                      max_issues: int = 100, _col: _Collector | None = None):
-    """Validate a parsed document (a dict). Returns ``(report, migrated_document_or_None)``."""
-    col = _col or _Collector()
+                      max_issues: int = 100, return_document: bool = False):
+    """Validate a parsed document (a dict, as ``json.load`` gives). Returns a :class:`Report`; with
+    ``return_document``, ``(report, migrated document or None)`` (None when the report has an error), like
+    :func:`validate_bytes` and :func:`validate_file`."""
+    report, migrated = _validate_parsed(doc, Collector(), path=path, strict=strict, certify=certify,
+                                        max_issues=max_issues)
+    return (report, migrated) if return_document else report
+
+
+def _validate_parsed(doc, col: Collector, *, path: str, strict: bool, certify: str, max_issues: int):
+    """The layers after reading, into ``col``: ``(report, migrated document or None)``."""
     version = doc.get("format_version") if isinstance(doc, dict) else None
     migrated = None
     try:
         if not isinstance(doc, dict):
             col.add("JSON_NOT_OBJECT", got=type(doc).__name__)
         elif _check_version(doc, col):
-            newer = (_version(doc.get("format_version")) or (0, 0)) > _version(FORMAT_VERSION)
+            mine = parse_version(FORMAT_VERSION)
+            assert mine is not None  # FORMAT_VERSION is a valid "MAJOR.MINOR"
+            newer = (parse_version(doc.get("format_version")) or (0, 0)) > mine
             migrated = migrate(doc)
             _check_schema(migrated, col, newer_minor=newer)
             if not _schema_blocks(col):
@@ -830,11 +853,11 @@ def validate_document(doc, *, path: str = "<document>", strict: bool = False, ce
                 _check_strict(migrated, col)
     except Exception as exc:  # the validator never raises on a document
         col.add("INTERNAL_CHECK_ERROR", reason=f"{type(exc).__name__}: {exc}")
-    report = _finish(col, path, version if isinstance(version, str) else None, strict, max_issues)
+    report = finish_report(col, path, version if isinstance(version, str) else None, strict, max_issues)
     return report, (migrated if report.counts["error"] == 0 else None)
 
 
-def _schema_blocks(col: _Collector, *, nesting: bool = False) -> bool:
+def _schema_blocks(col: Collector, *, nesting: bool = False) -> bool:
     """Schema errors outside the solids and nesting stop the semantic layer (it needs their structure); with
     ``nesting``, any schema error at the nesting links or the solids list itself stops the nesting checks."""
     for i in col.items.values():
@@ -850,13 +873,12 @@ def _schema_blocks(col: _Collector, *, nesting: bool = False) -> bool:
 def validate_bytes(data: bytes, *, path: str = "<bytes>", strict: bool = False, certify: str = "auto",
                    max_issues: int = 100, return_document: bool = False):
     """Validate raw bytes of a document. Returns a :class:`Report` (and the migrated document if asked)."""
-    col = _Collector()
-    doc = _parse(data, col)
+    col = Collector()
+    doc = parse_bytes(data, col)
     if doc is None:
-        report = _finish(col, path, None, strict, max_issues)
+        report = finish_report(col, path, None, strict, max_issues)
         return (report, None) if return_document else report
-    report, migrated = validate_document(doc, path=path, strict=strict, certify=certify, max_issues=max_issues,
-                                         _col=col)
+    report, migrated = _validate_parsed(doc, col, path=path, strict=strict, certify=certify, max_issues=max_issues)
     return (report, migrated) if return_document else report
 
 
@@ -873,21 +895,21 @@ def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issu
             raise OSError(0, "not a regular file (a device, a pipe or a folder)")
         size = p.stat().st_size
         if size > LIMITS["document_bytes"]:
-            col = _Collector()
+            col = Collector()
             col.add("DOCUMENT_TOO_LARGE", size=size, limit=LIMITS["document_bytes"])
-            report = _finish(col, str(path), None, strict, max_issues)
+            report = finish_report(col, str(path), None, strict, max_issues)
             return (report, None) if return_document else report
         with open(p, "rb") as fh:              # capped: a device or a growing file reports no honest size
             data = fh.read(LIMITS["document_bytes"] + 1)
         if len(data) > LIMITS["document_bytes"]:
-            col = _Collector()
+            col = Collector()
             col.add("DOCUMENT_TOO_LARGE", size=f"more than {LIMITS['document_bytes']}", limit=LIMITS["document_bytes"])
-            report = _finish(col, str(path), None, strict, max_issues)
+            report = finish_report(col, str(path), None, strict, max_issues)
             return (report, None) if return_document else report
     except OSError as exc:
-        col = _Collector()
+        col = Collector()
         col.add("FILE_UNREADABLE", reason=exc.strerror or str(exc))
-        report = _finish(col, str(path), None, strict, max_issues)
+        report = finish_report(col, str(path), None, strict, max_issues)
         return (report, None) if return_document else report
     return validate_bytes(data, path=str(path), strict=strict, certify=certify, max_issues=max_issues,
                           return_document=return_document)

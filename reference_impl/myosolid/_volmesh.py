@@ -128,7 +128,7 @@ def _resolution(resolution, periodic=(False, False, False)) -> tuple[int, int, i
     res = tuple(int(r) for r in (resolution if isinstance(resolution, (list, tuple)) else (resolution,) * 3))
     if len(res) != 3 or min(res) < 1:
         raise ParameterError(f"resolution: got {resolution!r}; need three positive integers")
-    for a, (r, p) in enumerate(zip(res, periodic)):
+    for a, (r, p) in enumerate(zip(res, periodic, strict=True)):
         if p and r < 3:
             raise ParameterError(f"resolution: got {r} cells around the periodic direction {'uvw'[a]}; need at least 3")
     return res
@@ -136,7 +136,7 @@ def _resolution(resolution, periodic=(False, False, False)) -> tuple[int, int, i
 
 def _grids(res, periodic, u_lines=()) -> list[np.ndarray]:
     """Node parameters along u, v, w: uniform, plus the extra u lines (nested solids' radii)."""
-    grids = [np.arange(r if p else r + 1) / r for r, p in zip(res, periodic)]
+    grids = [np.arange(r if p else r + 1) / r for r, p in zip(res, periodic, strict=True)]
     if len(u_lines) and not periodic[0]:
         extra = [x for x in u_lines if 0 < x < 1 and np.min(np.abs(grids[0] - x)) > 0.25 / res[0]]
         grids[0] = np.unique(np.concatenate([grids[0], extra]))
@@ -155,7 +155,8 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
     per = solid.periodic
     res = _resolution(resolution, per)
     grids = _grids(res, per, u_lines)
-    res = tuple(len(g) - (0 if p else 1) for g, p in zip(grids, per))
+    # cells per direction (the extra u lines included)
+    ru, rv, rw = (len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True))
     counts = [len(g) for g in grids]
     node = np.arange(int(np.prod(counts))).reshape(counts)
     cyl = solid.topology == "cylinder"
@@ -166,7 +167,6 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
     gi = np.unravel_index(uniq, counts)
     params = np.stack([grids[0][gi[0]], grids[1][gi[1]], grids[2][gi[2]]], -1)
     points = solid.evaluate(params)
-    ru, rv, rw = res
     nv = counts[1]
     ii, jj, kk = np.meshgrid(np.arange(ru), np.arange(rv), np.arange(rw), indexing="ij")
     order = np.lexsort((ii.ravel(), jj.ravel(), kk.ravel()))   # k slowest, then j, then i
@@ -180,7 +180,7 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
     hex_cells = np.stack([n(*o, hexes) for o in _HEX], -1)
     wedge_cells = np.stack([n(0, 0, 0, wedge), n(1, 0, 0, wedge), n(1, 1, 0, wedge),
                             n(0, 0, 1, wedge), n(1, 0, 1, wedge), n(1, 1, 1, wedge)], -1)
-    ends = [np.append(g, 1.0) if p else g for g, p in zip(grids, per)]
+    ends = [np.append(g, 1.0) if p else g for g, p in zip(grids, per, strict=True)]
     centre = np.stack([(ends[0][ii] + ends[0][ii + 1]) / 2, (ends[1][jj] + ends[1][jj + 1]) / 2,
                        (ends[2][kk] + ends[2][kk + 1]) / 2], -1)
     J = solid.jacobian(centre)
@@ -222,7 +222,8 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
         pfib[bad] = 0.0
     return VolumeMesh(points, cells,
                       cell_data={"fiber": data_f, "cross_fiber": data_c,
-                                 "fibre_group": {t: np.full(len(c), group_id, dtype=np.int32) for t, c in cells.items()},
+                                 "fibre_group": {t: np.full(len(c), group_id, dtype=np.int32)
+                                                 for t, c in cells.items()},
                                  "solid_id": {t: np.full(len(c), solid_id, dtype=np.int32) for t, c in cells.items()},
                                  "body": {t: np.zeros(len(c), dtype=np.int32) for t, c in cells.items()},
                                  "grid_cell": {t: cell_index[t].astype(np.int32) for t in cells}},
@@ -266,7 +267,7 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
         ``EXPORT_ELEMENT_INVERTED`` (naming the first bad element) or ``EXPORT_VOLUME_UNRESOLVED`` when
         ``max_cells`` is reached first.
     """
-    res = _resolution(resolution, solid.periodic)
+    res: tuple[int, ...] = _resolution(resolution, solid.periodic)
     exact = solid.volume()
 
     def measure(r):
@@ -433,7 +434,7 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     for name in ("origin", "insertion"):
         sets[name] = np.concatenate([m.point_sets[name] + off for m, off in parts])
         if len(ids) > 1:
-            for (m, off), i in zip(parts, ids):
+            for (m, off), i in zip(parts, ids, strict=True):
                 sets[f"{i}_{name}"] = m.point_sets[name] + off
     for name in ("fiber", "cross_fiber"):   # 0/0 where dV/dw (or dV/du off the fibre) vanishes: never written
         for t in types:

@@ -10,6 +10,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -185,7 +186,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from ._document import load
 
     muscle = load(args.file)
-    solids = []
+    solids: list[dict[str, Any]] = []
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for rec in muscle.solids.values():
         s = rec.solid
@@ -196,11 +197,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
                        "control_points": s.n_control_points, "volume_mm3": s.volume(),
                        "fibre_group": rec.fibre_group, "bounding_box_mm": b.tolist(),
                        "samples": None if rec.sample_parameters is None else int(rec.sample_parameters.shape[0])})
-    info = {"file": str(args.file), "format_version": muscle.format_version, "muscle": muscle.muscle,
-            "units": muscle.units, "frame": muscle.frame.get("description"), "solids": solids,
-            "fibre_groups": muscle.fibre_groups(), "bounding_box_mm": [lo.tolist(), hi.tolist()],
-            "nesting": [{"child": n.child, "parent": n.parent, "stores": n.stores} for n in muscle.nesting],
-            "license": (muscle.provenance or {}).get("license")}
+    info: dict[str, Any] = {
+        "file": str(args.file), "format_version": muscle.format_version, "muscle": muscle.muscle,
+        "units": muscle.units, "frame": muscle.frame.get("description"), "solids": solids,
+        "fibre_groups": muscle.fibre_groups(), "bounding_box_mm": [lo.tolist(), hi.tolist()],
+        "nesting": [{"child": n.child, "parent": n.parent, "stores": n.stores} for n in muscle.nesting],
+        "license": (muscle.provenance or {}).get("license")}
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -210,9 +212,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"  frame: {info['frame']}")
     if info["license"]:
         print(f"  licence: {info['license']}")
-    for s in solids:
-        print(f"  solid {s['id']}: {s['topology']}, lattice {'x'.join(map(str, s['lattice']))}, degree "
-              f"{tuple(s['degree'])}, volume {s['volume_mm3'] / 1000:.3f} cm^3, fibre group {s['fibre_group']}")
+    for e in solids:
+        print(f"  solid {e['id']}: {e['topology']}, lattice {'x'.join(map(str, e['lattice']))}, degree "
+              f"{tuple(e['degree'])}, volume {e['volume_mm3'] / 1000:.3f} cm^3, fibre group {e['fibre_group']}")
     print(f"  bounding box (mm): {np.round(lo, 2).tolist()} to {np.round(hi, 2).tolist()}")
     for n in info["nesting"]:
         print(f"  nesting: {n['child']} in {n['parent']} (stores {n['stores']})")
@@ -223,9 +225,8 @@ def _cmd_format(args: argparse.Namespace) -> int:
     """Rewrite documents in canonical form (or, with --check, list those that are not)."""
     import json
 
-    from ._document import dumps
     from ._atomic import atomic_write_text
-
+    from ._document import dumps
     from ._validate import validate_bytes
 
     _existing(*args.paths)
@@ -514,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("catalogue", help="rebuild the soleus catalogue", description=_cmd_catalogue.__doc__)
     csub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    b = csub.add_parser("build", help="rebuild every entry from the bundled sources", description=_cmd_catalogue.__doc__)
+    b = csub.add_parser("build", help="rebuild every entry from the bundled sources",
+                        description=_cmd_catalogue.__doc__)
     b.add_argument("--out", help="folder to write to (default: muscles/ of the checkout)")
     b.add_argument("--only", nargs="+", metavar="ID", help="rebuild only these entries (index.json untouched)")
     b.set_defaults(func=_cmd_catalogue)
@@ -546,12 +548,9 @@ def main(argv: list[str] | None = None) -> int:
     except MyosolidError as exc:
         print(f"myosolid: error [{exc.code}]: {exc.args[0]}", file=sys.stderr)
         return 1
-    except FileNotFoundError as exc:
+    except OSError as exc:   # a missing file is a usage error (2); one that cannot be read, a failure (1)
         print(f"myosolid: error [FILE_UNREADABLE]: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"myosolid: error [FILE_UNREADABLE]: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, FileNotFoundError) else 1
     except KeyboardInterrupt:
         print("myosolid: interrupted", file=sys.stderr)
         return 2

@@ -498,4 +498,5 @@ if __name__ == "__main__":
     if check and stale:
         print("stale conformance files:\n  " + "\n  ".join(stale))
         sys.exit(1)
-    print(f"conformance corpus {'checked' if check else 'written'}: {len(stale)} files {'stale' if check else 'changed'}")
+    what, state = ("checked", "stale") if check else ("written", "changed")
+    print(f"conformance corpus {what}: {len(stale)} files {state}")
