@@ -27,7 +27,7 @@ repos:
         pass_filenames: false
         files: ^(tests/conformance/|reference_impl/myosolid/)
       - id: catalogue-canonical
-        name: catalogue documents in canonical form
+        name: catalogue, example and valid corpus documents in canonical form
         entry: .venv/bin/myosolid format --check
         language: system
-        files: \.myosolid\.json$
+        files: ^(muscles|tests/conformance/valid|spec/1\.0/examples)/.*\.myosolid\.json$

@@ -620,8 +620,9 @@ class TestValidationCoverage:
         golden = set(_codes_in(json.loads(GOLDEN.read_text(encoding="utf-8"))))
         live = {c for c, e in CODES.items() if e.phase in VALIDATION_PHASES and not e.deprecated}
         missing = live - _expected_codes() - golden - set(TRIGGERED_ELSEWHERE) - set(PENDING)
-        assert not missing, f"validation codes no conformance case, golden report or named test triggers: " \
-                            f"{sorted(missing)}"
+        assert not missing, (f"validation codes that nothing triggers: {sorted(missing)}; add a case to "
+                             "tests/conformance/generate.py (or, if no document file can hold it, name the test that "
+                             "triggers it in TRIGGERED_ELSEWHERE in tests/test_codes.py)")
 
     @pytest.mark.parametrize("code", sorted(TRIGGERED_ELSEWHERE))
     def test_named_tests_exist_and_name_their_code(self, code):

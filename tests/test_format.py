@@ -140,7 +140,9 @@ class TestSpecAndSchema:
     def test_every_code_has_an_anchor(self):
         prose = (ROOT / "spec" / "1.0" / "format.md").read_text()
         for c in ms.CODES.values():
-            assert f'<a id="{c.anchor}"></a>' in prose, c.code
+            assert f'<a id="{c.anchor}"></a>' in prose, \
+                f"{c.code}: its rule's anchor <a id=\"{c.anchor}\"></a> is not in spec/1.0/format.md; " \
+                "write the rule there"
 
     def test_schemas_are_valid_and_versioned(self):
         for name in ("document", "strict", "report", "catalogue"):
@@ -341,6 +343,20 @@ class TestLoadSave:
         assert main(["format", str(p)]) == 0
         assert main(["format", "--check", str(p)]) == 0
         assert "not canonical" in capsys.readouterr().out
+
+    def test_format_reports_every_invalid_document_and_rewrites_the_rest(self, tmp_path, capsys):
+        bad = [tmp_path / f"bad{n}.myosolid.json" for n in range(2)]
+        for b, case in zip(bad, ("left_handed", "knot_count"), strict=True):
+            b.write_bytes((CORPUS / "invalid" / f"{case}.myosolid.json").read_bytes())
+        good = tmp_path / "good.myosolid.json"
+        good.write_text(json.dumps(json.loads((CORPUS / "valid" / "tube.myosolid.json").read_text())))
+        before = [b.read_bytes() for b in bad]
+        assert main(["format", "--check", str(tmp_path)]) == 1
+        err = capsys.readouterr().err
+        assert all(f"{b}: not checked (invalid)" in err for b in bad)    # both, not only the first
+        assert main(["format", str(tmp_path)]) == 1                    # the invalid ones stay as they are
+        assert [b.read_bytes() for b in bad] == before
+        assert main(["format", "--check", str(good)]) == 0             # the valid one was rewritten
 
     def test_save_refuses_nan_and_leaves_nothing(self, tmp_path):
         muscle = _random_muscle(np.random.default_rng(2))

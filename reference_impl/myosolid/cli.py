@@ -231,15 +231,17 @@ def _cmd_format(args: argparse.Namespace) -> int:
 
     _existing(*args.paths)
     paths = _document_paths(args.paths)
-    changed = 0
+    changed = invalid = 0
     for p in paths:
         data = p.read_bytes()
-        report = validate_bytes(data, path=str(p), certify="never")
+        report = validate_bytes(data, path=str(p), certify="auto:0")   # det J sampled, not proven: cheap
         if report.counts["error"]:   # the validator's verdict: a document load would refuse is never rewritten
             first = next(i for i in report.issues if i.severity == "error")
-            print(f"{p}: not rewritten: {report.counts['error']} errors, first [{first.code}] {first.pointer or '/'}: "
-                  f"{first.message}; run myosolid validate", file=sys.stderr)
-            return 1
+            invalid += 1
+            print(f"{p}: not {'checked' if args.check else 'rewritten'} (invalid): {report.counts['error']} errors, "
+                  f"first [{first.code}] {first.pointer or '/'}: {first.message}; run myosolid validate",
+                  file=sys.stderr)
+            continue
         text = data.decode("utf-8-sig")
         doc = json.loads(text)
         canon = dumps(doc)
@@ -250,11 +252,12 @@ def _cmd_format(args: argparse.Namespace) -> int:
             else:
                 atomic_write_text(p, canon)
                 print(f"{p}: reformatted")
+    bad = f", {invalid} invalid (left as they are)" if invalid else ""
     if args.check:
-        print(f"{len(paths)} files checked, {changed} not canonical")
-        return 1 if changed else 0
-    print(f"{len(paths)} files, {changed} reformatted")
-    return 0
+        print(f"{len(paths)} files checked, {changed} not canonical{bad}")
+        return 1 if changed or invalid else 0
+    print(f"{len(paths)} files, {changed} reformatted{bad}")
+    return 1 if invalid else 0
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
