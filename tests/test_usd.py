@@ -182,6 +182,12 @@ class TestRoundTrip:
             assert n.isascii() and Sdf.Path.IsValidIdentifier(n), (i, n)
             assert _names.solid_id_of(n) == i
 
+    @pytest.mark.parametrize("name", ["a__zz_b", "x__", "a__110000_", "__"])
+    def test_names_no_id_could_make_are_refused(self, name):
+        with pytest.raises(ms.MyosolidError) as info:
+            _names.solid_id_of(name)
+        assert info.value.code == "USD_PRIM_NAME"
+
     def test_empty_id_has_no_prim_name(self):
         with pytest.raises(ms.MyosolidError) as info:
             _names.prim_name("")

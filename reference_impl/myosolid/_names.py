@@ -52,12 +52,18 @@ def prim_name(solid_id: str) -> str:
 
 
 def solid_id_of(name: str) -> str:
-    """The solid id a prim name was made from by :func:`prim_name` (its inverse)."""
+    """The solid id a prim name was made from by :func:`prim_name` (its inverse); ``USD_PRIM_NAME`` for a name
+    :func:`prim_name` cannot have made."""
     out, i = [], 0
     while i < len(name):
         if name.startswith("__", i):
-            end = name.index("_", i + 2)
-            out.append(chr(int(name[i + 2:end], 16)))
+            end = name.find("_", i + 2)
+            digits = name[i + 2:end] if end > 0 else ""
+            if not digits or len(digits) > 6 or any(c not in "0123456789abcdef" for c in digits) \
+                    or int(digits, 16) > 0x10FFFF:
+                raise MyosolidError(f"prim name {name!r}: {name[i:i + 12]!r} is no __HEX_ escape",
+                                    code="USD_PRIM_NAME")
+            out.append(chr(int(digits, 16)))
             i = end + 1
         else:
             out.append(name[i])

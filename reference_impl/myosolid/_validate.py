@@ -194,8 +194,13 @@ def _jsonable(v):
     return str(v)
 
 
+def _escape(k: str) -> str:
+    """One JSON Pointer reference token (RFC 6901): ``~`` as ``~0``, ``/`` as ``~1``."""
+    return k.replace("~", "~0").replace("/", "~1")
+
+
 def _pointer(parts: Iterable) -> str:
-    return "".join("/" + str(p).replace("~", "~0").replace("/", "~1") for p in parts)
+    return "".join("/" + _escape(str(p)) for p in parts)
 
 
 # ------------------------------------------------------------------------ read
@@ -315,10 +320,6 @@ def _unicode(s: str) -> bool:
 
 def _lone(s: str) -> str:
     return next(f"U+{ord(c):04X}" for c in s if 0xD800 <= ord(c) <= 0xDFFF)
-
-
-def _escape(k: str) -> str:
-    return k.replace("~", "~0").replace("/", "~1")
 
 
 def parse_bytes(data: bytes, col: Collector):
