@@ -396,6 +396,24 @@ def _(tmp, mp):
     ms.preserve_volume(s, fixed=np.ones(s.shape, dtype=bool), target=2.0)
 
 
+@trigger("REFIT_AXIS_SPLIT")
+def _(tmp, mp):
+    s = ms.cylinder(shape=(4, 8, 6))
+    fit = ms.Fit.for_solid(s)
+    samples = s.evaluate(fit.sample_parameters)
+    samples[1] += 1.0                 # sample (0, 1, 1): one axis copy moved alone
+    fit.refit(samples)
+
+
+@trigger("REFIT_FOLDED")
+def _(tmp, mp):
+    s = ms.cylinder(shape=(4, 8, 6))
+    fit = ms.Fit.for_solid(s)
+    samples = s.evaluate(fit.sample_parameters)
+    i = np.ravel_multi_index((2, 3, 3), s.shape)
+    fit.solid(fit.move_samples(samples, [i], [samples[i] * [-3.0, -3.0, 1.0]]), certify=True)
+
+
 # exports
 @trigger("EXPORT_SUFFIX_MISMATCH")
 def _(tmp, mp):
@@ -545,7 +563,8 @@ class TestTriggers:
     CLI = {"PARAMETER_INVALID": (["export", str(BOX), "--to", "stl", "--kind", "tet", "-o", "{tmp}/m.stl"], 2),
            "EXPORT_SUFFIX_MISMATCH": (["export", str(BOX), "--to", "stl", "-o", "{tmp}/m.obj"], 2),
            "FILE_UNREADABLE": (["info", "{tmp}/missing.myosolid.json"], 2),
-           "SOURCE_NOT_FOUND": (["demo", "-o", "{tmp}/demo"], 1)}
+           "SOURCE_NOT_FOUND": (["demo", "-o", "{tmp}/demo"], 1),
+           "USD_EXTENSION": (["animate", str(BOX), "--pull-insertion", "1", "-o", "{tmp}/m.usdz"], 2)}
 
     @pytest.mark.parametrize("code", sorted(CLI))
     def test_the_command_line_prints_codes(self, code, tmp_path, monkeypatch, capsys):

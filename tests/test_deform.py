@@ -157,6 +157,105 @@ class TestViscoelasticNetwork:
         assert np.allclose(vols, v0, rtol=1e-10)
 
 
+    def test_step_solves_backward_euler(self):
+        """Converged projective dynamics is the backward-Euler step: its residual, written with the direct
+        Kelvin-Voigt forces (``forces``, no projection), vanishes."""
+        s, fit, net = _network(stiffness=80.0, damping=0.7, mass=0.5)
+        net.fix(fit.sample_parameters[:, 2] == 0.0)
+        rng = np.random.default_rng(3)
+        net.x = net.x + rng.normal(scale=0.3, size=net.x.shape) * ~net.fixed[:, None]
+        net.v = rng.normal(scale=2.0, size=net.x.shape) * ~net.fixed[:, None]
+        net.external[:] = rng.normal(scale=0.5, size=net.x.shape)
+        x0, v0, dt = net.x.copy(), net.v.copy(), 0.02
+        net.step(dt, iterations=400)
+        free = ~net.fixed
+        r = net.mass[:, None] * (net.x - x0 - dt * v0) / dt ** 2 - net.forces(net.x, (net.x - x0) / dt)
+        scale = np.abs(net.mass[:, None] * (net.x - x0) / dt ** 2).max()
+        assert np.abs(r[free]).max() < 1e-9 * scale
+        # fewer iterations approach it steadily (the local/global iteration converges)
+        errors = []
+        for its in (1, 3, 10):
+            other = _network(stiffness=80.0, damping=0.7, mass=0.5)[2]
+            other.fix(fit.sample_parameters[:, 2] == 0.0)
+            other.x, other.v, other.external[:] = x0.copy(), v0.copy(), net.external
+            other.step(dt, iterations=its)
+            errors.append(np.abs(other.x - net.x).max())
+        assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-2 * np.abs(net.x - x0).max()
+
+    def test_factorised_once_per_dt_material_and_fixed_set(self):
+        s, fit, net = _network()
+        origin = fit.sample_parameters[:, 2] == 0.0
+        insertion = fit.sample_parameters[:, 2] == 1.0
+        net.fix(origin)
+        start = s.evaluate(fit.sample_parameters)[insertion]
+        for n in range(20):   # a driven insertion: new positions every step, the same fixed set
+            net.fix(insertion, start + [0.0, 0.0, 0.1 * (n + 1)])
+            net.step(0.01)
+        assert net.factorisations == 1
+        net.step(0.02)
+        assert net.factorisations == 2
+        net.stiffness[0] *= 2.0    # per-unit material
+        net.step(0.02)
+        assert net.factorisations == 3
+        # the driven samples went where they were put, and stayed there
+        assert np.abs(net.sample_points()[insertion] - (start + [0.0, 0.0, 2.0])).max() == 0.0
+        net.release(insertion)
+        net.step(0.02)
+        assert net.factorisations == 4
+
+    def test_fixed_samples_never_move_while_volume_is_kept(self):
+        s, fit, net = _network(stiffness=20.0, damping=2.0)
+        origin = fit.sample_parameters[:, 2] == 0.0
+        insertion = fit.sample_parameters[:, 2] == 1.0
+        net.fix(origin)
+        held = net.sample_points()[origin].copy()
+        start = s.evaluate(fit.sample_parameters)[insertion]
+        v0 = s.volume()
+        errors = []
+        for n in range(40):
+            net.fix(insertion, start + [0.0, 0.0, 0.25 * min(n + 1, 20)])
+            net.step(0.02)
+            info = net.project_volume(v0)
+            solid = net.solid()
+            # measured by the other quadrature (det J over the volume), not the rule the projection used
+            errors.append(abs(solid.signed_volume(method="jacobian") - v0) / v0)
+            assert info.relative_error <= 1e-12
+            assert np.array_equal(net.sample_points()[origin], held)
+            assert np.array_equal(net.sample_points()[insertion], start + [0.0, 0.0, 0.25 * min(n + 1, 20)])
+        assert max(errors) <= 1e-9
+        # the length went up by 5 mm with the volume kept: the muscle got thinner in the middle
+        mid = [[1.0, v, 0.5] for v in np.linspace(0, 1, 8, endpoint=False)]
+        assert np.linalg.norm(solid.evaluate(mid)[:, :2], axis=1).mean() < np.linalg.norm(
+            s.evaluate(mid)[:, :2], axis=1).mean()
+
+    def test_run_keeps_volume_without_moving_attachments(self):
+        s, fit, net = _network(stiffness=20.0, damping=2.0)
+        origin = fit.sample_parameters[:, 2] == 0.0
+        net.fix(origin)
+        held = net.sample_points()[origin].copy()
+        net.external[np.unique(net.node_of_sample(np.flatnonzero(fit.sample_parameters[:, 2] == 1.0))), 2] = 2.0
+        v0 = s.volume()
+        vols, msgs = [], []
+        net.run(0.05, 10, keep_volume=v0, callback=lambda n, nw, sol: vols.append(sol.volume()),
+                progress=msgs.append)
+        assert np.allclose(vols, v0, rtol=1e-10)
+        assert np.array_equal(net.sample_points()[origin], held)
+        assert msgs and msgs[-1].startswith("network step 10/10")
+
+    def test_bad_arguments(self):
+        s, fit, net = _network()
+        for bad in (0.0, -1.0, float("nan")):
+            with pytest.raises(ms.ParameterError):
+                net.step(bad)
+        with pytest.raises(ms.ParameterError):
+            net.step(0.01, iterations=0)
+        with pytest.raises(ms.ShapeError):
+            net.fix(np.ones(3, dtype=bool))
+        net.fix(np.ones(fit.n_samples, dtype=bool))
+        with pytest.raises(ms.ParameterError):
+            net.step(0.01)
+
+
 class TestInversion:
     def test_recovers_points_inside(self):
         s = _lumpy_cylinder(3)
@@ -233,6 +332,50 @@ class TestNesting:
         with pytest.raises(ms.MyosolidError) as info:
             ms.link_common_points(sa, sb + 100.0)
         assert info.value.code == "NO_COMMON_POINTS"
+
+    def test_kept_nesting_equals_a_fresh_refit_on_the_catalogue(self):
+        """Every compartment of the VHM soleus after a parent move, through the kept tables and fits, equals
+        the child refitted from scratch (a new Fit, the parent evaluated point by point) to 1e-9 mm."""
+        from pathlib import Path
+        m = ms.load(Path(__file__).parents[1] / "muscles/vhm-right-soleus/vhm-right-soleus.myosolid.json")
+        whole = m.solids["whole"].solid
+        rng = np.random.default_rng(5)
+        d = rng.normal(scale=0.3, size=whole.control_points.shape)
+        d[0] = d[0, :1]
+        moved = whole.with_control_points(whole.control_points + d)
+        nest = ms.Nesting(m)
+        out = nest.update({"whole": moved})
+        assert set(out) == set(m.solids)
+        for link in m.nesting:
+            child = m.solids[link.child].solid
+            fresh = ms.Fit(child.bases, child.topology).solid(moved.evaluate(link.parameters.reshape(-1, 3)),
+                                                                 method="partitioned")
+            assert np.abs(out[link.child].control_points - fresh.control_points).max() < 1e-9, link.child
+        # the fits are factorised once and kept with the rest children
+        fits = {k: m.solids[k].solid.derived["fit"] for k in out if k != "whole"}
+        nest.update({"whole": moved})
+        ms.nested_solid(m.nesting[0], moved, m.solids[m.nesting[0].child].solid)
+        assert all(m.solids[k].solid.derived["fit"] is f for k, f in fits.items())
+
+    def test_common_points_in_the_same_update(self):
+        a = ms.box((10.0, 10.0, 20.0), shape=(4, 4, 4))
+        b = ms.box((10.0, 10.0, 20.0), origin=(10.0, 0.0, 0.0), shape=(4, 4, 4))
+        inner = ms.box((4.0, 4.0, 8.0), origin=(13.0, 3.0, 6.0), shape=(3, 3, 3), degree=2)
+        link = ms.embed(inner, b, stores="sample_points", child_id="inner", parent_id="b")
+        m = ms.Muscle(solids={i: ms.SolidRecord(i, s, fibre_group="whole") for i, s in
+                              (("a", a), ("b", b), ("inner", inner))},
+                      nesting=[link], muscle={"name": "pair"}, frame={"description": "test"})
+        fa, fb = ms.Fit.for_solid(a), ms.Fit.for_solid(b)
+        sa, sb = a.evaluate(fa.sample_parameters), b.evaluate(fb.sample_parameters)
+        common = ms.link_common_points(sa, sb)
+        nest = ms.Nesting(m, common=[("a", "b", common)])
+        moved_a = fa.solid(sa + [0.0, 0.0, 5.0] * (sa[:, 2:3] / 20.0))
+        out = nest.update({"a": moved_a})
+        assert set(out) == {"a", "b", "inner"}
+        expect_b = fb.solid(common.carry(moved_a.evaluate(fa.sample_parameters), sb))
+        assert np.abs(out["b"].control_points - expect_b.control_points).max() < 1e-12
+        expect_inner = ms.nested_solid(link, expect_b, inner)
+        assert np.abs(out["inner"].control_points - expect_inner.control_points).max() < 1e-9
 
     def test_outside_child_is_refused(self):
         parent, child = self._pair()

@@ -94,3 +94,66 @@ class TestFit:
         with pytest.raises(ms.ShapeError, match=r"^sample points\b") as info:
             fit.refit(np.zeros((7, 3)))
         assert info.value.code == "SHAPE_INVALID"
+
+
+class TestAxisSamples:
+    """A cylinder's n_v axis samples of one w index are one point (spec #refit): moving any copy with
+    ``move_samples`` moves them all, and the refit passes through it; a lone copy moved is refused."""
+
+    def _setup(self):
+        s = _perturbed(SOLIDS["cylinder"](), np.random.default_rng(7))
+        fit = Fit.for_solid(s)
+        return s, fit, s.evaluate(fit.sample_parameters)
+
+    @pytest.mark.parametrize("j", [0, 5, 11])
+    def test_moving_any_copy_moves_the_axis(self, j):
+        s, fit, samples = self._setup()
+        nv, k = s.shape[1], 4
+        index = np.ravel_multi_index((0, j, k), s.shape)
+        target = samples[index] + [2.0, -1.0, 0.5]
+        moved = fit.move_samples(samples, [index], [target])
+        copies = fit.coincident(index)
+        assert sorted(copies) == sorted(np.ravel_multi_index((np.zeros(nv, int), np.arange(nv), np.full(nv, k)),
+                                                             s.shape))
+        solid = fit.solid(moved)
+        # the refitted solid passes through every sample, the moved axis point included, at every v
+        assert np.abs(solid.evaluate(fit.sample_parameters) - moved).max() < 1e-9
+        at = np.array([[0.0, v, fit.sample_grid[2][k]] for v in np.linspace(0, 1, 9)])
+        assert np.abs(solid.evaluate(at) - target).max() < 1e-9
+
+    def test_a_lone_copy_moved_is_refused(self):
+        s, fit, samples = self._setup()
+        moved = samples.copy()
+        moved[np.ravel_multi_index((0, 3, 4), s.shape)] += 2.0
+        with pytest.raises(ms.ShapeError) as info:
+            fit.refit(moved)
+        assert info.value.code == "REFIT_AXIS_SPLIT" and "w index 4" in str(info.value)
+
+    def test_refit_adjoint_is_the_transpose(self):
+        # <refit(s), g> = <s, refit_adjoint(g)> for samples with coincident axis copies, checked against the
+        # dense matrix of the refit built column by column
+        s = ms.cylinder(5.0, 20.0, shape=(3, 5, 4), degree=2)
+        fit = Fit.for_solid(s)
+        rng = np.random.default_rng(8)
+        n = fit.n_samples
+        cols = []
+        for i in range(n):     # the refit of each unit "axis-consistent" basis vector
+            e = np.zeros((n, 3))
+            e[fit.coincident(i), 0] = 1.0
+            cols.append(fit.refit(e)[..., 0].ravel())
+        g = rng.normal(size=(*s.shape, 3))
+        adj = fit.refit_adjoint(g)
+        for i in range(n):
+            expect = np.dot(cols[i], g[..., 0].ravel())
+            got = adj.reshape(-1, 3)[fit.coincident(i), 0].sum()
+            assert got == pytest.approx(expect, rel=1e-10, abs=1e-12)
+
+    def test_certified_refit_refuses_a_fold(self):
+        s, fit, samples = self._setup()
+        assert fit.solid(samples, certify=True).jacobian_certificate().positive
+        i = np.ravel_multi_index((2, 3, 5), s.shape)
+        moved = fit.move_samples(samples, [i], [samples[i] + [60.0, 0.0, 0.0]])
+        assert fit.solid(moved).jacobian_certificate().status == "folded"   # nothing said without certify
+        with pytest.raises(ms.MyosolidError) as info:
+            fit.solid(moved, certify=True)
+        assert info.value.code == "REFIT_FOLDED"

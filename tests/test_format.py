@@ -108,6 +108,19 @@ class TestConformance:
         r = V.validate_file(CORPUS / "valid" / "box_minimal.myosolid.json")
         assert r.codes() == ["INTERNAL_CHECK_ERROR"] and "deliberate" in r.issues[0].message
 
+    def test_internal_error_of_a_nesting_link(self, monkeypatch):
+        """A nesting link's axis check that cannot run is reported at the link; the solids' checks stand."""
+        axis_split = V._axis_split
+
+        def boom(lattice):
+            if sys._getframe(1).f_code.co_name == "_check_nesting":
+                raise RuntimeError("deliberate")
+            return axis_split(lattice)
+        monkeypatch.setattr(V, "_axis_split", boom)
+        r = V.validate_file(CORPUS / "valid" / "nested_samples.myosolid.json")
+        assert [(i.code, i.pointer) for i in r.issues] == [("INTERNAL_CHECK_ERROR", "/nesting/0")]
+        assert "deliberate" in r.issues[0].message
+
     def test_unmapped_schema_keyword(self):
         class Err:
             validator, validator_value, absolute_path, instance, message, schema = "dependentRequired", {}, [], {}, \
@@ -136,6 +149,16 @@ class TestSpecAndSchema:
                     assert anchor in ids[name], f"{f.name}: {target}#{anchor}"
                     checked += 1
         assert checked > 150
+
+    def test_revision_is_stated_alike(self):
+        """The spec's revision line and its #changes, the corpus README, the changelog and the reader's
+        ``SPEC_REVISION`` name one revision."""
+        from myosolid._versions import SPEC_REVISION
+        prose = (ROOT / "spec" / "1.0" / "format.md").read_text()
+        assert f"\nRevision {SPEC_REVISION} (" in prose
+        assert f"\n**{SPEC_REVISION}** (" in prose.split('<a id="changes"></a>')[1]
+        assert f"(revision {SPEC_REVISION})" in (CORPUS / "README.md").read_text().splitlines()[0]
+        assert f"format revision {SPEC_REVISION}" in (ROOT / "CHANGELOG.md").read_text()
 
     def test_every_code_has_an_anchor(self):
         prose = (ROOT / "spec" / "1.0" / "format.md").read_text()

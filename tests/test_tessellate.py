@@ -97,3 +97,41 @@ class TestIncrementalUpdate:
         batch = t.full_positions(stack)
         for b in range(5):
             assert np.abs(batch[b] - s.with_control_points(stack[b]).evaluate(t.params)).max() < 1e-10
+
+
+class TestPointTable:
+    """Kept basis tables at fixed parameters equal direct evaluation, on every structure they detect."""
+
+    @pytest.mark.parametrize("structure", ["grid", "layers", "layers-swapped", "points"])
+    def test_equals_direct_evaluation(self, structure):
+        from myosolid._tessellate import PointTable
+        rng = np.random.default_rng(4)
+        s = ms.cylinder(10.0, 50.0, shape=(5, 9, 8), degree=(2, 3, 3))
+        cp = s.control_points + rng.normal(scale=0.3, size=s.control_points.shape)
+        cp[0] = cp[0, :1]
+        s = s.with_control_points(cp)
+        n0, n1, n2 = 40, 30, 3          # 1,200 points per layer of axis 2: large enough for the layered path
+        if structure == "grid":
+            u, v, w = rng.random(n2), rng.random(n0), rng.random(n1)
+            p = np.stack(np.meshgrid(v, w, u, indexing="ij"), -1)[..., [2, 0, 1]]   # V on axis 0, W 1, U 2
+        else:
+            u = rng.random(n2)                                  # U: one value per layer (axis 2)
+            v = rng.random((n0, n2))                            # V: along axis 0, per layer
+            w = rng.random((n1, n2))                            # W: along axis 1, per layer
+            if structure == "layers-swapped":
+                v, w = rng.random((n1, n2)), rng.random((n0, n2))
+                p = np.stack([np.broadcast_to(u, (n0, n1, n2)), np.broadcast_to(v[None], (n0, n1, n2)),
+                              np.broadcast_to(w[:, None], (n0, n1, n2))], -1)
+            else:
+                p = np.stack([np.broadcast_to(u, (n0, n1, n2)), np.broadcast_to(v[:, None], (n0, n1, n2)),
+                              np.broadcast_to(w[None], (n0, n1, n2))], -1)
+            if structure == "points":
+                p = p + rng.normal(scale=1e-3, size=p.shape) * 0.5
+                p = np.clip(p, 0.0, 1.0)
+        params = np.ascontiguousarray(p.reshape(-1, 3))
+        table = PointTable(s, params, grid=(n0, n1, n2))
+        assert table.structure == structure.split("-")[0]
+        assert np.abs(table.evaluate(s.control_points) - s.evaluate(params)).max() < 1e-9
+        # the same table serves any lattice on the bases
+        other = s.control_points + 1.0
+        assert np.abs(table.evaluate(other) - s.with_control_points(other).evaluate(params)).max() < 1e-9

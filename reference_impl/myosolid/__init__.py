@@ -7,11 +7,13 @@ Engine
     jacobian_certificate, boundary_mesh, isocurve, isosurface, insert_knots,
     elevate_degree, subvolume, transformed), :class:`BSplineBasis`,
     :class:`BSplineCurve`, :class:`BSplineSurface`, :class:`JacobianCertificate`,
+    :class:`VolumeRule` (the exact volume, its gradient and its cubic along a line),
+    :class:`FoldMonitor` and :class:`FoldReport` (the certificate per animation frame),
     :func:`uniform_knots`, :func:`transfer_matrix`.
 Canonical shapes
     :func:`box`, :func:`cylinder`, :func:`tube`.
 Display
-    :class:`BasisTable`, :class:`BoundaryTessellation`.
+    :class:`BasisTable`, :class:`PointTable`, :class:`BoundaryTessellation`.
 Format 1.0
     :func:`load`, :func:`save`, :class:`Muscle`, :class:`SolidRecord`,
     :class:`NestingLink`, :class:`DocumentError`, :func:`validate_file`,
@@ -25,7 +27,8 @@ Reconstruction
 Deformation, nesting, fibres
     :func:`preserve_volume`, :class:`VolumeProjection`,
     :class:`ViscoelasticNetwork`, :func:`invert` (and ``BSplineSolid.invert``),
-    :func:`embed`, :func:`nested_solid`, :func:`update_nested`,
+    :func:`embed`, :func:`nested_solid`, :func:`update_nested`, :class:`Nesting`,
+    :class:`Animation` and :class:`Frame` (interactive frames),
     :func:`link_common_points`, :class:`CommonPoints`,
     :func:`seed_fibres`, :func:`fibre_polylines`, :func:`fibre_direction`,
     :func:`architecture`.
@@ -42,6 +45,7 @@ Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 """
 
 from . import _anatomy  # noqa: F401  (registers the anatomical checks with the validator)
+from ._animation import Animation, Frame
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
 from ._codes import CODES
 from ._compartments import partition_measures, soleus_compartments
@@ -53,13 +57,14 @@ from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionErr
 from ._export import EXPORT_FORMATS, ExportResult, export
 from ._fibres import architecture, architecture_markdown, fibre_direction, fibre_polylines, seed_fibres
 from ._fit import Fit, fit_solid
+from ._folds import FoldMonitor, FoldReport
 from ._frames import frame_direction
-from ._nesting import CommonPoints, embed, invert, link_common_points, nested_solid, update_nested
+from ._nesting import CommonPoints, Nesting, embed, invert, link_common_points, nested_solid, update_nested
 from ._reconstruct import Reconstruction, fit_contour_sets, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
-from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate
+from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate, VolumeRule
 from ._surfaces import BSplineCurve, BSplineSurface
-from ._tessellate import BasisTable, BoundaryTessellation
+from ._tessellate import BasisTable, BoundaryTessellation, PointTable
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
 from ._usd import export_usd, import_usd, validate_usd
 from ._usd import plugin_path as usd_plugin_path
@@ -73,13 +78,15 @@ __all__ = [
     "export_usd", "import_usd", "usd_plugin_path", "usd_register", "validate_usd",
     "ViscoelasticNetwork", "VolumeProjection", "architecture", "architecture_markdown", "embed", "frame_direction",
     "partition_measures", "soleus_compartments", "fibre_direction", "fibre_polylines",
-    "CommonPoints", "invert", "link_common_points", "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
+    "Animation", "Frame", "CommonPoints", "Nesting", "PointTable", "VolumeRule", "invert", "link_common_points",
+    "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",
     "from_document", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",
+    "FoldMonitor", "FoldReport",
     "BoundaryTessellation", "DEFAULT_TOLERANCES", "JacobianCertificate", "KnotError", "MyosolidError",
     "ParameterError", "ShapeError", "Tolerances", "TopologyError", "__version__", "box", "cylinder",
     "ring_radius_factor", "transfer_matrix", "tube", "uniform_knots",

@@ -105,6 +105,10 @@ _ENTRIES = [
          "{count} sample parameters lie outside [0, 1]^3 (first: index {first}, {value})", "samples"),
     Code("SAMPLE_RESIDUAL", "semantic", "warning",
          "the solid misses its sample points by up to {residual:.3g} mm ({relative:.2g} of its size)", "samples"),
+    Code("SAMPLES_AXIS_SPLIT", "semantic", "warning",
+         "topology cylinder: the {n_v} axis samples of w index {k} are one point stored {n_v} times, but lie up "
+         "to {spread:.3g} mm ({relative:.2g} of the samples' extent) from the first; a refit uses their mean: "
+         "move every copy together", "axis-samples"),
     Code("JACOBIAN_FOLDED", "semantic", "error",
          "the solid folds: det J = {value:.3g} (relative to its mean) at (u, v, w) = {where}", "jacobian"),
     Code("JACOBIAN_NEGATIVE", "semantic", "error",
@@ -128,6 +132,10 @@ _ENTRIES = [
     Code("NESTING_SHAPE", "semantic", "error", "nesting parameters have shape {got}; need {need}", "nesting"),
     Code("NESTING_OUT_OF_DOMAIN", "semantic", "error",
          "{count} nested parameters lie outside the parent's domain [0, 1]^3 (first: {value})", "nesting"),
+    Code("NESTING_AXIS_SPLIT", "semantic", "warning",
+         "the child \"{child}\" is a cylinder: the {n_v} rows of its w index {k} should locate one point of "
+         "\"{parent}\", but locate points up to {spread:.3g} mm ({relative:.2g} of their extent) from the first; "
+         "the child's refit uses their mean", "nesting"),
     # anatomy: orientation, compartments, architecture reports (checked by _anatomy)
     Code("ORIGIN_SENSE", "semantic", "error",
          "the origin (w = 0) of solid \"{id}\" lies {distance:.1f} mm {where} its insertion (w = 1) along the frame's "
@@ -262,6 +270,12 @@ _ENTRIES = [
     Code("VOLUME_NOT_ADJUSTABLE", "library", "error",
          "the volume does not depend on the control points left free, so it cannot be brought to the target; "
          "free some boundary control points", "volume"),
+    Code("REFIT_AXIS_SPLIT", "library", "error",
+         "a cylinder's axis samples of one w index, which are one point, differ beyond the collapse tolerance, "
+         "so the refit would ignore a move; move every copy together (Fit.move_samples)", "axis-samples"),
+    Code("REFIT_FOLDED", "library", "error",
+         "a refit asked to be certified folds (det J <= 0 somewhere) or turns left-handed; move the samples "
+         "less far, or in smaller steps", "jacobian"),
     # library: exports
     Code("EXPORT_SUFFIX_MISMATCH", "library", "error",
          "the output file name's suffix says another format than the one asked for; give a name with the "

@@ -20,13 +20,15 @@ all that direct manipulation and simulation need when samples move.
 from __future__ import annotations
 
 import itertools
+import operator
 
 import numpy as np
 import scipy.linalg
 
 from ._basis import BSplineBasis, uniform_knots
-from ._errors import ParameterError, ShapeError
-from ._solid import BSplineSolid, as_triple, grid_contract
+from ._errors import MyosolidError, ParameterError, ShapeError
+from ._solid import BSplineSolid, as_triple, axis_spread, grid_contract
+from ._tolerances import DEFAULT_TOLERANCES
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["Fit", "fit_solid", "default_bases"]
@@ -59,11 +61,12 @@ class Fit:
         The sets solved, in order.
     """
 
-    def __init__(self, bases, topology: str) -> None:
+    def __init__(self, bases, topology: str, *, tolerances=DEFAULT_TOLERANCES) -> None:
         if topology not in ("box", "cylinder", "tube"):
             raise ParameterError(f"topology: got {topology!r}; need box, cylinder or tube")
         self.bases = tuple(bases)
         self.topology = topology
+        self.tolerances = tolerances
         self.shape = tuple(b.n for b in self.bases)
         self.sample_grid = tuple(b.maxima() for b in self.bases)
         self.collocation = [b.dense(x) for b, x in zip(self.bases, self.sample_grid, strict=True)]
@@ -73,14 +76,12 @@ class Fit:
         # samples see only its end control points, which decouples them.
         sets = []
         for a, (b, n) in enumerate(zip(self.bases, self.shape, strict=True)):
-            if b.clamped and n >= 3:
-                ends = [0, n - 1]
-                if a == 0 and topology == "cylinder":
-                    ends = [n - 1]  # u = 0 is the axis, solved as one point per w
-                    inner = list(range(1, n - 1))
-                else:
-                    inner = list(range(1, n - 1))
-                sets.append({"b": np.array(ends), "i": np.array(inner)})
+            if a == 0 and topology == "cylinder":
+                # u = 0 is the axis, solved on its own as one point per w: the sets hold the other rows
+                ends = [n - 1] if b.clamped else []
+                sets.append({"b": np.array(ends, dtype=int), "i": np.arange(1, n - len(ends))})
+            elif b.clamped and n >= 3:
+                sets.append({"b": np.array([0, n - 1]), "i": np.arange(1, n - 1)})
             else:
                 sets.append({"b": np.array([], dtype=int), "i": np.arange(n)})
         blocks = [k for k in itertools.product("bi", repeat=3)
@@ -127,6 +128,28 @@ class Fit:
         sol = scipy.linalg.lu_solve(lu, moved.reshape(moved.shape[0], -1), check_finite=False)
         return np.moveaxis(sol.reshape(moved.shape), 0, axis)
 
+    def _samples(self, sample_points: ArrayLike) -> FloatArray:
+        s = np.asarray(sample_points, dtype=np.float64)
+        if s.shape == (self.n_samples, 3):
+            s = s.reshape(*self.shape, 3)
+        if s.shape != (*self.shape, 3):
+            raise ShapeError(f"sample points: got shape {s.shape}; need ({self.n_samples}, 3) or {(*self.shape, 3)}")
+        return s
+
+    def _axis_mean(self, s: FloatArray) -> FloatArray:
+        """The samples with each w index's axis copies replaced by their mean; refuses copies that split."""
+        if not np.any(s[0] != s[0, :1]):
+            return s                  # the copies are one point already (a network's node, a CVSF's axis)
+        spread, scale = axis_spread(s)
+        worst = int(np.argmax(spread))
+        if spread[worst] > self.tolerances.collapse * scale:
+            raise ShapeError(f"sample points: the {self.shape[1]} axis samples (u = 0) of w index {worst} differ by "
+                             f"up to {spread[worst]:.3g} mm; they are one point: move them together "
+                             "(Fit.move_samples moves every copy)", code="REFIT_AXIS_SPLIT")
+        s = s.copy()
+        s[0] = s[0].mean(axis=0, keepdims=True)
+        return s
+
     def refit(self, sample_points: ArrayLike, *, method: str = "kronecker") -> FloatArray:
         """Control points that interpolate the samples, with the kept factorisation.
 
@@ -140,18 +163,21 @@ class Fit:
             minus what earlier sets contribute. ``"kronecker"`` (default, the
             fastest) applies the kept 1-D factors direction by direction, which
             is the same linear map: both give the same control points to
-            rounding (the test suite checks it), and on a cylinder the axis row
-            comes from its own 1-D system in both.
+            rounding (the test suite checks it).
+
+        On a cylinder the ``n_v`` axis samples (u = 0) of one w index are one
+        point: the axis row is the 1-D refit of their mean (spec ``#refit``), and
+        samples whose copies differ by more than the collapse tolerance are
+        refused (``REFIT_AXIS_SPLIT``), never silently averaged: move every copy
+        (:meth:`move_samples`).
 
         Returns
         -------
         control_points : ndarray, shape (n_u, n_v, n_w, 3)
         """
-        s = np.asarray(sample_points, dtype=np.float64)
-        if s.shape == (self.n_samples, 3):
-            s = s.reshape(*self.shape, 3)
-        if s.shape != (*self.shape, 3):
-            raise ShapeError(f"sample points: got shape {s.shape}; need ({self.n_samples}, 3) or {(*self.shape, 3)}")
+        s = self._samples(sample_points)
+        if self._axis:
+            s = self._axis_mean(s)
         if method == "kronecker":
             iu, iv, iw = self._inverse
             nu, nv, nw = self.shape
@@ -164,12 +190,11 @@ class Fit:
         if method != "partitioned":
             raise ParameterError(f"method: got {method!r}; need 'kronecker' or 'partitioned'")
         cp = np.zeros_like(s)
-        nu, nv, nw = self.shape
         steps = list(self._blocks)
         axis_done = not self._axis
         for k, idx in steps:
             if not axis_done and k.count("i") >= 2:
-                # the axis: one point per w, from the samples at u = 0 (any v: they coincide)
+                # the axis: one point per w, from the (averaged) samples at u = 0
                 a = scipy.linalg.lu_solve(self._lu[("axis", "w")], s[0, 0], check_finite=False)
                 cp[0] = a[None, :, :]
                 axis_done = True
@@ -181,14 +206,76 @@ class Fit:
             cp[np.ix_(*idx)] = x
         return cp
 
-    def solid(self, sample_points: ArrayLike, *, method: str = "kronecker") -> BSplineSolid:
-        """The solid through the samples (see :meth:`refit`)."""
-        return BSplineSolid.from_bases(self.bases, self.refit(sample_points, method=method), self.topology)
+    def refit_adjoint(self, control_gradient: ArrayLike) -> FloatArray:
+        """The transpose of :meth:`refit`: a gradient with respect to the control points, pulled back to the samples.
+
+        For any function ``f`` of the control points, ``d f(refit(s)) / d s = refit_adjoint(df/dC)``
+        (shape (n_u, n_v, n_w, 3)); on a cylinder the axis copies of one w index share their gradient.
+        """
+        g = np.asarray(control_gradient, dtype=np.float64)
+        if g.shape != (*self.shape, 3):
+            raise ShapeError(f"control gradient: got shape {g.shape}; need {(*self.shape, 3)}")
+        iu, iv, iw = self._inverse
+        nu, nv, nw = self.shape
+        if self._axis:
+            axis = g[0].sum(axis=0)                            # the axis row repeats one point per w
+            g = g.copy()
+            g[0] = 0.0
+        x = np.matmul(iv.T, g.reshape(nu, nv, nw * 3)).reshape(nu * nv, nw, 3)
+        x = np.matmul(iw.T, x).reshape(nu, -1)
+        out = (iu.T @ x).reshape(nu, nv, nw, 3)
+        if self._axis:
+            out[0] = out[0].mean(axis=0, keepdims=True) + (iw.T @ axis)[None] / nv
+        return out
+
+    def coincident(self, index) -> np.ndarray:
+        """Flat indices of the samples that are one point with sample ``index`` (C order): itself, or, on a
+        cylinder's axis, the ``n_v`` copies of its w index."""
+        i = operator.index(index)
+        if not 0 <= i < self.n_samples:
+            raise ParameterError(f"sample index: got {i}; need 0 <= index < {self.n_samples}")
+        iu, _, iw = np.unravel_index(i, self.shape)
+        if self._axis and iu == 0:
+            return np.ravel_multi_index((np.zeros(self.shape[1], int), np.arange(self.shape[1]),
+                                         np.full(self.shape[1], iw)), self.shape)
+        return np.array([i])
+
+    def move_samples(self, sample_points: ArrayLike, indices, positions: ArrayLike) -> FloatArray:
+        """A copy of the samples with samples ``indices`` at ``positions``, every coincident copy moved with them.
+
+        Direct manipulation: move one sample (or several), then :meth:`solid` refits. On a cylinder,
+        moving one axis sample moves all ``n_v`` copies of its w index (they are one point).
+        """
+        s = self._samples(sample_points).reshape(-1, 3).copy()
+        idx = np.atleast_1d(np.asarray(indices))
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        if idx.ndim != 1 or pos.shape[0] != idx.size:
+            raise ShapeError(f"positions: got {pos.shape[0]} for {idx.size} indices; need one point per index")
+        for i, p in zip(idx, pos, strict=True):
+            s[self.coincident(i)] = p
+        return s
+
+    def solid(self, sample_points: ArrayLike, *, method: str = "kronecker", certify: bool = False) -> BSplineSolid:
+        """The solid through the samples (see :meth:`refit`).
+
+        With ``certify``, the Jacobian certificate is run on the result and a solid that folds (or turns
+        left-handed) is refused with ``REFIT_FOLDED``, naming where; without it nothing checks (an
+        animation checks per frame with :class:`~myosolid.FoldMonitor`, on the spans that moved).
+        """
+        out = BSplineSolid.from_bases(self.bases, self.refit(sample_points, method=method), self.topology)
+        if certify:
+            cert = out.jacobian_certificate()
+            if cert.status in ("folded", "negative"):
+                u, v, w = cert.where
+                raise MyosolidError(f"the refitted solid folds: det J <= 0 near (u, v, w) = ({u:.3f}, {v:.3f}, "
+                                    f"{w:.3f}) (certificate: {cert.status}); move the samples less far or "
+                                    "in smaller steps", code="REFIT_FOLDED")
+        return out
 
     @classmethod
     def for_solid(cls, solid: BSplineSolid) -> Fit:
         """The fit of an existing solid's lattice (its bases and topology)."""
-        return cls(solid.bases, solid.topology)
+        return cls(solid.bases, solid.topology, tolerances=solid.tolerances)
 
 
 def fit_solid(cvsf, shape=(4, 24, 34), degree=(3, 3, 3), topology: str = "cylinder"):

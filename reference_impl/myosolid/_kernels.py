@@ -47,6 +47,9 @@ __all__ = [
     "point_kernels",
     "scatter_add",
     "eval_points_ders",
+    "unit_projections",
+    "table_evaluate",
+    "banded_cholesky_solve",
 ]
 
 
@@ -440,3 +443,115 @@ def eval_points_ders(tu, pu, fu, tv, pv, fv, tw, pw, fw, cp, x, orders, out):
             out[n, m, 0] = acc[s, q, r, 0]
             out[n, m, 1] = acc[s, q, r, 1]
             out[n, m, 2] = acc[s, q, r, 2]
+
+
+@njit(cache=True, nogil=True)
+def unit_projections(x, x_prev, a, b, rest, stiffness, damping_over_dt, out):
+    """The local step of projective dynamics for Kelvin-Voigt units: ``out = A^T (k p_spring + c/dt p_damper)``.
+
+    For unit e joining nodes a -> b, with d = x_b - x_a, n = d / |d| and d0 the
+    same difference at the start of the step: the spring's projection is
+    ``rest n`` (the nearest vector of its rest length) and the damper's is
+    ``d - ((d - d0) . n) n`` (the nearest vector with no stretching since the
+    step began). ``out`` (n_nodes, 3) is overwritten.
+    """
+    out[:] = 0.0
+    for e in range(a.shape[0]):
+        i = a[e]
+        j = b[e]
+        d0x = x[j, 0] - x[i, 0]
+        d0y = x[j, 1] - x[i, 1]
+        d0z = x[j, 2] - x[i, 2]
+        ln = np.sqrt(d0x * d0x + d0y * d0y + d0z * d0z)
+        if ln > 0.0:
+            nx, ny, nz = d0x / ln, d0y / ln, d0z / ln
+        else:   # coincident ends: keep the direction the unit had at the start of the step
+            px = x_prev[j, 0] - x_prev[i, 0]
+            py = x_prev[j, 1] - x_prev[i, 1]
+            pz = x_prev[j, 2] - x_prev[i, 2]
+            lp = np.sqrt(px * px + py * py + pz * pz)
+            if lp > 0.0:
+                nx, ny, nz = px / lp, py / lp, pz / lp
+            else:
+                nx, ny, nz = 1.0, 0.0, 0.0
+        sx = d0x - (x_prev[j, 0] - x_prev[i, 0])
+        sy = d0y - (x_prev[j, 1] - x_prev[i, 1])
+        sz = d0z - (x_prev[j, 2] - x_prev[i, 2])
+        s = sx * nx + sy * ny + sz * nz
+        k = stiffness[e] * rest[e]
+        c = damping_over_dt[e]
+        qx = k * nx + c * (d0x - s * nx)
+        qy = k * ny + c * (d0y - s * ny)
+        qz = k * nz + c * (d0z - s * nz)
+        out[j, 0] += qx
+        out[j, 1] += qy
+        out[j, 2] += qz
+        out[i, 0] -= qx
+        out[i, 1] -= qy
+        out[i, 2] -= qz
+
+
+@njit(cache=True, nogil=True)
+def table_evaluate(iu, wu, iv, wv, iw, ww, cp, out):
+    """Points from kept basis tables: ``out[n] = sum B_a(u_n) B_b(v_n) B_c(w_n) cp[iu[n, a], iv[n, b], iw[n, c]]``.
+
+    The tables (indices and values of each direction's non-zero functions, from
+    ``BSplineBasis.evaluate``) are computed once for fixed parameters; every call
+    is only the sum factorisation (w, then v, then u).
+    """
+    for n in range(iu.shape[0]):
+        r0 = 0.0
+        r1 = 0.0
+        r2 = 0.0
+        for a in range(iu.shape[1]):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for b in range(iv.shape[1]):
+                t0 = 0.0
+                t1 = 0.0
+                t2 = 0.0
+                for c in range(iw.shape[1]):
+                    wgt = ww[n, c]
+                    k = iw[n, c]
+                    t0 += wgt * cp[iu[n, a], iv[n, b], k, 0]
+                    t1 += wgt * cp[iu[n, a], iv[n, b], k, 1]
+                    t2 += wgt * cp[iu[n, a], iv[n, b], k, 2]
+                wgt = wv[n, b]
+                s0 += wgt * t0
+                s1 += wgt * t1
+                s2 += wgt * t2
+            wgt = wu[n, a]
+            r0 += wgt * s0
+            r1 += wgt * s1
+            r2 += wgt * s2
+        out[n, 0] = r0
+        out[n, 1] = r1
+        out[n, 2] = r2
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def banded_cholesky_solve(rows, b):
+    """Solve ``U^T U x = b`` in place for a banded upper Cholesky factor, all right-hand sides in one pass.
+
+    ``rows[j, kd + i - j] = U[i, j]`` for ``j - kd <= i <= j`` (row j holds column j of U: LAPACK's upper
+    band storage, transposed so each column is contiguous); ``b`` is (n_rhs, n), overwritten by x.
+    """
+    n, w = rows.shape
+    kd = w - 1
+    for j in range(n):                       # U^T y = b, row by row of U^T (column j of U)
+        lo = max(0, j - kd)
+        off = kd - (j - lo)
+        for c in range(b.shape[0]):
+            acc = 0.0
+            for r in range(j - lo):
+                acc += rows[j, off + r] * b[c, lo + r]
+            b[c, j] = (b[c, j] - acc) / rows[j, kd]
+    for j in range(n - 1, -1, -1):           # U x = y, column by column of U
+        lo = max(0, j - kd)
+        off = kd - (j - lo)
+        for c in range(b.shape[0]):
+            xj = b[c, j] / rows[j, kd]
+            b[c, j] = xj
+            for r in range(j - lo):
+                b[c, lo + r] -= rows[j, off + r] * xj

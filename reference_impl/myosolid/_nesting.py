@@ -21,9 +21,11 @@ from ._document import Muscle, NestingLink
 from ._errors import MyosolidError, ParameterError, ShapeError
 from ._fit import Fit
 from ._solid import BSplineSolid
+from ._tessellate import PointTable
 from ._typing import ArrayLike, FloatArray
 
-__all__ = ["invert", "embed", "nested_solid", "update_nested", "CommonPoints", "link_common_points"]
+__all__ = ["invert", "embed", "nested_solid", "update_nested", "Nesting", "kept_fit", "CommonPoints",
+           "link_common_points"]
 
 def _start_tree(solid: BSplineSolid, per_span: int = 3):
     hit = solid.derived.get("inversion_tree")
@@ -167,21 +169,38 @@ def embed(child: BSplineSolid, parent: BSplineSolid, *, stores: str = "control_p
     return NestingLink(child_id, parent_id, stores, params.reshape(shape))
 
 
+def kept_fit(solid: BSplineSolid) -> Fit:
+    """The factorised fit of a solid's lattice, built once and kept with the solid."""
+    fit = solid.derived.get("fit")
+    if fit is None:
+        fit = solid.derived["fit"] = Fit.for_solid(solid)
+    return fit
+
+
 def nested_solid(link: NestingLink, parent: BSplineSolid, child: BSplineSolid) -> BSplineSolid:
-    """The child as carried by a (deformed) parent; ``child`` supplies the lattice (and fit) of the child."""
+    """The child as carried by a (deformed) parent; ``child`` supplies the lattice (and fit) of the child.
+
+    The child's fit is factorised once and kept with ``child`` (pass the same rest child every time); an
+    animation that updates many children per frame keeps their tables too (:class:`Nesting`).
+    """
     pts = parent.evaluate(link.parameters.reshape(-1, 3))
+    return _carried(link, pts, child)
+
+
+def _carried(link: NestingLink, pts: FloatArray, child: BSplineSolid) -> BSplineSolid:
     if link.stores == "control_points":
         cp = pts.reshape(child.control_points.shape)
         if child.topology == "cylinder":
             cp[0] = cp[0].mean(axis=0, keepdims=True)
         return BSplineSolid.from_bases(child.bases, cp, child.topology)
-    return Fit.for_solid(child).solid(pts)
+    return kept_fit(child).solid(pts)
 
 
 def update_nested(muscle: Muscle, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
     """Propagate deformed solids to every solid nested in them, along chains of links.
 
-    Returns the new solid of every solid that changed (the given ones and their descendants).
+    Returns the new solid of every solid that changed (the given ones and their descendants). For
+    repeated updates (an animation) build a :class:`Nesting` once and call its ``update``.
     """
     out = dict(deformed)
     children: dict[str, list[NestingLink]] = {}
@@ -194,6 +213,64 @@ def update_nested(muscle: Muscle, deformed: dict[str, BSplineSolid]) -> dict[str
             out[link.child] = nested_solid(link, out[pid], muscle.solids[link.child].solid)
             queue.append(link.child)
     return out
+
+
+class Nesting:
+    """Nesting links and common points of a muscle, with everything an update needs kept: one table per link
+    (the parent's basis functions at the stored parameters) and one factorised fit per child.
+
+    Parameters
+    ----------
+    muscle : Muscle
+        Supplies the links and the rest solids (their lattices).
+    common : sequence of (str, str, CommonPoints), optional
+        ``(a, b, points)``: after ``a`` moves, ``b``'s shared samples move with it and ``b`` is refitted
+        (:func:`link_common_points`), in the same update.
+
+    ``update({id: solid})`` returns the new solid of every solid that changed, each solid updated once,
+    parents before children; it equals :func:`update_nested` (a test checks it to 1e-9 mm).
+    """
+
+    def __init__(self, muscle: Muscle, common=()) -> None:
+        self.solids = {k: v.solid for k, v in muscle.solids.items()}
+        self._next: dict[str, list] = {}
+        for link in muscle.nesting:
+            parent, child = self.solids[link.parent], self.solids[link.child]
+            grid = child.shape if link.stores == "sample_points" else None
+            table = PointTable(parent, link.parameters.reshape(-1, 3), grid=grid)
+            if link.stores == "sample_points":
+                kept_fit(child)
+            self._next.setdefault(link.parent, []).append(("link", link, table, child))
+        for a, b, points in common:
+            for name in (a, b):
+                if name not in self.solids:
+                    raise ParameterError(f"common points: no solid {name!r}")
+            fa, fb = kept_fit(self.solids[a]), kept_fit(self.solids[b])
+            tables = (PointTable(self.solids[a], fa.sample_parameters),
+                      PointTable(self.solids[b], fb.sample_parameters))
+            self._next.setdefault(a, []).append(("common", b, points, tables))
+
+    def update(self, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
+        out = dict(deformed)
+        queue = list(deformed)
+        while queue:
+            pid = queue.pop(0)
+            for kind, *rest in self._next.get(pid, []):
+                if kind == "link":
+                    link, table, child = rest
+                    if link.child in out:
+                        continue
+                    out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
+                    queue.append(link.child)
+                else:
+                    b, points, (ta, tb) = rest
+                    if b in out:
+                        continue
+                    samples_b = points.carry(ta.evaluate(out[pid].control_points),
+                                             tb.evaluate(self.solids[b].control_points))
+                    out[b] = kept_fit(self.solids[b]).solid(samples_b)
+                    queue.append(b)
+        return out
 
 
 class CommonPoints:

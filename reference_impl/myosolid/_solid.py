@@ -26,7 +26,7 @@ from ._surfaces import BSplineCurve, BSplineSurface
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
 from ._typing import ArrayLike, FloatArray
 
-__all__ = ["as_triple", "sample_residual", "lattice_mismatch", "TOPOLOGY_PERIODIC", "BSplineSolid",
+__all__ = ["as_triple", "sample_residual", "lattice_mismatch", "TOPOLOGY_PERIODIC", "BSplineSolid", "VolumeRule",
            "JacobianCertificate", "TOPOLOGIES", "AXES", "grid_contract"]
 
 AXES = ("u", "v", "w")
@@ -124,8 +124,10 @@ def axis_spread(control_points) -> tuple[FloatArray, float]:
     collapsed when ``spread <= 1e-9 L`` for every ``k``.
     """
     cp = np.asarray(control_points, dtype=np.float64)
-    scale = float(np.ptp(cp.reshape(-1, 3), axis=0).max()) or 1.0
-    return np.linalg.norm(cp[0] - cp[0, :1], axis=-1).max(axis=0), scale
+    comp = np.ascontiguousarray(cp.reshape(-1, 3).T)      # component-major: reductions along rows are fast
+    scale = float((comp.max(axis=1) - comp.min(axis=1)).max()) or 1.0
+    diff = cp[0] - cp[0, :1]
+    return np.sqrt(np.einsum("jkd,jkd->jk", diff, diff)).max(axis=0), scale
 
 
 def sample_residual(solid: BSplineSolid, params, points) -> tuple[float, float]:
@@ -136,6 +138,112 @@ def sample_residual(solid: BSplineSolid, params, points) -> tuple[float, float]:
     res = float(np.linalg.norm(solid.evaluate(params) - pts, axis=1).max()) if pts.size else 0.0
     diag = float(np.linalg.norm(np.diff(solid.bounding_box(), axis=0))) or 1.0
     return res, res / diag
+
+
+class VolumeRule:
+    """The exact volume of every lattice on a set of bases: the flux of ``x / 3`` through the faces, kept tables.
+
+    ``V = 1/3 sum_faces +- int x . (x_s x x_t) ds dt`` over both ends of every
+    non-periodic direction (divergence theorem); with ceil(3p/2) Gauss-Legendre
+    points per knot span and direction the rule integrates each face's
+    polynomial (degree 3p - 1 per direction) exactly. ``V`` is a cubic form in
+    the control points, so the rule also gives the exact gradient and, through
+    :meth:`cubic`, the exact volume along any line of lattices. The tables
+    depend only on the bases: a deformation loop builds the rule once
+    (``BSplineSolid.volume_rule`` keeps one with the solid).
+
+    A face whose control net is one point along a direction (a cylinder's
+    collapsed axis) has zero area and is skipped.
+    """
+
+    def __init__(self, bases) -> None:
+        self.shape = tuple(b.n for b in bases)
+        self._faces = []
+        for a in range(3):
+            if bases[a].periodic:
+                continue
+            e1, e2 = (a + 1) % 3, (a + 2) % 3
+            m1, m2 = (math.ceil(3 * bases[e].degree / 2) for e in (e1, e2))
+            _, w1, b1, d1 = bases[e1].gauss_table(m1)
+            _, w2, b2, d2 = bases[e2].gauss_table(m2)
+            for side in (0, 1):
+                row = bases[a].row(float(side))[0]
+                nz = np.flatnonzero(row)
+                weights = np.outer(w2, w1) * (1.0 if side else -1.0) / 3.0          # (m2, m1)
+                self._faces.append(((a, e1, e2), row[nz], nz, np.ascontiguousarray(b1.T), np.ascontiguousarray(d1.T),
+                                    np.vstack([b2, d2]), b2, np.ascontiguousarray(b2.T), b1, weights))
+
+    @staticmethod
+    def _net(cp: FloatArray, axes, row: FloatArray, nz) -> FloatArray:
+        """The face's control net, component-major (3, n_e2, n_e1)."""
+        a, e1, e2 = axes
+        lat = np.moveaxis(cp, (3, a, e2, e1), (0, 1, 2, 3))
+        return lat[:, nz[0]] * row[0] if nz.size == 1 else np.tensordot(row, lat[:, nz], axes=(0, 1))
+
+    @staticmethod
+    def _fields(net: FloatArray, b1t, d1t, bd2, b2):
+        """Position and the two tangents on the face's Gauss grid, component-major, each (3, m2, m1)."""
+        xb = net @ b1t                       # (3, n2, m1)
+        m2 = b2.shape[0]
+        y = bd2 @ xb                         # (3, 2 m2, m1)
+        return y[:, :m2], b2 @ (net @ d1t), y[:, m2:]
+
+    @staticmethod
+    def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+        return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+    def _check(self, cp: ArrayLike) -> FloatArray:
+        cp = np.asarray(cp, dtype=np.float64)
+        if cp.shape != (*self.shape, 3):
+            raise ShapeError(f"control points: got shape {cp.shape}; need {(*self.shape, 3)}")
+        return cp
+
+    def _live(self, *lattices: FloatArray):
+        """Faces of non-zero area in any of the lattices, with their nets."""
+        for face in self._faces:
+            nets = [self._net(cp, face[0], face[1], face[2]) for cp in lattices]
+            if all(np.all(n == n[:, :1]) or np.all(n == n[:, :, :1]) for n in nets):
+                continue   # one point along a direction: zero area
+            yield face, nets
+
+    def volume(self, cp: ArrayLike) -> float:
+        """Signed volume of a lattice (mm^3 for mm)."""
+        total = 0.0
+        for (_, _, _, b1t, d1t, bd2, b2, _, _, wts), (net,) in self._live(self._check(cp)):
+            p, s, t = self._fields(net, b1t, d1t, bd2, b2)
+            total += float(np.sum(np.einsum("cij,cij->ij", p, self._cross(s, t)) * wts))
+        return total
+
+    def volume_and_gradient(self, cp: ArrayLike) -> tuple[float, FloatArray]:
+        """Signed volume and its exact gradient with respect to the control points, (n_u, n_v, n_w, 3)."""
+        cp = self._check(cp)
+        grad = np.zeros(cp.shape)
+        total = 0.0
+        for ((a, e1, e2), row, nz, b1t, d1t, bd2, b2, b2t, b1, wts), (net,) in self._live(cp):
+            p, s, t = self._fields(net, b1t, d1t, bd2, b2)
+            f = self._cross(s, t) * wts                                   # (3, m2, m1)
+            total += float(np.einsum("cij,cij->", p, f))
+            g = (b2t @ f) @ b1                                            # (3, n2, n1)
+            # dV/dC_ijk is the flux of B_i B_j B_k (x_s x x_t): three times the weights' 1/3
+            view = np.moveaxis(grad, (3, a, e2, e1), (0, 1, 2, 3))
+            for r, i in zip(row, nz, strict=True):
+                view[:, i] += 3.0 * r * g
+        return total, grad
+
+    def cubic(self, cp: ArrayLike, direction: ArrayLike) -> FloatArray:
+        """Coefficients ``c`` with ``V(cp + mu direction) = c0 + c1 mu + c2 mu^2 + c3 mu^3`` exactly, (4,)."""
+        cp, d = self._check(cp), self._check(direction)
+        c = np.zeros(4)
+        for (_, _, _, b1t, d1t, bd2, b2, _, _, wts), (n0, n1) in self._live(cp, d):
+            p0, s0, t0 = self._fields(n0, b1t, d1t, bd2, b2)
+            p1, s1, t1 = self._fields(n1, b1t, d1t, bd2, b2)
+            x00, x11 = self._cross(s0, t0), self._cross(s1, t1)
+            xm = self._cross(s0, t1) + self._cross(s1, t0)
+            c += [np.einsum("cij,cij,ij->", p0, x00, wts),
+                  np.einsum("cij,cij,ij->", p1, x00, wts) + np.einsum("cij,cij,ij->", p0, xm, wts),
+                  np.einsum("cij,cij,ij->", p0, x11, wts) + np.einsum("cij,cij,ij->", p1, xm, wts),
+                  np.einsum("cij,cij,ij->", p1, x11, wts)]
+        return c
 
 
 @dataclass(frozen=True)
@@ -433,28 +541,12 @@ class BSplineSolid:
         x, wts, _, _ = self.bases[axis].gauss_table(order_per_span)
         return x, wts
 
-    def _flux_faces(self):
-        """Faces whose flux makes up the volume: both ends of every non-periodic direction.
-
-        A collapsed face (the axis of a cylinder) has zero area and adds nothing, so
-        it is included without harm; a periodic direction has no faces.
-        """
-        for a in range(3):
-            if not self.bases[a].periodic:
-                yield a, 0
-                yield a, 1
-
-    def _face_terms(self, a: int, side: int):
-        """Tables and exact rule of face (a, side): yields position and tangent grids and the weights."""
-        e1, e2 = (a + 1) % 3, (a + 2) % 3
-        m1, m2 = (math.ceil(3 * self.degree[e] / 2) for e in (e1, e2))
-        x1, w1, b1, d1 = self.bases[e1].gauss_table(m1)
-        x2, w2, b2, d2 = self.bases[e2].gauss_table(m2)
-        row = self.bases[a].row(float(side))
-        # Face lattice S[j, k] = sum_i B_i(side) C_i.. in (e1, e2) order.
-        lat = np.moveaxis(self._cp, (a, e1, e2), (0, 1, 2))
-        face = np.tensordot(row[0], lat, axes=(0, 0))                 # (n_e1, n_e2, 3)
-        return (b1, d1, w1), (b2, d2, w2), face, row[0]
+    def volume_rule(self) -> VolumeRule:
+        """The exact boundary-flux rule of this solid's lattice (kept with the solid; see :class:`VolumeRule`)."""
+        rule = self.derived.get("volume_rule")
+        if rule is None:
+            rule = self.derived["volume_rule"] = VolumeRule(self.bases)
+        return rule
 
     def signed_volume(self, *, method: str = "boundary") -> float:
         """The integral of det J over [0, 1]^3: the volume, negative for a left-handed parameterisation.
@@ -463,10 +555,11 @@ class BSplineSolid:
         ----------
         method : {"boundary", "jacobian"}
             ``"boundary"`` (default) integrates the flux ``x . n / 3`` over the
-            faces (divergence theorem); ``"jacobian"`` integrates det J over the
-            volume. Both use ceil(3p/2) Gauss-Legendre points per knot span and
-            direction, which integrates their polynomials (degree 3p - 1 per
-            direction) exactly; they agree to rounding for any solid.
+            faces (divergence theorem, :class:`VolumeRule`); ``"jacobian"``
+            integrates det J over the volume. Both use ceil(3p/2) Gauss-Legendre
+            points per knot span and direction, which integrates their
+            polynomials (degree 3p - 1 per direction) exactly; they agree to
+            rounding for any solid.
         """
         if method == "jacobian":
             rules = [self.bases[a].gauss_table(math.ceil(3 * p / 2)) for a, p in enumerate(self.degree)]
@@ -474,15 +567,7 @@ class BSplineSolid:
             return float(np.einsum("abc,a,b,c->", det, rules[0][1], rules[1][1], rules[2][1]))
         if method != "boundary":
             raise ParameterError(f"method: got {method!r}; need 'boundary' or 'jacobian'")
-        total = 0.0
-        for a, side in self._flux_faces():
-            (b1, d1, w1), (b2, d2, w2), face, _ = self._face_terms(a, side)
-            p = np.einsum("aj,bk,jkd->abd", b1, b2, face, optimize=True)
-            t1 = np.einsum("aj,bk,jkd->abd", d1, b2, face, optimize=True)
-            t2 = np.einsum("aj,bk,jkd->abd", b1, d2, face, optimize=True)
-            flux = np.einsum("abd,abd->ab", p, np.cross(t1, t2))
-            total += (1.0 if side else -1.0) * float(w1 @ flux @ w2)
-        return total / 3.0
+        return self.volume_rule().volume(self._cp)
 
     def _det_grid(self, rules) -> FloatArray:
         tabs = [(r[2], r[3]) for r in rules]
@@ -510,19 +595,9 @@ class BSplineSolid:
         through it, ``dV = sum_faces  int dx . (x_s x x_t) ds dt``, so
         ``dV / dC_ijk`` is the face integral of ``B_i B_j B_k (x_s x x_t)``;
         interior control points do not change the volume. Integrated with the
-        same exact rule as the volume.
+        same exact rule as the volume (:class:`VolumeRule`).
         """
-        grad = np.zeros(self._cp.shape)
-        for a, side in self._flux_faces():
-            e1, e2 = (a + 1) % 3, (a + 2) % 3
-            (b1, d1, w1), (b2, d2, w2), face, row = self._face_terms(a, side)
-            t1 = np.einsum("aj,bk,jkd->abd", d1, b2, face, optimize=True)
-            t2 = np.einsum("aj,bk,jkd->abd", b1, d2, face, optimize=True)
-            f = np.cross(t1, t2) * np.outer(w1, w2)[..., None] * (1.0 if side else -1.0)
-            g_face = np.einsum("aj,bk,abd->jkd", b1, b2, f, optimize=True)   # (n_e1, n_e2, 3)
-            contrib = np.einsum("i,jkd->ijkd", row, g_face)                   # (n_a, n_e1, n_e2, 3)
-            grad += np.moveaxis(contrib, (0, 1, 2), (a, e1, e2))
-        return grad
+        return self.volume_rule().volume_and_gradient(self._cp)[1]
 
     # ------------------------------------------------------------- certificate
     def jacobian_certificate(self, *, max_refinements: int = 4) -> JacobianCertificate:
@@ -538,28 +613,236 @@ class BSplineSolid:
         On a collapsed axis (cylinder), det J vanishes at u = 0 by construction;
         the coefficients on the face u = 0 of the spans there are skipped, which
         proves det J / u > 0.
+
+        The pieces are public for incremental certification (``myosolid.FoldMonitor``):
+        :meth:`det_bernstein` (coefficients and samples of chosen spans),
+        :meth:`bernstein_bounds` (the bound per span, with subdivision),
+        :meth:`axis_face_skipped` (the collapsed-axis rule), :meth:`certificate_nodes` and
+        :meth:`chebyshev_bernstein` (the sampling rule).
         """
         return self._certify(int(max_refinements))
 
-    def _certify(self, max_depth: int) -> JacobianCertificate:
+    @staticmethod
+    @functools.lru_cache(maxsize=32)
+    def chebyshev_bernstein(q: int) -> tuple[FloatArray, FloatArray]:
+        """The certificate's sampling rule for q coefficients per direction (q = 3p), read-only.
+
+        Returns
+        -------
+        nodes : ndarray, shape (q,)
+            The Chebyshev-Lobatto nodes on [0, 1], ``(1 - cos(pi i / (q - 1))) / 2``.
+        inverse : ndarray, shape (q, q)
+            Inverse of the degree q - 1 Bernstein matrix at the nodes: Bernstein
+            coefficients from samples (its norm bounds how rounding is amplified).
+        """
+        s = 0.5 - 0.5 * np.cos(np.pi * np.arange(q) / (q - 1))  # Chebyshev-Lobatto on [0, 1]
+        m = q - 1
+        bern = np.array([[math.comb(m, i) * si ** i * (1 - si) ** (m - i) for i in range(q)] for si in s])
+        inv = np.linalg.inv(bern)
+        s.flags.writeable = inv.flags.writeable = False
+        return s, inv
+
+    def certificate_nodes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Parameters at which the certificate samples det J, per direction.
+
+        Returns
+        -------
+        nodes : tuple of 3 ndarray, shapes (n_spans_u, 3 p_u), (n_spans_v, 3 p_v), (n_spans_w, 3 p_w)
+            Row ``s`` holds the 3p Chebyshev-Lobatto nodes of knot span ``s``
+            (both of its ends included), the grid of :meth:`det_bernstein`'s samples.
+        """
+        out = []
+        for b in self.bases:
+            s, _ = self.chebyshev_bernstein(3 * b.degree)
+            br = b.breakpoints
+            out.append(br[:-1, None] + (br[1:] - br[:-1])[:, None] * s)
+        return out[0], out[1], out[2]
+
+    @staticmethod
+    def span_functions(basis: BSplineBasis) -> np.ndarray:
+        """Unrolled index of the first of the ``degree + 1`` basis functions non-zero on each knot span.
+
+        Parameters
+        ----------
+        basis : BSplineBasis
+
+        Returns
+        -------
+        first : ndarray of int, shape (n_spans,)
+            Span ``s`` (between ``breakpoints[s]`` and ``breakpoints[s + 1]``) is
+            spanned by the unrolled functions ``first[s] .. first[s] + degree``,
+            whose control points are ``control_points[function_map[first[s] + r]]``
+            along that direction (:attr:`BSplineBasis.unrolled_knots` numbering).
+        """
+        br = basis.breakpoints
+        k = np.searchsorted(basis.unrolled_knots, 0.5 * (br[:-1] + br[1:]), side="right") - 1
+        return (k - basis.degree).astype(np.int64)
+
+    @staticmethod
+    @functools.lru_cache(maxsize=64)
+    def _span_tables(basis: BSplineBasis) -> tuple[np.ndarray, FloatArray, FloatArray]:
+        """Per span: its first function, and its own p + 1 basis functions and their derivatives at its certificate
+        nodes, shapes (n_spans,), (n_spans, 3p, p + 1) twice. Each span's polynomials are evaluated on the span itself,
+        its closing node included (where a knot of multiplicity p makes the derivative jump)."""
+        p = basis.degree
+        s, _ = BSplineSolid.chebyshev_bernstein(3 * p)
+        br, t = basis.breakpoints, basis.unrolled_knots
+        first = BSplineSolid.span_functions(basis)
+        vals = np.empty((br.size - 1, s.size, p + 1))
+        ders = np.empty_like(vals)
+        d, ndu, a = np.empty((2, p + 1)), np.empty((p + 1, p + 1)), np.empty((2, p + 1))
+        left, right = np.empty(p + 1), np.empty(p + 1)
+        for i in range(br.size - 1):
+            for j, x in enumerate(br[i] + (br[i + 1] - br[i]) * s):
+                _kernels.basis_ders(t, p, int(first[i]) + p, float(x), 1, d, ndu, a, left, right)
+                vals[i, j], ders[i, j] = d[0], d[1]
+        for arr in (first, vals, ders):
+            arr.flags.writeable = False
+        return first, vals, ders
+
+    def _kinked(self) -> bool:
+        """Whether a first derivative jumps at a knot inside the domain (multiplicity >= degree; for a periodic
+        direction the seam too): there a span's closing node must come from the span's own polynomial."""
+        for b in self.bases:
+            t = b.unrolled_knots
+            inner = b.breakpoints if b.periodic else b.breakpoints[1:-1]
+            if inner.size and np.any((np.abs(t[None, :] - inner[:, None]) <= b.tolerances.knot).sum(axis=1)
+                                     >= b.degree):
+                return True
+        return False
+
+    def _certificate_grid(self) -> tuple[list, FloatArray, FloatArray]:
+        """Every span at once: the flat node lists, det J on their tensor grid, the coefficients (n_spans, q...)."""
         q = [3 * p for p in self.degree]  # coefficients per direction
         nodes, inv = [], []
         for b, qa in zip(self.bases, q, strict=True):
+            s, iv = self.chebyshev_bernstein(qa)
             br = b.breakpoints
-            s = 0.5 - 0.5 * np.cos(np.pi * np.arange(qa) / (qa - 1))  # Chebyshev-Lobatto on [0, 1]
             nodes.append((br[:-1, None] + (br[1:] - br[:-1])[:, None] * s).ravel())
-            m = qa - 1
-            bern = np.array([[math.comb(m, i) * si ** i * (1 - si) ** (m - i) for i in range(qa)] for si in s])
-            inv.append(np.linalg.inv(bern))
+            inv.append(iv)
+        nsp = [b.n_spans for b in self.bases]
+        if self._kinked():
+            # each span's own polynomial (the grid would sample a closing node through the next span)
+            spans = np.stack(np.meshgrid(*(np.arange(n) for n in nsp), indexing="ij"), -1).reshape(-1, 3)
+            coef, samples = self.det_bernstein(spans)
+            det = samples.reshape(*nsp, *q).transpose(0, 3, 1, 4, 2, 5).reshape(*(n * qa for n, qa in zip(nsp, q,
+                                                                                                        strict=True)))
+            return nodes, det, coef
         J = self.jacobian_grid(*nodes)
         det = np.einsum("...d,...d->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
-        mean = self.signed_volume()
-        scale = abs(mean) or 1.0
-        nsp = [b.n_spans for b in self.bases]
         cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2])
         coef = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
         coef = np.einsum("jb,uvwibc->uvwijc", inv[1], coef, optimize=True)
         coef = np.einsum("kc,uvwijc->uvwijk", inv[2], coef, optimize=True)   # (cells..., q_u, q_v, q_w)
+        return nodes, det, coef.reshape(-1, *q)
+
+    def det_bernstein(self, spans: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
+        """Bernstein coefficients of det J on knot spans, and det J sampled at the spans' certificate nodes.
+
+        Parameters
+        ----------
+        spans : array_like of int, shape (S, 3), optional
+            Span indices ``(iu, iv, iw)``, each below ``bases[a].n_spans``. By
+            default every span, in C order (flat index ``(iu * n_v + iv) * n_w + iw``
+            with ``n_a`` the spans per direction), through the grid path of
+            :meth:`jacobian_certificate` (:meth:`jacobian_grid` on all nodes).
+
+        Returns
+        -------
+        coef : ndarray, shape (S, 3 p_u, 3 p_v, 3 p_w)
+            ``coef[s, i, j, k]`` multiplies ``B_i(x) B_j(y) B_k(z)``, Bernstein
+            polynomials of degree 3p - 1 in the span's local parameters on [0, 1].
+        samples : ndarray, shape (S, 3 p_u, 3 p_v, 3 p_w)
+            det J at the span's nodes (:meth:`certificate_nodes`).
+
+        Notes
+        -----
+        On a span det J is one polynomial of degree 3p - 1 per direction, so its
+        values at 3p Chebyshev-Lobatto nodes per direction determine it, and the
+        inverse Bernstein matrix at the nodes gives its coefficients exactly (to
+        rounding). A subset is evaluated span by span: each span's own basis
+        polynomials at its nodes, contracted with its (p + 1)^3 control points one
+        direction at a time, batched over the spans (about 20 us a span for degree
+        (2, 3, 3)). The grid path samples a span's closing node through the next
+        span's functions: the same value wherever the first derivatives are
+        continuous there (every knot of multiplicity below the degree); a solid
+        with a knot where they jump is certified span by span instead.
+        """
+        q = tuple(3 * p for p in self.degree)
+        if spans is None and not self._kinked():
+            _, det, coef = self._certificate_grid()
+            nsp = [b.n_spans for b in self.bases]
+            cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2]).transpose(0, 2, 4, 1, 3, 5)
+            return coef, np.ascontiguousarray(cells).reshape(-1, *q)
+        if spans is None:
+            nsp0 = [b.n_spans for b in self.bases]
+            spans = np.stack(np.meshgrid(*(np.arange(n) for n in nsp0), indexing="ij"), -1).reshape(-1, 3)
+        idx = np.asarray(spans)
+        if idx.size and not np.issubdtype(idx.dtype, np.integer):
+            raise ParameterError(f"spans: got an array of {idx.dtype}; need integer span indices (iu, iv, iw)")
+        idx = idx.astype(np.int64).reshape(-1, 3) if idx.size else np.zeros((0, 3), dtype=np.int64)
+        nsp_arr = np.array([b.n_spans for b in self.bases])
+        if np.any(idx < 0) or np.any(idx >= nsp_arr):
+            bad = idx[np.any((idx < 0) | (idx >= nsp_arr), axis=1)][0]
+            raise ParameterError(f"spans: got {tuple(int(x) for x in bad)}; need 0 <= (iu, iv, iw) < "
+                                 f"{tuple(int(x) for x in nsp_arr)}")
+        n = idx.shape[0]
+        if n == 0:
+            return np.zeros((0, *q)), np.zeros((0, *q))
+        tabs = [self._span_tables(b) for b in self.bases]
+        win = [tabs[a][0][idx[:, a]][:, None] + np.arange(self.degree[a] + 1) for a in range(3)]
+        lat = self._cp_ext[win[0][:, :, None, None], win[1][:, None, :, None], win[2][:, None, None, :]]
+        ni, nj, nk = lat.shape[1:4]
+        qu, qv, qw = q
+        # u: values and derivatives at once, then the v index in front for the next batched product
+        tu = np.concatenate([tabs[0][1][idx[:, 0]], tabs[0][2][idx[:, 0]]], axis=1)     # (S, 2 q_u, I)
+        x = np.matmul(tu, lat.reshape(n, ni, -1)).reshape(n, 2 * qu, nj, nk * 3)
+        x = np.ascontiguousarray(x.transpose(0, 2, 1, 3))                               # (S, J, 2 q_u, 3 K)
+        vv, dv = tabs[1][1][idx[:, 1]], tabs[1][2][idx[:, 1]]
+        y = np.matmul(vv, x.reshape(n, nj, -1)).reshape(n, qv, 2, qu, nk, 3)           # Vv (Vu | Du)
+        yd = np.matmul(dv, x[:, :, :qu].reshape(n, nj, -1)).reshape(n, qv, qu, nk, 3)  # Dv Vu
+        # w last, coordinates leading: z[pair, c, s, k, j, i] for the pairs (Vv Vu), (Vv Du), (Dv Vu)
+        z = np.empty((3, 3, n, nk, qv, qu))
+        z[0] = y[:, :, 0].transpose(4, 0, 3, 1, 2)
+        z[1] = y[:, :, 1].transpose(4, 0, 3, 1, 2)
+        z[2] = yd.transpose(4, 0, 3, 1, 2)
+        vw, dw = tabs[2][1][idx[:, 2]], tabs[2][2][idx[:, 2]]
+        xw = np.matmul(dw, z[0].reshape(3, n, nk, -1))                                  # (3, S, q_w, q_v q_u)
+        xuv = np.matmul(vw, z[1:].reshape(2, 3, n, nk, -1))                             # (2, 3, S, q_w, q_v q_u)
+        xu, xv = xuv[0], xuv[1]
+        det = (xu[0] * (xv[1] * xw[2] - xv[2] * xw[1]) + xu[1] * (xv[2] * xw[0] - xv[0] * xw[2])
+               + xu[2] * (xv[0] * xw[1] - xv[1] * xw[0])).reshape(n, qw, qv, qu)        # det[s, k, j, i]
+        inv = [self.chebyshev_bernstein(qa)[1] for qa in q]
+        coef = np.matmul(inv[2], det.reshape(n, qw, -1)).reshape(det.shape)
+        coef = np.matmul(inv[1], coef) @ inv[0].T
+        return (np.ascontiguousarray(coef.transpose(0, 3, 2, 1)),
+                np.ascontiguousarray(det.transpose(0, 3, 2, 1)))
+
+    def axis_face_skipped(self, axis_blocks: FloatArray, scale: float) -> bool:
+        """The certificate's collapsed-axis rule: whether the u = 0 face coefficients of the axis spans are left out.
+
+        Parameters
+        ----------
+        axis_blocks : ndarray, shape (S, q_u, q_v, q_w)
+            Coefficients (:meth:`det_bernstein`) of every span with ``iu = 0``.
+        scale : float
+            |mean of det J| (the absolute volume).
+
+        Returns
+        -------
+        bool
+            True for a cylinder whose axis-face coefficients are all within
+            ``tolerances.collapse * scale`` (det J vanishes on a collapsed axis);
+            the bound then proves det J / u > 0 there.
+        """
+        return self.topology == "cylinder" and not bool(
+            np.any(np.abs(axis_blocks[:, 0]) > self.tolerances.collapse * scale))
+
+    def _certify(self, max_depth: int) -> JacobianCertificate:
+        nodes, det, blocks = self._certificate_grid()
+        mean = self.signed_volume()
+        scale = abs(mean) or 1.0
+        nsp = [b.n_spans for b in self.bases]
         sample_mask = np.ones(det.shape, dtype=bool)
         cyl = self.topology == "cylinder"
         if cyl:
@@ -568,18 +851,15 @@ class BSplineSolid:
         idx = np.unravel_index(int(np.argmin(masked)), det.shape)
         where = (float(nodes[0][idx[0]]), float(nodes[1][idx[1]]), float(nodes[2][idx[2]]))
         min_sampled = float(masked[idx]) / scale
-        blocks = coef.reshape(-1, *q)
-        on_axis = np.zeros(len(blocks), dtype=bool)
-        if cyl:
-            on_axis = (np.arange(len(blocks)) // (nsp[1] * nsp[2])) == 0
-            if np.any(np.abs(blocks[on_axis][:, 0]) > self.tolerances.collapse * scale):
-                on_axis[:] = False  # not actually collapsed: nothing to skip
-        lower, undecided, depth = self._bound_blocks(blocks, on_axis, scale, q, max_depth)
+        on_axis = (np.arange(len(blocks)) // (nsp[1] * nsp[2])) == 0
+        on_axis &= self.axis_face_skipped(blocks[on_axis], scale)   # not actually collapsed: nothing to skip
+        low, open_, depth, _ = self.bernstein_bounds(blocks, on_axis, max_refinements=max_depth)
+        lower, undecided = float(low.min()) / scale, bool(open_.any())
         if min_sampled <= 0.0:
             status = "folded"
             if mean < 0.0:   # left-handed throughout, or folded? The certificate of -det J decides.
-                upper, open_, _ = self._bound_blocks(-blocks, on_axis, scale, q, max_depth)
-                if upper > 0.0 and not open_:
+                upper, open_neg, _, _ = self.bernstein_bounds(-blocks, on_axis, max_refinements=max_depth)
+                if float(upper.min()) / scale > 0.0 and not open_neg.any():
                     status = "negative"
         elif not undecided:
             status = "positive"
@@ -588,43 +868,113 @@ class BSplineSolid:
         return JacobianCertificate(status, lower, min_sampled, where, depth)
 
     @staticmethod
-    def _bound_blocks(blocks, on_axis, scale, q, max_depth):
-        """Smallest Bernstein bound over the cells, subdividing the undecided ones (de Casteljau at 1/2)."""
-        splits = []
-        for qa in q:
-            left = np.array([[math.comb(i, j) / 2.0 ** i if j <= i else 0.0 for j in range(qa)] for i in range(qa)])
-            right = left[::-1, ::-1]
-            splits.append((left, right))
+    @functools.lru_cache(maxsize=32)
+    def _halves(q: int) -> tuple[FloatArray, FloatArray]:
+        """De Casteljau at 1/2 for q Bernstein coefficients: the matrices giving the left and the right half's."""
+        left = np.array([[math.comb(i, j) / 2.0 ** i if j <= i else 0.0 for j in range(q)] for i in range(q)])
+        left.flags.writeable = False
+        return left, left[::-1, ::-1]
+
+    @staticmethod
+    def bernstein_bounds(blocks: ArrayLike, skip_face: ArrayLike | None = None, *, max_refinements: int = 4,
+                         budget: int = 8_000_000) -> tuple[FloatArray, np.ndarray, int, FloatArray]:
+        """Lower bound of one polynomial per block from its Bernstein coefficients, subdividing the undecided.
+
+        Parameters
+        ----------
+        blocks : array_like, shape (S, q_u, q_v, q_w)
+            Bernstein coefficients (:meth:`det_bernstein`) of one polynomial per block (a knot span).
+        skip_face : array_like of bool, shape (S,), optional
+            Blocks whose coefficients on the face u = 0 are left out (a collapsed
+            axis, :meth:`axis_face_skipped`), and so are those of their children on that face.
+        max_refinements : int, default 4
+            Most levels of subdivision.
+        budget : int, default 8_000_000
+            A level is subdivided only while it holds at most this many coefficients
+            (8 children of each undecided block): the bound on the work of one call.
+
+        Returns
+        -------
+        lower : ndarray, shape (S,)
+            Per block, the smallest coefficient of its final sub-blocks: det J >= lower
+            on the block (det J / u where the face is skipped); > 0 proves positivity.
+        undecided : ndarray of bool, shape (S,)
+            Blocks with a sub-block whose bound is still <= 0 after the subdivisions.
+        depth : int
+            Levels of subdivision used (the same for every block).
+        where : ndarray, shape (S, 3)
+            Local parameters in [0, 1]^3 of the block of the smallest coefficient
+            (its Greville point ``i / (q - 1)`` in the sub-block holding it).
+
+        Notes
+        -----
+        Each level splits every undecided block (bound <= 0) in two along every
+        direction at 1/2, by exact de Casteljau subdivision of its coefficients; a
+        child's coefficients are convex combinations of its parent's, so its bound
+        is never worse. A child remembers the block it came from, and the blocks'
+        bounds are the minima over their descendants.
+
+        Examples
+        --------
+        >>> c = np.ones((1, 3, 3, 3)); c[0, 1, 1, 1] = -0.1   # positive, but not proven at level 0
+        >>> low, open_, depth, _ = BSplineSolid.bernstein_bounds(c, max_refinements=0)
+        >>> float(low[0]), bool(open_[0]), depth
+        (-0.1, True, 0)
+        >>> low, open_, depth, where = BSplineSolid.bernstein_bounds(c)
+        >>> bool(low[0] > 0), bool(open_[0]), depth
+        (True, False, 1)
+        """
+        blocks = np.asarray(blocks, dtype=np.float64)
+        n, q = blocks.shape[0], blocks.shape[1:]
+        ax = np.zeros(n, dtype=bool) if skip_face is None else np.asarray(skip_face, dtype=bool).reshape(n)
+        if n == 0:
+            return np.zeros(0), np.zeros(0, dtype=bool), 0, np.zeros((0, 3))
+        splits = [BSplineSolid._halves(qa) for qa in q]
 
         def bounds(bl, ax):
-            low = bl.reshape(len(bl), -1).min(axis=1)
+            masked = bl
             if np.any(ax):
-                low[ax] = bl[ax][:, 1:].reshape(int(ax.sum()), -1).min(axis=1)
-            return low
+                masked = bl.copy()
+                masked[ax, 0] = np.inf
+            flat = masked.reshape(len(bl), -1)
+            arg = flat.argmin(axis=1)
+            return flat[np.arange(len(bl)), arg], arg
 
-        low = bounds(blocks, on_axis)
+        parent, origin, size = np.arange(n), np.zeros((n, 3)), 1.0
+        low, arg = bounds(blocks, ax)
         todo = low <= 0.0
-        final = [low[~todo]]          # bounds of the cells decided so far
+        final = [(parent[~todo], low[~todo], arg[~todo], origin[~todo], np.full(int((~todo).sum()), size))]
         depth = 0
-        while np.any(todo) and depth < max_depth and int(todo.sum()) * 8 * int(np.prod(q)) <= 8_000_000:
+        while np.any(todo) and depth < max_refinements and int(todo.sum()) * 8 * int(np.prod(q)) <= budget:
             depth += 1
-            bl, ax = blocks[todo], on_axis[todo]
-            kids, kax = [], []
+            size /= 2.0
+            bl, bax, bpar, borg = blocks[todo], ax[todo], parent[todo], origin[todo]
+            kids, kax, kpar, korg = [], [], [], []
             for su in (0, 1):
                 x = np.einsum("ia,nabc->nibc", splits[0][su], bl)
                 for sv in (0, 1):
                     y = np.einsum("jb,nibc->nijc", splits[1][sv], x)
                     for sw in (0, 1):
                         kids.append(np.einsum("kc,nijc->nijk", splits[2][sw], y))
-                        kax.append(ax & (su == 0))
-            blocks, on_axis = np.concatenate(kids), np.concatenate(kax)
-            low = bounds(blocks, on_axis)
+                        kax.append(bax & (su == 0))
+                        kpar.append(bpar)
+                        korg.append(borg + size * np.array([su, sv, sw], dtype=np.float64))
+            blocks, ax = np.concatenate(kids), np.concatenate(kax)
+            parent, origin = np.concatenate(kpar), np.concatenate(korg)
+            low, arg = bounds(blocks, ax)
             todo = low <= 0.0
-            final.append(low[~todo])
-        final.append(low[todo])
-        worst = float(np.concatenate(final).min()) / scale
-        undecided = bool(np.any(todo))
-        return worst, undecided, depth
+            final.append((parent[~todo], low[~todo], arg[~todo], origin[~todo], np.full(int((~todo).sum()), size)))
+        final.append((parent[todo], low[todo], arg[todo], origin[todo], np.full(int(todo.sum()), size)))
+        par, lows, args, orgs, sizes = (np.concatenate(col) for col in zip(*final, strict=True))
+        order = np.lexsort((lows, par))                      # by block, smallest bound first
+        best = order[np.concatenate([[True], par[order][1:] != par[order][:-1]])]
+        lower, where = np.empty(n), np.empty((n, 3))
+        lower[par[best]] = lows[best]
+        ijk = np.stack(np.unravel_index(args[best], q), axis=-1) / (np.array(q, dtype=np.float64) - 1.0)
+        where[par[best]] = orgs[best] + sizes[best, None] * ijk
+        undecided = np.zeros(n, dtype=bool)
+        undecided[parent[todo]] = True
+        return lower, undecided, depth, where
 
     def invert(self, points: ArrayLike, *, tol: float | None = None) -> tuple[FloatArray, np.ndarray]:
         """Parameters of points inside the solid: ``(params (N, 3), converged (N,))``.

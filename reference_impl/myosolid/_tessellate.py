@@ -21,15 +21,120 @@ import numpy as np
 import scipy.sparse
 
 from ._errors import ParameterError, ShapeError
-from ._kernels import scatter_add
-from ._solid import BSplineSolid
+from ._kernels import scatter_add, table_evaluate
+from ._solid import BSplineSolid, grid_contract
 from ._typing import ArrayLike, FloatArray, IntArray
 
-__all__ = ["BasisTable", "BoundaryTessellation"]
+__all__ = ["PointTable", "BasisTable", "BoundaryTessellation"]
+
+
+# Fewest points per layer for which the layered evaluation beats the point sums (measured on the catalogue's
+# compartments: 1,260 points per layer 2.3x faster, 350 on a par, 175 slower).
+_LAYER_POINTS = 1000
+
+
+class PointTable:
+    """A solid's basis functions kept at fixed parameters: the points of any lattice on its bases, fast.
+
+    Each direction's non-zero functions at the parameters (indices and values) are computed once; every
+    :meth:`evaluate` is then only the sum factorisation over each point's (p+1)^3 control points, with no
+    span search or basis recursion: what display (the tessellation) and nesting (a child's samples in its
+    parent) need every frame.
+
+    With ``grid`` (the points are a lattice of that shape, C order), two structures are found and used:
+    parameters that form a tensor grid (each parameter direction varies along one lattice axis) are
+    evaluated by three dense 1-D contractions; parameters that form a tensor grid on each layer of one
+    lattice axis (one parameter direction varies only across layers, the other two each along one more
+    axis, as the catalogue's compartments do) by one contraction per layer and two small matrix products.
+    Otherwise, and without ``grid``, point by point.
+    """
+
+    def __init__(self, solid: BSplineSolid, params: ArrayLike, *, grid: tuple | None = None) -> None:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        self.shape = solid.shape
+        self.directions = tuple(b.evaluate(x[:, a]) for a, b in enumerate(solid.bases))   # (values, indices)
+        self._tables = tuple(np.ascontiguousarray(t) for (vals, idx) in self.directions for t in (idx, vals[0]))
+        self.n_points = x.shape[0]
+        self.structure = "points"
+        if grid is not None and int(np.prod(grid)) == self.n_points:
+            self._find_structure(solid, x.reshape(*grid, 3))
+
+    def _find_structure(self, solid: BSplineSolid, p: FloatArray) -> None:
+        deps = [frozenset(ax for ax in range(3) if p.shape[ax] > 1 and np.any(np.diff(p[..., a], axis=ax) != 0))
+                for a in range(3)]
+        bases = solid.bases
+        if all(len(d) <= 1 for d in deps) and len(set().union(*deps)) == sum(len(d) for d in deps):
+            # a tensor grid: direction a varies along lattice axis ax(a) (or not at all)
+            free = iter(sorted(set(range(3)) - set().union(*deps)))
+            axis_of = [next(iter(d)) if d else next(free) for d in deps]
+            tabs = []
+            for a in range(3):
+                line = np.moveaxis(p[..., a], axis_of[a], 0).reshape(p.shape[axis_of[a]], -1)[:, 0]
+                tabs.append(bases[a].dense(line))
+            self.structure = "grid"
+            self._grid = (axis_of, tabs)
+            return
+        for a0 in range(3):
+            if len(deps[a0]) > 1:
+                continue
+            rest = [a for a in range(3) if a != a0]
+            k0_options = deps[a0] or (frozenset.intersection(*(deps[a] for a in rest)) & frozenset(range(3)))
+            for k0 in k0_options:
+                if p[..., 0].size < _LAYER_POINTS * p.shape[k0]:
+                    continue   # small layers: the per-layer products cost more than the point sums
+                own = [deps[a] - {k0} for a in rest]
+                if not all(len(o) <= 1 for o in own) or (own[0] and own[0] == own[1]):
+                    continue
+                others = [ax for ax in range(3) if ax != k0]
+                free = iter(sorted(set(others) - set().union(*own)))
+                ax_of = [next(iter(o)) if o else next(free) for o in own]
+                layers = []
+                for layer in range(p.shape[k0]):
+                    q = np.take(p, layer, axis=k0)                 # (the two other axes, in order, 3)
+                    sub = [others.index(ax) for ax in ax_of]
+                    row = bases[a0].dense(np.array([q.reshape(-1, 3)[0, a0]]))[0]
+                    t1 = bases[rest[0]].dense(np.moveaxis(q[..., rest[0]], sub[0], 0)[:, 0])
+                    t2 = bases[rest[1]].dense(np.moveaxis(q[..., rest[1]], sub[1], 0)[:, 0])
+                    layers.append((row, t1, t2))
+                self.structure = "layers"
+                self._layers = (a0, rest, k0, others, ax_of, layers, p.shape[:3])
+                return
+
+    def evaluate(self, control_points: ArrayLike, out: FloatArray | None = None) -> FloatArray:
+        """Points (N, 3) of a lattice of the table's shape (into ``out`` if given)."""
+        cp = np.ascontiguousarray(control_points, dtype=np.float64)
+        if cp.shape != (*self.shape, 3):
+            raise ShapeError(f"control points: got shape {cp.shape}; need {(*self.shape, 3)}")
+        if out is None:
+            out = np.empty((self.n_points, 3))
+        if self.structure == "grid":
+            axis_of, tabs = self._grid
+            g = grid_contract(tabs[0], tabs[1], tabs[2], cp)        # (n_u', n_v', n_w', 3) in parameter order
+            out.reshape(*(g.shape[axis_of.index(ax)] for ax in range(3)), 3)[...] = np.moveaxis(
+                g, (0, 1, 2), tuple(axis_of))
+        elif self.structure == "layers":
+            a0, rest, k0, others, ax_of, layers, shape = self._layers
+            lat = np.moveaxis(cp, (a0, rest[0], rest[1]), (0, 1, 2))
+            grid = out.reshape(*shape, 3)
+            swap = ax_of != others                 # the table rows run along (others[1], others[0])
+            at: list = [slice(None)] * 4
+            for layer, (row, t1, t2) in enumerate(layers):
+                surf = np.tensordot(row, lat, axes=(0, 0))            # (n_rest0, n_rest1, 3)
+                x = (t1 @ surf.reshape(surf.shape[0], -1)).reshape(t1.shape[0], surf.shape[1], 3)
+                m1, n2 = x.shape[:2]
+                y = (t2 @ x.transpose(1, 0, 2).reshape(n2, -1)).reshape(-1, m1, 3).transpose(1, 0, 2)  # (m1, m2, 3)
+                at[k0] = layer
+                grid[tuple(at)] = y.transpose(1, 0, 2) if swap else y
+        else:
+            iu, wu, iv, wv, iw, ww = self._tables
+            table_evaluate(iu, wu, iv, wv, iw, ww, cp, out)
+        return out
 
 
 class BasisTable:
-    """Pre-evaluated basis products of a solid's bases at fixed parameters.
+    """Pre-evaluated basis products of a solid's bases at fixed parameters, with the columns kept too.
 
     Parameters
     ----------
@@ -41,17 +146,17 @@ class BasisTable:
     ----------
     matrix : scipy.sparse.csr_array, shape (N, n_u * n_v * n_w)
         ``positions = matrix @ control_points.reshape(-1, 3)``.
+    points : PointTable
+        The same functions, for whole evaluations.
     """
 
     def __init__(self, solid: BSplineSolid, params: ArrayLike) -> None:
-        x = np.asarray(params, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != 3:
-            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        self.points = PointTable(solid, params)
         self.shape = solid.shape
         nu, nv, nw = self.shape
-        (vu, iu), (vv, iv), (vw, iw) = (b.evaluate(x[:, a]) for a, b in enumerate(solid.bases))
+        (vu, iu), (vv, iv), (vw, iw) = self.points.directions
         vu, vv, vw = vu[0], vv[0], vw[0]
-        n = x.shape[0]
+        n = self.points.n_points
         weights = (vu[:, :, None, None] * vv[:, None, :, None] * vw[:, None, None, :]).reshape(n, -1)
         flat = ((iu[:, :, None, None] * nv + iv[:, None, :, None]) * nw + iw[:, None, None, :]).reshape(n, -1)
         k = weights.shape[1]
@@ -67,10 +172,7 @@ class BasisTable:
 
     def evaluate(self, control_points: ArrayLike) -> FloatArray:
         """Positions for a control lattice of the table's shape, (N, 3)."""
-        cp = np.asarray(control_points, dtype=np.float64)
-        if cp.shape != (*self.shape, 3):
-            raise ShapeError(f"control points: got shape {cp.shape}; need {(*self.shape, 3)}")
-        return self.matrix @ cp.reshape(-1, 3)
+        return self.points.evaluate(control_points)
 
     def column(self, index) -> tuple[IntArray, FloatArray]:
         """Rows touched by control point ``index`` (i, j, k) and their weights."""

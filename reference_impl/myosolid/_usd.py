@@ -156,7 +156,7 @@ def _nurbs_faces(solid):
 
 
 def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None, n_fibres: int = 64,
-               up_axis: str = "Z") -> Path:
+               up_axis: str = "Z", frames_per_second: float | None = None, progress=None) -> Path:
     """Write a muscle as a USD stage (``.usda`` or ``.usdc``), atomically.
 
     Parameters
@@ -167,6 +167,11 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
         the default values stay the rest pose.
     lods : dict of str to resolution, optional
         Level-of-detail variants of the preview mesh (default low/medium/high).
+    frames_per_second : float, optional
+        With a sequence: the stage's time codes (and frames) per second; the
+        stage's start and end time codes are the sequence's first and last.
+    progress : callable, optional
+        Receives a message as frames are written.
     """
     from pxr import Kind, Sdf, Usd, UsdGeom, Vt
 
@@ -186,6 +191,12 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
         _attr(root.GetPrim(), _NS + "document", Sdf.ValueTypeNames.String, _canonical(header), uniform=True)
         frames = sequence or {}
         times = sorted(frames.keys())
+        if times:
+            stage.SetStartTimeCode(float(times[0]))
+            stage.SetEndTimeCode(float(times[-1]))
+            if frames_per_second is not None:
+                stage.SetTimeCodesPerSecond(float(frames_per_second))
+                stage.SetFramesPerSecond(float(frames_per_second))
         paths = {}
         for entry, rec in zip(doc["solids"], muscle.solids.values(), strict=True):
             p = root.GetPath().AppendChild(prim_name(rec.id))
@@ -194,7 +205,9 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             _write_solid(prim, entry, rec)
             sample_params = Fit.for_solid(rec.solid).sample_parameters
             _write_previews(stage, prim, rec.solid, lods, n_fibres, None, sample_params)
-            for t in times:
+            for n, t in enumerate(times):
+                if progress is not None and (n + 1) % 50 == 0:
+                    progress(f"{rec.id}: wrote {n + 1}/{len(times)} time samples")
                 s_t = frames[t].get(rec.id)
                 if s_t is not None:
                     _attr(prim, _NS + "controlPoints", Sdf.ValueTypeNames.Point3dArray, _vec3d(s_t.control_points),

@@ -614,10 +614,9 @@ def _check_solid(i: int, s: dict, col: Collector, certify: str):
         if not bases[0].clamped_start:
             col.add("AXIS_NOT_CLAMPED", f"{ptr}/knots/u")
             return None
-        spread, scale = axis_spread(cp)
-        worst = int(np.argmax(spread))
-        if spread[worst] > DEFAULT_TOLERANCES.collapse * scale:
-            col.add("AXIS_NOT_COLLAPSED", f"{ptr}/control_points", k=worst, spread=float(spread[worst]))
+        split = _axis_split(cp)
+        if split is not None:
+            col.add("AXIS_NOT_COLLAPSED", f"{ptr}/control_points", k=split[0], spread=split[1])
             return None
     solid = BSplineSolid.from_bases(bases, cp, topo)
     _check_samples(ptr, s, solid, col)
@@ -626,6 +625,18 @@ def _check_solid(i: int, s: dict, col: Collector, certify: str):
     if group is not None and group not in KNOWN_FIBRE_GROUPS:
         col.add("FIBRE_GROUP_UNKNOWN", f"{ptr}/fibres/group", group=group, known=", ".join(KNOWN_FIBRE_GROUPS))
     return solid
+
+
+def _axis_split(lattice) -> tuple[int, float, float] | None:
+    """The collapse rule of spec ``#collapsed-axis`` on anything shaped like a lattice ``(n_u, n_v, n_w, 3)``:
+    control points, or points stored one per control point (``#axis-samples``, ``#nesting``). ``None`` when
+    the ``u = 0`` layer is one point per ``w`` index; otherwise ``(k, spread, relative)`` for the ``w`` index
+    that spreads most (the first of equals), its spread in mm and that over the lattice's largest extent."""
+    spread, scale = axis_spread(lattice)
+    k = int(np.argmax(spread))
+    if spread[k] > DEFAULT_TOLERANCES.collapse * scale:
+        return k, float(spread[k]), float(spread[k]) / scale
+    return None
 
 
 def _check_samples(ptr: str, s: dict, solid, col: Collector) -> None:
@@ -651,6 +662,12 @@ def _check_samples(ptr: str, s: dict, solid, col: Collector) -> None:
             col.add("SAMPLES_POINTS_COUNT", f"{ptr}/samples/points/shape", points=pts.shape[0],
                     params=params.shape[0])
             return
+        if solid.topology == "cylinder" and pts.shape[0] == solid.n_control_points:
+            # one point per control point, C order: rows (0, j, k) of the lattice are the axis, one point per k
+            split = _axis_split(pts.reshape(*solid.shape, 3))
+            if split is not None:
+                col.add("SAMPLES_AXIS_SPLIT", f"{ptr}/samples/points", n_v=solid.shape[1], k=split[0],
+                        spread=split[1], relative=split[2])
         res, relative = sample_residual(solid, params, pts)
         if relative > SAMPLE_RESIDUAL_RELATIVE:
             col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=relative)
@@ -691,7 +708,7 @@ def _check_jacobian(ptr: str, solid, col: Collector, certify: str) -> None:
                 nodes=nodes, budget=budget)
 
 
-def _check_nesting(doc: dict, shapes: dict, col: Collector) -> None:
+def _check_nesting(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
     links = doc.get("nesting") or []
     parent_of: dict[str, tuple[str, int]] = {}
     for i, n in enumerate(links):
@@ -714,7 +731,7 @@ def _check_nesting(doc: dict, shapes: dict, col: Collector) -> None:
         params = _array_ok(n["parameters"], f"{ptr}/parameters", col)
         if params is None:
             continue
-        child_lattice, child_samples = shapes[n["child"]]
+        child_lattice, child_topology = shapes[n["child"]]
         if n["stores"] == "control_points":
             need = [*child_lattice, 3] if child_lattice else None
         else:   # one sample per control point of the child, at the maxima of its basis functions (#nesting)
@@ -727,6 +744,20 @@ def _check_nesting(doc: dict, shapes: dict, col: Collector) -> None:
         if bad.size:
             col.add("NESTING_OUT_OF_DOMAIN", f"{ptr}/parameters/data/{3 * int(bad[0])}", count=int(bad.size),
                     value=flat[bad[0]].tolist())
+            continue
+        if n["stores"] == "sample_points" and child_topology == "cylinder" and child_lattice \
+                and n["parent"] in solids:
+            # the rows of one w index at the child's axis locate one point of the parent (#nesting); the parent
+            # was built (its checks reached its samples), the rows' count and domain were checked just above
+            try:
+                located = solids[n["parent"]].evaluate(flat).reshape(*child_lattice, 3)
+                split = _axis_split(located)
+            except Exception as exc:  # never raise on a document
+                col.add("INTERNAL_CHECK_ERROR", ptr, reason=f"{type(exc).__name__}: {exc}")
+                continue
+            if split is not None:
+                col.add("NESTING_AXIS_SPLIT", f"{ptr}/parameters", child=n["child"], parent=n["parent"],
+                        n_v=child_lattice[1], k=split[0], spread=split[1], relative=split[2])
     # cycles: follow parents
     for start in parent_of:
         seen = [start]
@@ -754,12 +785,11 @@ def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
             continue
         first_index[sid] = i
         if col.has(f"/solids/{i}"):
-            shapes[sid] = (None, None)    # a nesting link may name it; its shapes are not known
+            shapes[sid] = (None, None)    # a nesting link may name it; its lattice and topology are not known
             continue
         cp_shape = s["control_points"]["shape"]
         lattice = cp_shape[:3] if len(cp_shape) == 4 else None
-        samples = s["samples"]["parameters"]["shape"][0] if s.get("samples") else None
-        shapes[sid] = (lattice, samples)
+        shapes[sid] = (lattice, s["topology"])
         try:
             solid = _check_solid(i, s, col, certify)
         except Exception as exc:  # never raise on a document
@@ -768,7 +798,7 @@ def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
         if solid is not None:
             solids[sid] = solid
     if not col.has("/nesting") and not _schema_blocks(col, nesting=True):
-        _check_nesting(doc, shapes, col)
+        _check_nesting(doc, shapes, solids, col)
     if not any(i.severity == "error" for i in col.items.values()):
         for check in _DOCUMENT_CHECKS:
             try:

@@ -13,7 +13,7 @@ from typing import Any
 __all__ = ["FORMAT_VERSION", "SUPPORTED_EXTENSIONS", "MIGRATIONS", "migrate", "parse_version"]
 
 FORMAT_VERSION = "1.0"
-SPEC_REVISION = "1.0.1"   # the revision of spec/1.0 this reader follows (a patch: documents still say 1.0)
+SPEC_REVISION = "1.0.2"   # the revision of spec/1.0 this reader follows (a patch: documents still say 1.0)
 SUPPORTED_EXTENSIONS: frozenset[str] = frozenset()
 
 # Upgrades from older versions: {"MAJOR.MINOR": function(doc) -> doc of the next version}. Each works

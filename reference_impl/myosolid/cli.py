@@ -7,6 +7,7 @@ code is printed); 2 usage error or internal failure.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -415,6 +416,53 @@ def _cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_animate(args: argparse.Namespace) -> int:
+    """Animate a muscle document: hold its origin, pull its insertion along the line of action, let the
+    viscoelastic network settle the samples with the volume kept and the nested compartments carried, and write
+    a time-sampled USD stage (one time sample per frame) to watch in any USD viewer. Prints progress, then per
+    run the largest volume error, the drift of the held samples, the frames whose solid folds and the speed."""
+    from ._animation import Animation
+    from ._document import load
+    from ._usd import export_usd
+
+    _existing(args.file)
+    _not_an_input(args.output, args.file)
+    checks = [("--steps", args.steps, 1 <= args.steps <= 100_000, "an integer in [1, 100000]"),
+              ("--pull-insertion", args.pull_insertion, math.isfinite(args.pull_insertion)
+               and abs(args.pull_insertion) <= 1000.0, "a finite distance within 1000 mm"),
+              ("--dt", args.dt, math.isfinite(args.dt) and 0.0 < args.dt <= 1.0, "a time step in (0, 1] s"),
+              ("--stiffness", args.stiffness, math.isfinite(args.stiffness) and args.stiffness > 0, "> 0"),
+              ("--damping", args.damping, math.isfinite(args.damping) and args.damping >= 0, ">= 0"),
+              ("--ramp", args.ramp, args.ramp is None or 1 <= args.ramp <= args.steps, "in [1, --steps]")]
+    for opt, got, ok, need in checks:
+        if not ok:
+            print(f"myosolid: error [PARAMETER_INVALID]: {opt}: got {got}; need {need}", file=sys.stderr)
+            return 2
+    if Path(args.output).suffix.lower() not in (".usd", ".usda", ".usdc"):
+        print(f"myosolid: error [USD_EXTENSION]: {args.output}: need a .usda, .usdc or .usd file name", file=sys.stderr)
+        return 2
+    say = _progress()
+    muscle = load(args.file)
+    anim = Animation(muscle, solid_id=args.solid, stiffness=args.stiffness, damping=args.damping, dt=args.dt,
+                     nested=not args.no_nested)
+    say(f"animating {anim.solid_id} ({anim.network.n_nodes} network nodes, {len(anim.network.units)} units, "
+        f"{len(muscle.nesting) if anim.nesting is not None else 0} nested solids) for {args.steps} "
+        f"frames of {args.dt:g} s")
+    anim.pull_insertion(args.pull_insertion, steps=args.ramp or args.steps)
+    frames = anim.run(args.steps, progress=say)
+    compute = sum(sum(f.timings_ms.values()) for f in frames) / 1e3
+    folded = [f.index for f in frames if f.folded]
+    say(f"{len(frames)} frames in {compute:.2f} s of computation ({len(frames) / compute:.0f} frames/s); largest "
+        f"volume error {max(f.volume_error for f in frames):.1e}, held samples moved by at most "
+        f"{max(f.fixed_drift_mm for f in frames):.1e} mm, "
+        + (f"the solid folds in {len(folded)} frames (first: {folded[0]})" if folded else "no frame folds"))
+    sequence = {float(f.index): f.solids for f in frames}
+    out = export_usd(muscle, args.output, sequence=sequence, lods={"medium": (4, 48, 64)},
+                     frames_per_second=1.0 / args.dt, progress=say)
+    say(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB; time codes 1 to {len(frames)}, {1.0 / args.dt:g} per second)")
+    return 1 if folded and args.fail_on_fold else 0
+
+
 def _cmd_catalogue(args: argparse.Namespace) -> int:
     """Rebuild the soleus catalogue (muscles/) from the bundled source meshes, entry by entry."""
     from ._catalogue import build_catalogue
@@ -510,6 +558,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin-body", default="shank", help="osim --into: body of the origin and via points")
     p.add_argument("--insertion-body", default="foot", help="osim --into: body of the heel (insertion) point")
     p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("animate", help="pull a muscle's insertion and write the deformation as time-sampled USD",
+                       description=_cmd_animate.__doc__)
+    p.add_argument("file", help="a .myosolid.json document")
+    p.add_argument("--pull-insertion", type=float, required=True, metavar="MM",
+                   help="distance the insertion moves along the line of action (mm; negative shortens)")
+    p.add_argument("--steps", type=int, default=100, help="frames to compute (default 100)")
+    p.add_argument("--ramp", type=int, default=None, metavar="N",
+                   help="frames over which the pull is applied, then held (default: all of them)")
+    p.add_argument("--dt", type=float, default=0.01, help="time step, s (default 0.01)")
+    p.add_argument("--stiffness", type=float, default=50.0, help="spring stiffness per unit, N/mm (default 50)")
+    p.add_argument("--damping", type=float, default=0.5, help="damper per unit, N s/mm (default 0.5)")
+    p.add_argument("--solid", default=None, help="the solid to animate (default: the largest root solid)")
+    p.add_argument("--no-nested", action="store_true", help="do not carry the nested solids")
+    p.add_argument("--fail-on-fold", action="store_true", help="exit 1 if any frame's solid folds")
+    p.add_argument("-o", "--output", required=True, help="the USD stage to write (.usdc, .usda or .usd)")
+    p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("import", help="import a Myosolid USD file as a JSON document", description=_cmd_import.__doc__)
     p.add_argument("file", help="a .usda/.usdc/.usd file written by myosolid export")

@@ -135,6 +135,65 @@ def split_block():
     return recs, links
 
 
+# base_cylinder's lattice is 4 x 6 x 4 and nested_pair's child's 3 x 6 x 4: in both, samples (0, j, k), rows
+# j * 4 + k < 24, are the axis
+N_V, N_W = 6, 4
+OFF_AXIS = N_V * N_W
+
+
+def axis_sample_cases(valid: dict, nested_samples: dict):
+    """Cases of format revision 1.0.2: the collapse rule of #collapsed-axis on the axis samples and on the points
+    that a sample_points link locates for a cylinder child, each copy measured from the copy of v index 0."""
+    assert [s["control_points"]["shape"][1:3] for s in nested_samples["solids"]] == [[N_V, N_W]] * 2
+    def moved(d, fn):
+        d = copy.deepcopy(d)
+        fn(d)
+        return d
+
+    def samples(d):
+        return d["solids"][0]["samples"]["points"]["data"]
+
+    def extent(d):
+        return float(np.ptp(np.asarray(samples(d)).reshape(-1, 3), axis=0).max())
+
+    row = 2 * N_W + 1          # sample (0, 2, 1): a copy of the axis point of w index 1
+    # 1e-7 of the samples' extent: far over the collapse rule (1e-9 L), far under SAMPLE_RESIDUAL (1e-6 D)
+    yield "valid/samples_axis_split", moved(valid, lambda d: samples(d).__setitem__(
+        3 * row, samples(d)[3 * row] + 1e-7 * extent(d))), {
+        "valid": True, "codes": [["SAMPLES_AXIS_SPLIT", "/solids/0/samples/points"]]}
+
+    def euclidean(d):
+        # 0.8e-9 L on x and on y: within 1e-9 L per coordinate, 1.13e-9 L as a distance
+        off = 0.8e-9 * extent(d)
+        samples(d)[3 * row] += off
+        samples(d)[3 * row + 1] += off
+    yield "valid/samples_axis_split_euclidean", moved(valid, euclidean), {
+        "valid": True, "codes": [["SAMPLES_AXIS_SPLIT", "/solids/0/samples/points"]]}
+
+    def together(d):
+        # every copy of the axis point of w index 1 moved alike: the axis stays one point; the solid misses it
+        for j in range(N_V):
+            samples(d)[3 * (j * N_W + 1) + 2] += 0.5
+    yield "valid/samples_axis_moved_together", moved(valid, together), {
+        "valid": True, "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
+
+    def link(d):
+        return d["nesting"][0]["parameters"]["data"]
+
+    # the child's row (0, 2, 1) moved 1e-6 along the parent's w: another point of the parent's axis
+    yield "valid/nesting_axis_split", moved(nested_samples, lambda d: link(d).__setitem__(
+        3 * row + 2, link(d)[3 * row + 2] + 1e-6)), {
+        "valid": True, "codes": [["NESTING_AXIS_SPLIT", "/nesting/0/parameters"]]}
+
+    def any_v(d):
+        # the parent's axis is one point for every v: rows at u = 0 with different v locate one point
+        for j in range(N_V):
+            for k in range(N_W):
+                link(d)[3 * (j * N_W + k)] = 0.0
+                link(d)[3 * (j * N_W + k) + 1] = j / N_V
+    yield "valid/nesting_axis_any_v", moved(nested_samples, any_v), {"valid": True, "codes": [], "strict": True}
+
+
 def cases():
     """Yields (name, text or document, expected) where expected is {"valid", "codes", "options"}."""
     valid = muscle_doc([base_cylinder()])
@@ -159,7 +218,7 @@ def cases():
     yield "valid/jacobian_undecided", d, {"valid": True, "codes": [["JACOBIAN_UNDECIDED", "/solids/0/control_points"]]}
     d = copy.deepcopy(valid)
     pts = d["solids"][0]["samples"]["points"]["data"]
-    pts[5] += 0.5
+    pts[3 * OFF_AXIS + 2] += 0.5     # a sample off the axis: an axis sample would split it (SAMPLES_AXIS_SPLIT)
     yield "valid/sample_residual", d, {"valid": True, "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
     d = copy.deepcopy(valid)
     d["solids"][0]["fibres"]["group"] = "deep"
@@ -179,9 +238,9 @@ def cases():
     d["solids"][0]["control_points"]["shape"] = [3.0, 4, 5, 3.0]
     yield "valid/integers_as_decimals", d, {"valid": True, "codes": []}
     p2, c2, _ = nested_pair()
-    yield "valid/nested_samples", muscle_doc([p2, c2], [ms.embed(c2.solid, p2.solid, stores="sample_points",
-                                                                child_id="inner", parent_id="whole")]), \
-        {"valid": True, "codes": [], "strict": True}
+    nested_samples = muscle_doc([p2, c2], [ms.embed(c2.solid, p2.solid, stores="sample_points", child_id="inner",
+                                                    parent_id="whole")])
+    yield "valid/nested_samples", nested_samples, {"valid": True, "codes": [], "strict": True}
     # SAMPLE_RESIDUAL measures Euclidean distance against the diagonal of the control lattice's bounding box:
     # 0.6e-6 of the diagonal on each coordinate is under 1e-6 per coordinate but 1.04e-6 as a distance.
     d = copy.deepcopy(valid)
@@ -189,9 +248,13 @@ def cases():
     diag = float(np.linalg.norm(np.ptp(cp, axis=0)))
     pts = d["solids"][0]["samples"]["points"]["data"]
     for c in range(3):
-        pts[3 * 7 + c] += 0.6e-6 * diag
+        pts[3 * (OFF_AXIS + 7) + c] += 0.6e-6 * diag
     yield "valid/sample_residual_euclidean", d, {"valid": True,
                                                  "codes": [["SAMPLE_RESIDUAL", "/solids/0/samples/points"]]}
+
+    # 1.0.2: the n_v axis samples of one w index are one point stored n_v times (#axis-samples), and the rows of
+    # a cylinder child's axis in a sample_points link locate one point of the parent (#nesting); warnings
+    yield from axis_sample_cases(valid, nested_samples)
 
     recs, links = split_block()
     split = muscle_doc(recs, links)
