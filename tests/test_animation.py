@@ -112,6 +112,59 @@ class TestFrames:
             ms.Animation(solid, dt=0.0)
 
 
+class TestMaterial:
+    def test_the_readme_pull_does_not_fold(self, vhm):
+        """The README's example on the catalogue soleus: 5 mm over 50 frames, then 50 frames held. Units that
+        resist strain alike keep the tapering insertion end from collapsing (uniform per-unit stiffness folded
+        it near frame 30); every frame certified, and the last checked by the full certificate too."""
+        anim = ms.Animation(vhm, nested=False)
+        anim.pull_insertion(5.0, steps=50)
+        frames = anim.run(100)
+        assert not any(f.folded for f in frames)
+        assert all(f.folds.status == "positive" for f in frames)
+        assert frames[-1].solids["whole"].jacobian_certificate().status == "positive"
+
+    def test_physical_mass_and_strain_scaled_units(self, vhm):
+        anim = ms.Animation(vhm, nested=False, check_folds=False)
+        net = anim.network
+        # 1.06 g/cm^3 times the volume in cm^3, in grams, against the lumped masses in tonnes
+        grams = 1.06 * anim.rest.volume() / 1000.0
+        assert net.mass.sum() * 1e6 == pytest.approx(grams, rel=1e-12)
+        assert 600.0 < grams < 900.0          # a soleus weighs a few hundred grams (the VHM's is 737 g here)
+        # equal strains cost equal energy: k L^2 is the same for every unit
+        kl2 = net.stiffness * net.rest_lengths ** 2
+        assert np.allclose(kl2, kl2[0], rtol=1e-12)
+        assert np.median(net.stiffness) == pytest.approx(50.0, rel=1e-3)
+
+    def test_refuses_bad_input(self, vhm):
+        with pytest.raises(ms.ParameterError, match="nested in 'whole'"):
+            ms.Animation(vhm, solid_id="septum")
+        with pytest.raises(ms.ParameterError, match="no solid 'nope'"):
+            ms.Animation(vhm, solid_id="nope")
+        solid = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
+        anim = ms.Animation(solid, check_folds=False)
+        for call in (lambda: anim.pull_insertion(float("nan")), lambda: anim.pull_insertion(float("inf")),
+                     lambda: anim.apply_force(anim.insertion, [np.nan, 0.0, 0.0])):
+            with pytest.raises(ms.ParameterError):
+                call()
+        with pytest.raises(ms.ShapeError) as info:
+            anim.move_samples([100], [[np.nan, 0.0, 0.0]])
+        assert info.value.code == "SAMPLE_NOT_FINITE"
+        with pytest.raises(ms.ParameterError):
+            ms.Animation(solid, density=-1.0)
+        with pytest.raises(ms.ParameterError):
+            ms.Animation(solid, stiffness=[1.0, 2.0])
+        # a lattice with a NaN is never certified positive
+        cp = np.array(solid.control_points)
+        cp[2, 3, 4, 0] = np.nan
+        broken = ms.BSplineSolid.from_bases(solid.bases, cp, solid.topology)
+        with pytest.raises(ms.ShapeError) as info:
+            broken.jacobian_certificate()
+        assert info.value.code == "CONTROL_POINT_NOT_FINITE"
+        with pytest.raises(ms.ShapeError):
+            ms.FoldMonitor(solid).check(broken)
+
+
 class TestAnimateCommand:
     def test_writes_a_time_sampled_stage(self, tmp_path, capsys):
         pytest.importorskip("pxr")
@@ -150,6 +203,17 @@ class TestAnimateCommand:
         args = ["animate", str(doc), "--pull-insertion", "1", "-o", str(tmp_path / "o.usdc")]
         assert main(args + argv) == 2
         assert f"[{code}]" in capsys.readouterr().err
+        assert not (tmp_path / "o.usdc").exists()
+
+    def test_usage_errors_before_work(self, tmp_path, capsys):
+        args = ["animate", str(VHM), "--pull-insertion", "1", "--steps", "2"]
+        assert main(args + ["--solid", "nope", "-o", str(tmp_path / "o.usdc")]) == 2
+        assert "[PARAMETER_INVALID]: --solid nope: no such solid" in capsys.readouterr().err
+        assert main(args + ["--solid", "septum", "-o", str(tmp_path / "o.usdc")]) == 2
+        assert "nested in whole" in capsys.readouterr().err
+        (tmp_path / "a.usdc").mkdir()
+        assert main(args + ["-o", str(tmp_path / "a.usdc")]) == 2
+        assert "[FILE_UNWRITABLE]" in capsys.readouterr().err
         assert not (tmp_path / "o.usdc").exists()
 
     def test_help(self, capsys):

@@ -405,6 +405,15 @@ def _(tmp, mp):
     fit.refit(samples)
 
 
+@trigger("SAMPLE_NOT_FINITE")
+def _(tmp, mp):
+    s = ms.cylinder(shape=(4, 8, 6))
+    fit = ms.Fit.for_solid(s)
+    samples = s.evaluate(fit.sample_parameters)
+    samples[100] = np.nan
+    fit.refit(samples)
+
+
 @trigger("REFIT_FOLDED")
 def _(tmp, mp):
     s = ms.cylinder(shape=(4, 8, 6))

@@ -149,11 +149,13 @@ class TestHostileCorpus:
             except Exception as exc:  # noqa: BLE001 - the finding is the point
                 bad.append((label, f"validate raised {type(exc).__name__}: {exc}"))
                 continue
-            # A generous hang guard, not a speed goal: these mutants take about 3 ms each and the slowest about
-            # 0.2 s, so 2 s only trips on a runaway check (speed is measured by benchmarks/fuzz_documents.py and
-            # benchmarks/bench_format.py).
-            if time.perf_counter() - t > 2.0:
-                bad.append((label, "validate took over 2 s"))
+            # A generous hang guard, not a speed goal: these mutants take about 3 ms each, and the grown ones
+            # (up to the 256 MiB limit) about 4.5 ms per MB for the read phase's linear scans (a 250 MB mutant
+            # 1.1 s), so 2 s plus 20 ms per MB only trips on a runaway check (speed is measured by
+            # benchmarks/fuzz_documents.py and benchmarks/bench_format.py).
+            limit = 2.0 + 0.02 * len(data) / 1e6
+            if time.perf_counter() - t > limit:
+                bad.append((label, f"validate took over {limit:.1f} s"))
             if "INTERNAL_CHECK_ERROR" in report.codes():
                 bad.append((label, "INTERNAL_CHECK_ERROR"))
             p = tmp_path / "m.myosolid.json"

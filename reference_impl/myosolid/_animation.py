@@ -28,7 +28,7 @@ import numpy as np
 
 from ._deform import ViscoelasticNetwork, progress_printer
 from ._document import Muscle
-from ._errors import ParameterError
+from ._errors import ParameterError, ShapeError
 from ._fibres import line_of_action
 from ._folds import FoldMonitor, FoldReport
 from ._nesting import Nesting, kept_fit
@@ -36,7 +36,10 @@ from ._solid import BSplineSolid
 from ._tessellate import BoundaryTessellation
 from ._typing import ArrayLike, FloatArray
 
-__all__ = ["Animation", "Frame"]
+__all__ = ["Animation", "Frame", "MUSCLE_DENSITY"]
+
+MUSCLE_DENSITY = 1.06e-9
+"""Mammalian skeletal muscle, 1.06 g/cm^3 (Mendez and Keys 1960), in t/mm^3 (the mass unit of mm, N and s)."""
 
 
 @dataclass(frozen=True)
@@ -94,8 +97,19 @@ class Animation:
         A loaded document (its root solid is animated and its nested solids follow) or a single solid.
     solid_id : str, optional
         Which root solid to animate (default: the largest solid that is not nested).
-    stiffness, damping, mass : float or array_like
-        The network's material (:class:`ViscoelasticNetwork`).
+    stiffness, damping : float or array_like
+        The material. A number is the stiffness (N/mm) and damping (N s/mm) of
+        a unit of the median rest length; each unit gets it scaled by
+        ``(L_median / L)^2`` for its rest length ``L``, so that every unit
+        resists the same strain alike, as one uniform material does (uniform
+        per-unit values let the tiny cells of a tapering end collapse under a
+        few millimetres of pull). An array is one value per unit, used as given.
+    mass : float or array_like, optional
+        Per node, in tonnes (the mass unit of mm, N and s). Default: the solid's
+        mass at ``density``, lumped equally on the nodes.
+    density : float
+        t/mm^3 (default 1.06e-9, i.e. 1.06 g/cm^3, mammalian skeletal muscle,
+        Mendez and Keys 1960).
     dt : float
         Time step (s).
     iterations : int
@@ -119,12 +133,13 @@ class Animation:
     >>> anim = ms.Animation(ms.cylinder(10.0, 80.0, shape=(4, 8, 8), degree=2), check_folds=False)
     >>> anim.pull_insertion(2.0, steps=10)
     >>> frames = anim.run(10)
-    >>> round(frames[-1].volume_error, 12), frames[-1].fixed_drift_mm
-    (0.0, 0.0)
+    >>> frames[-1].volume_error < 1e-12, frames[-1].fixed_drift_mm, frames[-1].folded
+    (True, 0.0, False)
     """
 
     def __init__(self, muscle: Muscle | BSplineSolid, *, solid_id: str | None = None, stiffness=50.0,
-                 damping=0.5, mass=1.0, dt: float = 0.01, iterations: int = 3, keep_volume: bool = True,
+                 damping=0.5, mass=None, density: float = MUSCLE_DENSITY, dt: float = 0.01, iterations: int = 3,
+                 keep_volume: bool = True,
                  nested: bool = True, resolution: int = 32, check_folds: bool = True, common=(),
                  fix_origin: bool = True) -> None:
         if isinstance(muscle, BSplineSolid):
@@ -135,7 +150,12 @@ class Animation:
             self.muscle = muscle
             self.solid_id = solid_id or _root_id(muscle)
             if self.solid_id not in muscle.solids:
-                raise ParameterError(f"solid_id: no solid {self.solid_id!r} in the muscle")
+                raise ParameterError(f"solid_id: no solid {self.solid_id!r} in the muscle (it has "
+                                     f"{', '.join(muscle.solids)})")
+            parent = {link.child: link.parent for link in muscle.nesting}
+            if self.solid_id in parent:
+                raise ParameterError(f"solid_id: {self.solid_id!r} is nested in {parent[self.solid_id]!r}, which "
+                                     "carries it: animate a solid that is not nested")
             rest = muscle.solids[self.solid_id].solid
         self.dt = float(dt)
         if not self.dt > 0 or not np.isfinite(self.dt):
@@ -143,8 +163,23 @@ class Animation:
         self.rest = rest
         self.fit = kept_fit(rest)
         self.rest_samples = rest.evaluate(self.fit.sample_parameters)
-        self.network = ViscoelasticNetwork(self.fit, self.rest_samples, stiffness=stiffness, damping=damping,
-                                           mass=mass, iterations=iterations)
+        self.network = ViscoelasticNetwork(self.fit, self.rest_samples, iterations=iterations)
+        net = self.network
+        if not (np.isfinite(density) and density > 0):
+            raise ParameterError(f"density: got {density}; need a finite density > 0 (t/mm^3)")
+        scale = (np.median(net.rest_lengths) / net.rest_lengths) ** 2
+        for name, value in (("stiffness", stiffness), ("damping", damping)):
+            v = np.asarray(value, dtype=np.float64)
+            if v.ndim == 0:
+                v = float(v) * scale
+            if v.shape != (len(net.units),) or not np.all(np.isfinite(v)) or np.any(v < 0):
+                raise ParameterError(f"{name}: need a finite number >= 0 or one per unit ({len(net.units)})")
+            setattr(net, name, v.copy())
+        m = density * rest.volume() / net.n_nodes if mass is None else mass
+        mv = np.broadcast_to(np.asarray(m, dtype=np.float64), (net.n_nodes,)).copy()
+        if not np.all(np.isfinite(mv)) or np.any(mv <= 0):
+            raise ParameterError("mass: need finite masses > 0 (t)")
+        net.mass = mv
         self.target_volume = rest.volume() if keep_volume else None
         self.nesting = Nesting(self.muscle, common) if (nested and self.muscle is not None) else None
         self.tessellation = BoundaryTessellation(rest, resolution)
@@ -186,19 +221,26 @@ class Animation:
         if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0:
             raise ParameterError("direction: need a finite, non-zero 3-vector")
         d = d / np.linalg.norm(d)
+        if not np.isfinite(distance_mm):
+            raise ParameterError(f"distance: got {distance_mm}; need a finite distance (mm)")
         self.hold(self.insertion)
         self._pull = (float(distance_mm) * d / steps, steps)
 
     def apply_force(self, sample_mask: ArrayLike, force: ArrayLike) -> None:
         """Set an external force (N) on the nodes of the masked samples (replacing what was there)."""
         m = np.asarray(sample_mask, dtype=bool).reshape(-1)
+        f = np.asarray(force, dtype=np.float64)
+        if not np.all(np.isfinite(f)):
+            raise ParameterError("force: need finite components (N)")
         nodes = np.unique(self.network.node_of_sample(np.flatnonzero(m)))
-        self.network.external[nodes] = np.asarray(force, dtype=np.float64)
+        self.network.external[nodes] = f
 
     def move_samples(self, indices, positions: ArrayLike) -> None:
         """Direct manipulation: hold samples at new positions (every coincident axis copy with them)."""
         idx = np.atleast_1d(np.asarray(indices))
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(pos)):
+            raise ShapeError("positions: need finite coordinates (mm)", code="SAMPLE_NOT_FINITE")
         mask = np.zeros(self.fit.n_samples, dtype=bool)
         target = np.zeros((self.fit.n_samples, 3))
         for i, p in zip(idx, pos, strict=True):
@@ -248,7 +290,8 @@ class Animation:
         lap("folds")
         volume = abs(root.volume_rule().volume(root.control_points))
         target = self.target_volume if self.target_volume is not None else self.rest.volume()
-        drift = float(np.abs(samples[self._held] - self._held_at[self._held]).max()) if self._held.any() else 0.0
+        drift = (float(np.linalg.norm(samples[self._held] - self._held_at[self._held], axis=1).max())
+                 if self._held.any() else 0.0)
         self.frame_index += 1
         return Frame(self.frame_index, net.time, solids, positions, volume, abs(volume - target) / target, drift,
                      folds, t)

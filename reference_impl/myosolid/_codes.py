@@ -273,6 +273,8 @@ _ENTRIES = [
     Code("REFIT_AXIS_SPLIT", "library", "error",
          "a cylinder's axis samples of one w index, which are one point, differ beyond the collapse tolerance, "
          "so the refit would ignore a move; move every copy together (Fit.move_samples)", "axis-samples"),
+    Code("SAMPLE_NOT_FINITE", "library", "error",
+         "a sample point (or a position given for one) is not finite; give finite coordinates (mm)", "samples"),
     Code("REFIT_FOLDED", "library", "error",
          "a refit asked to be certified folds (det J <= 0 somewhere) or turns left-handed; move the samples "
          "less far, or in smaller steps", "jacobian"),

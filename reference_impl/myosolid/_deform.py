@@ -168,7 +168,9 @@ class ViscoelasticNetwork:
     stiffness, damping : float or array_like
         Per unit (spring N/mm and damper N s/mm), broadcast over :attr:`units`.
     mass : float or array_like
-        Per node (kg... any consistent unit system), broadcast over the nodes.
+        Per node, broadcast over the nodes: tonnes with mm, N and s (their
+        consistent mass unit; :class:`~myosolid.Animation` lumps the solid's
+        physical mass by default).
     diagonals : bool
         Add face and body diagonals of each lattice cell to the neighbours.
     iterations : int
@@ -278,6 +280,8 @@ class ViscoelasticNetwork:
             p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
             if p.shape[0] != int(m.sum()):
                 raise ShapeError(f"positions: got {p.shape[0]} rows for {int(m.sum())} samples")
+            if not np.all(np.isfinite(p)):
+                raise ShapeError("positions: need finite coordinates (mm)", code="SAMPLE_NOT_FINITE")
             target = self._node_of_sample[np.flatnonzero(m)]
             for n in np.unique(target):
                 self._moved_from.setdefault(int(n), self.x[n].copy())
@@ -423,6 +427,8 @@ class ViscoelasticNetwork:
         if slope == 0:
             raise MyosolidError("the volume does not depend on the free samples; free some boundary samples",
                                 code="VOLUME_NOT_ADJUSTABLE")
+        if abs(v0 - t) <= 1e-15 * abs(t):    # already there, to rounding
+            return VolumeProjection(0, abs(t), abs(v0), abs(v0 - t) / abs(t), 0.0)
         d *= (t - v0) / slope                 # the linearised step: the root sought is near 1 along it
         dc = fit.refit(d[self._node_of_sample])
         c3 = rule.volume(dc)                  # V(c0 + s dc) = v0 + c1 s + c2 s^2 + c3 s^3
@@ -432,7 +438,10 @@ class ViscoelasticNetwork:
         while its < 30:                       # Newton on the cubic from s = 1 (the linear root)
             its += 1
             f = v0 - t + s_ * (c1 + s_ * (c2 + s_ * c3))
-            ds = f / (c1 + s_ * (2.0 * c2 + 3.0 * s_ * c3))
+            slope_s = c1 + s_ * (2.0 * c2 + 3.0 * s_ * c3)
+            if slope_s == 0:
+                break
+            ds = f / slope_s
             s_ -= ds
             if abs(ds) <= 1e-16 * max(1.0, abs(s_)):
                 break

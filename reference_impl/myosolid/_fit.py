@@ -104,6 +104,8 @@ class Fit:
         self._lu_full = [scipy.linalg.lu_factor(m, check_finite=False) for m in self.collocation]
         self._inverse = [scipy.linalg.lu_solve(lu, np.eye(m.shape[0]), check_finite=False)
                          for lu, m in zip(self._lu_full, self.collocation, strict=True)]
+        for m in self._inverse:
+            m.flags.writeable = False
         self._axis = topology == "cylinder"
         if self._axis:
             self._lu[("axis", "w")] = scipy.linalg.lu_factor(self.collocation[2], check_finite=False)
@@ -120,6 +122,12 @@ class Fit:
         return {0: "corners", 1: "edges", 2: "faces", 3: "interior"}[k.count("i")] + " " + "".join(k)
 
     @property
+    def inverses(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The inverses of the three 1-D collocation matrices (read-only): the refit of a box or a tube is
+        their Kronecker product; a later stage that carries samples through fixed linear maps folds them in."""
+        return tuple(self._inverse)
+
+    @property
     def n_samples(self) -> int:
         return int(np.prod(self.shape))
 
@@ -134,6 +142,10 @@ class Fit:
             s = s.reshape(*self.shape, 3)
         if s.shape != (*self.shape, 3):
             raise ShapeError(f"sample points: got shape {s.shape}; need ({self.n_samples}, 3) or {(*self.shape, 3)}")
+        if not np.all(np.isfinite(s)):
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(s))[0][:3])
+            raise ShapeError(f"sample points: sample {bad} is not finite; need finite coordinates (mm)",
+                             code="SAMPLE_NOT_FINITE")
         return s
 
     def _axis_mean(self, s: FloatArray) -> FloatArray:

@@ -217,6 +217,7 @@ class FoldMonitor:
             if b != ref:
                 raise ParameterError(f"solid: basis in {'uvw'[a]} differs from the monitor's ({b!r}, need {ref!r}); "
                                      "a new topology or refinement needs a new FoldMonitor")
+        solid.require_finite()
         ext = self._extended(solid)
         live = sorted(self._lattices)
         norms = self._window_norms(np.stack([ext] + [ext - self._lattices[e] for e in live]))

@@ -238,9 +238,15 @@ class Nesting:
             parent, child = self.solids[link.parent], self.solids[link.child]
             grid = child.shape if link.stores == "sample_points" else None
             table = PointTable(parent, link.parameters.reshape(-1, 3), grid=grid)
+            folded = None
             if link.stores == "sample_points":
-                kept_fit(child)
-            self._next.setdefault(link.parent, []).append(("link", link, table, child))
+                fit = kept_fit(child)
+                if table.layers is not None and child.topology != "cylinder":
+                    # the child's refit (a Kronecker product of three 1-D inverses) folded into the layer
+                    # tables: its control points come straight from the parent's, with no samples in between
+                    lay, inv = table.layers, fit.inverses
+                    folded = (lay, inv[lay.axes[0]] @ lay.t1, inv[lay.axes[1]] @ lay.t2, inv[lay.layer_axis])
+            self._next.setdefault(link.parent, []).append(("link", link, table, child, folded))
         for a, b, points in common:
             for name in (a, b):
                 if name not in self.solids:
@@ -250,6 +256,12 @@ class Nesting:
                       PointTable(self.solids[b], fb.sample_parameters))
             self._next.setdefault(a, []).append(("common", b, points, tables))
 
+    @property
+    def carried(self) -> list[str]:
+        """The solids an update can move besides the ones given (children along links, common-point partners)."""
+        return sorted({item[1].child if item[0] == "link" else item[1] for items in self._next.values()
+                       for item in items})
+
     def update(self, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
         out = dict(deformed)
         queue = list(deformed)
@@ -257,10 +269,17 @@ class Nesting:
             pid = queue.pop(0)
             for kind, *rest in self._next.get(pid, []):
                 if kind == "link":
-                    link, table, child = rest
+                    link, table, child, folded = rest
                     if link.child in out:
                         continue
-                    out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
+                    if folded is not None:
+                        lay, t1, t2, inv_layers = folded
+                        y = lay.apply(out[pid].control_points, t1, t2)                    # (L, m2, m1, 3)
+                        cp = np.tensordot(inv_layers, y, axes=(1, 0))                   # the layer axis' refit
+                        out[link.child] = BSplineSolid.from_bases(child.bases, np.ascontiguousarray(
+                            lay.lattice_order(cp)), child.topology)
+                    else:
+                        out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
                     queue.append(link.child)
                 else:
                     b, points, (ta, tb) = rest

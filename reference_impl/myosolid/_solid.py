@@ -838,7 +838,16 @@ class BSplineSolid:
         return self.topology == "cylinder" and not bool(
             np.any(np.abs(axis_blocks[:, 0]) > self.tolerances.collapse * scale))
 
+    def require_finite(self) -> None:
+        """Refuse a lattice with a non-finite control point (``CONTROL_POINT_NOT_FINITE``): internal results
+        built without the constructor's checks pass here before a certificate could call them positive."""
+        if not np.all(np.isfinite(self._cp)):
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(self._cp))[0][:3])
+            raise ShapeError(f"control points: point {bad} is not finite; need finite coordinates",
+                             code="CONTROL_POINT_NOT_FINITE")
+
     def _certify(self, max_depth: int) -> JacobianCertificate:
+        self.require_finite()
         nodes, det, blocks = self._certificate_grid()
         mean = self.signed_volume()
         scale = abs(mean) or 1.0

@@ -16,6 +16,7 @@ the basis table.
 from __future__ import annotations
 
 import operator
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
@@ -25,7 +26,7 @@ from ._kernels import scatter_add, table_evaluate
 from ._solid import BSplineSolid, grid_contract
 from ._typing import ArrayLike, FloatArray, IntArray
 
-__all__ = ["PointTable", "BasisTable", "BoundaryTessellation"]
+__all__ = ["PointTable", "LayeredTables", "BasisTable", "BoundaryTessellation"]
 
 
 # Fewest points per layer for which the layered evaluation beats the point sums (measured on the catalogue's
@@ -58,6 +59,7 @@ class PointTable:
         self._tables = tuple(np.ascontiguousarray(t) for (vals, idx) in self.directions for t in (idx, vals[0]))
         self.n_points = x.shape[0]
         self.structure = "points"
+        self.layers: LayeredTables | None = None
         if grid is not None and int(np.prod(grid)) == self.n_points:
             self._find_structure(solid, x.reshape(*grid, 3))
 
@@ -81,25 +83,24 @@ class PointTable:
                 continue
             rest = [a for a in range(3) if a != a0]
             k0_options = deps[a0] or (frozenset.intersection(*(deps[a] for a in rest)) & frozenset(range(3)))
-            for k0 in k0_options:
-                if p[..., 0].size < _LAYER_POINTS * p.shape[k0]:
-                    continue   # small layers: the per-layer products cost more than the point sums
+            for k0 in sorted(k0_options):
                 own = [deps[a] - {k0} for a in rest]
                 if not all(len(o) <= 1 for o in own) or (own[0] and own[0] == own[1]):
                     continue
                 others = [ax for ax in range(3) if ax != k0]
                 free = iter(sorted(set(others) - set().union(*own)))
                 ax_of = [next(iter(o)) if o else next(free) for o in own]
-                layers = []
+                sub = [others.index(ax) for ax in ax_of]
+                rows, t1, t2 = [], [], []
                 for layer in range(p.shape[k0]):
                     q = np.take(p, layer, axis=k0)                 # (the two other axes, in order, 3)
-                    sub = [others.index(ax) for ax in ax_of]
-                    row = bases[a0].dense(np.array([q.reshape(-1, 3)[0, a0]]))[0]
-                    t1 = bases[rest[0]].dense(np.moveaxis(q[..., rest[0]], sub[0], 0)[:, 0])
-                    t2 = bases[rest[1]].dense(np.moveaxis(q[..., rest[1]], sub[1], 0)[:, 0])
-                    layers.append((row, t1, t2))
-                self.structure = "layers"
-                self._layers = (a0, rest, k0, others, ax_of, layers, p.shape[:3])
+                    rows.append(bases[a0].dense(np.array([q.reshape(-1, 3)[0, a0]]))[0])
+                    t1.append(bases[rest[0]].dense(np.moveaxis(q[..., rest[0]], sub[0], 0)[:, 0]))
+                    t2.append(bases[rest[1]].dense(np.moveaxis(q[..., rest[1]], sub[1], 0)[:, 0]))
+                self.layers = LayeredTables(a0, tuple(rest), k0, tuple(ax_of), np.array(rows), np.array(t1),
+                                            np.array(t2), p.shape[:3])
+                if p[..., 0].size >= _LAYER_POINTS * p.shape[k0]:
+                    self.structure = "layers"   # large layers: the per-layer products beat the point sums
                 return
 
     def evaluate(self, control_points: ArrayLike, out: FloatArray | None = None) -> FloatArray:
@@ -114,23 +115,47 @@ class PointTable:
             g = grid_contract(tabs[0], tabs[1], tabs[2], cp)        # (n_u', n_v', n_w', 3) in parameter order
             out.reshape(*(g.shape[axis_of.index(ax)] for ax in range(3)), 3)[...] = np.moveaxis(
                 g, (0, 1, 2), tuple(axis_of))
-        elif self.structure == "layers":
-            a0, rest, k0, others, ax_of, layers, shape = self._layers
-            lat = np.moveaxis(cp, (a0, rest[0], rest[1]), (0, 1, 2))
-            grid = out.reshape(*shape, 3)
-            swap = ax_of != others                 # the table rows run along (others[1], others[0])
-            at: list = [slice(None)] * 4
-            for layer, (row, t1, t2) in enumerate(layers):
-                surf = np.tensordot(row, lat, axes=(0, 0))            # (n_rest0, n_rest1, 3)
-                x = (t1 @ surf.reshape(surf.shape[0], -1)).reshape(t1.shape[0], surf.shape[1], 3)
-                m1, n2 = x.shape[:2]
-                y = (t2 @ x.transpose(1, 0, 2).reshape(n2, -1)).reshape(-1, m1, 3).transpose(1, 0, 2)  # (m1, m2, 3)
-                at[k0] = layer
-                grid[tuple(at)] = y.transpose(1, 0, 2) if swap else y
+        elif self.structure == "layers" and self.layers is not None:
+            lay = self.layers
+            out.reshape(*lay.shape, 3)[...] = lay.lattice_order(lay.apply(cp, lay.t1, lay.t2))
         else:
             iu, wu, iv, wv, iw, ww = self._tables
             table_evaluate(iu, wu, iv, wv, iw, ww, cp, out)
         return out
+
+
+@dataclass(frozen=True)
+class LayeredTables:
+    """Points that form a tensor grid on each layer of one lattice axis, as kept tables.
+
+    Layer ``l`` (index ``l`` along lattice axis ``layer_axis``) has one value of parameter direction
+    ``a0`` (``rows[l]``: its basis row) and a tensor grid of the other two directions ``rest``, whose
+    values run along lattice axes ``axes[0]`` (table ``t1[l]``) and ``axes[1]`` (``t2[l]``). Then the
+    points of a lattice ``C`` on layer ``l`` are ``t1[l] (rows[l] . C) t2[l]^T``.
+    """
+
+    a0: int
+    rest: tuple
+    layer_axis: int
+    axes: tuple
+    rows: FloatArray      # (L, n_a0)
+    t1: FloatArray        # (L, m1, n_rest0)
+    t2: FloatArray        # (L, m2, n_rest1)
+    shape: tuple          # the points' lattice shape
+
+    def apply(self, cp: FloatArray, t1: FloatArray, t2: FloatArray) -> FloatArray:
+        """``t1[l] (rows[l] . C) t2[l]^T`` for every layer, (L, m2, m1, 3), in three batched products."""
+        lat = np.moveaxis(cp, (self.a0, self.rest[0], self.rest[1]), (0, 1, 2))
+        n0, n1, n2 = lat.shape[:3]
+        nl = self.rows.shape[0]
+        surf = (self.rows @ lat.reshape(n0, -1)).reshape(nl, n1, n2 * 3)         # (L, n_rest0, n_rest1 * 3)
+        x = np.matmul(t1, surf).reshape(nl, t1.shape[1], n2, 3)                   # (L, m1, n_rest1, 3)
+        x = np.ascontiguousarray(x.transpose(0, 2, 1, 3)).reshape(nl, n2, -1)     # (L, n_rest1, m1 * 3)
+        return np.matmul(t2, x).reshape(nl, t2.shape[1], t1.shape[1], 3)          # (L, m2, m1, 3)
+
+    def lattice_order(self, y: FloatArray) -> FloatArray:
+        """Layer results (L, m2, m1, 3) (or with the layer index replaced) rearranged to the lattice's axes."""
+        return np.moveaxis(y, (0, 1, 2), (self.layer_axis, self.axes[1], self.axes[0]))
 
 
 class BasisTable:

@@ -206,7 +206,7 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             sample_params = Fit.for_solid(rec.solid).sample_parameters
             _write_previews(stage, prim, rec.solid, lods, n_fibres, None, sample_params)
             for n, t in enumerate(times):
-                if progress is not None and (n + 1) % 50 == 0:
+                if progress is not None and ((n + 1) % 50 == 0 or n + 1 == len(times)):
                     progress(f"{rec.id}: wrote {n + 1}/{len(times)} time samples")
                 s_t = frames[t].get(rec.id)
                 if s_t is not None:

@@ -416,6 +416,9 @@ def _cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+_ANIMATE_LODS = {"low": (2, 24, 24), "medium": (4, 48, 64), "high": (8, 96, 128)}
+
+
 def _cmd_animate(args: argparse.Namespace) -> int:
     """Animate a muscle document: hold its origin, pull its insertion along the line of action, let the
     viscoelastic network settle the samples with the volume kept and the nested compartments carried, and write
@@ -441,12 +444,22 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() not in (".usd", ".usda", ".usdc"):
         print(f"myosolid: error [USD_EXTENSION]: {args.output}: need a .usda, .usdc or .usd file name", file=sys.stderr)
         return 2
+    if Path(args.output).is_dir():
+        raise _Usage("FILE_UNWRITABLE", f"-o {args.output}: is a folder; name the stage to write")
     say = _progress()
     muscle = load(args.file)
+    if args.solid is not None:
+        nested = {link.child: link.parent for link in muscle.nesting}
+        if args.solid not in muscle.solids:
+            raise _Usage("PARAMETER_INVALID", f"--solid {args.solid}: no such solid (the document has "
+                                              f"{', '.join(muscle.solids)})")
+        if args.solid in nested:
+            raise _Usage("PARAMETER_INVALID", f"--solid {args.solid}: it is nested in {nested[args.solid]}, which "
+                                              "carries it; animate a solid that is not nested")
     anim = Animation(muscle, solid_id=args.solid, stiffness=args.stiffness, damping=args.damping, dt=args.dt,
                      nested=not args.no_nested)
     say(f"animating {anim.solid_id} ({anim.network.n_nodes} network nodes, {len(anim.network.units)} units, "
-        f"{len(muscle.nesting) if anim.nesting is not None else 0} nested solids) for {args.steps} "
+        f"{len(anim.nesting.carried) if anim.nesting is not None else 0} solids carried with it) for {args.steps} "
         f"frames of {args.dt:g} s")
     anim.pull_insertion(args.pull_insertion, steps=args.ramp or args.steps)
     frames = anim.run(args.steps, progress=say)
@@ -457,7 +470,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
         f"{max(f.fixed_drift_mm for f in frames):.1e} mm, "
         + (f"the solid folds in {len(folded)} frames (first: {folded[0]})" if folded else "no frame folds"))
     sequence = {float(f.index): f.solids for f in frames}
-    out = export_usd(muscle, args.output, sequence=sequence, lods={"medium": (4, 48, 64)},
+    out = export_usd(muscle, args.output, sequence=sequence, lods={args.lod: _ANIMATE_LODS[args.lod]},
                      frames_per_second=1.0 / args.dt, progress=say)
     say(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB; time codes 1 to {len(frames)}, {1.0 / args.dt:g} per second)")
     return 1 if folded and args.fail_on_fold else 0
@@ -568,11 +581,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ramp", type=int, default=None, metavar="N",
                    help="frames over which the pull is applied, then held (default: all of them)")
     p.add_argument("--dt", type=float, default=0.01, help="time step, s (default 0.01)")
-    p.add_argument("--stiffness", type=float, default=50.0, help="spring stiffness per unit, N/mm (default 50)")
-    p.add_argument("--damping", type=float, default=0.5, help="damper per unit, N s/mm (default 0.5)")
+    p.add_argument("--stiffness", type=float, default=50.0,
+                   help="spring stiffness of a unit of the median rest length, N/mm (default 50; shorter units "
+                        "stiffer, so that all resist strain alike)")
+    p.add_argument("--damping", type=float, default=0.5,
+                   help="damper of a unit of the median rest length, N s/mm (default 0.5, scaled alike)")
     p.add_argument("--solid", default=None, help="the solid to animate (default: the largest root solid)")
     p.add_argument("--no-nested", action="store_true", help="do not carry the nested solids")
     p.add_argument("--fail-on-fold", action="store_true", help="exit 1 if any frame's solid folds")
+    p.add_argument("--lod", choices=("low", "medium", "high"), default="low",
+                   help="resolution of the time-sampled preview meshes (default low: 2 x 24 x 24 segments; high "
+                        "makes files about 30 times larger)")
     p.add_argument("-o", "--output", required=True, help="the USD stage to write (.usdc, .usda or .usd)")
     p.set_defaults(func=_cmd_animate)
 
