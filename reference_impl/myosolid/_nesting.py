@@ -21,7 +21,7 @@ from ._document import Muscle, NestingLink
 from ._errors import MyosolidError, ParameterError, ShapeError
 from ._fit import Fit
 from ._solid import BSplineSolid
-from ._tessellate import PointTable
+from ._tessellate import LayeredTables, PointTable
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["invert", "embed", "nested_solid", "update_nested", "Nesting", "kept_fit", "CommonPoints",
@@ -234,19 +234,30 @@ class Nesting:
     def __init__(self, muscle: Muscle, common=()) -> None:
         self.solids = {k: v.solid for k, v in muscle.solids.items()}
         self._next: dict[str, list] = {}
+        groups: dict[tuple, list] = {}
         for link in muscle.nesting:
             parent, child = self.solids[link.parent], self.solids[link.child]
             grid = child.shape if link.stores == "sample_points" else None
             table = PointTable(parent, link.parameters.reshape(-1, 3), grid=grid)
-            folded = None
-            if link.stores == "sample_points":
-                fit = kept_fit(child)
-                if table.layers is not None and child.topology != "cylinder":
-                    # the child's refit (a Kronecker product of three 1-D inverses) folded into the layer
-                    # tables: its control points come straight from the parent's, with no samples in between
-                    lay, inv = table.layers, fit.inverses
-                    folded = (lay, inv[lay.axes[0]] @ lay.t1, inv[lay.axes[1]] @ lay.t2, inv[lay.layer_axis])
-            self._next.setdefault(link.parent, []).append(("link", link, table, child, folded))
+            if link.stores == "sample_points" and table.layers is not None and child.topology != "cylinder":
+                # the child's refit (a Kronecker product of three 1-D inverses) folded into the layer tables:
+                # its control points come straight from the parent's, with no samples in between; children of
+                # one parent with the same layout and lattice are carried together in one batched product
+                lay = table.layers
+                key = (link.parent, lay.a0, lay.rest, lay.layer_axis, lay.axes, lay.t1.shape, lay.t2.shape,
+                       child.bases, child.topology)
+                groups.setdefault(key, []).append((link, child, lay))
+            else:
+                self._next.setdefault(link.parent, []).append(("link", link, table, child))
+        for key, members in groups.items():
+            inv = [kept_fit(m[1]) for m in members][0].inverses      # equal bases: one refit for the group
+            lay = members[0][2]
+            rows = np.concatenate([m[2].rows for m in members])
+            t1 = np.concatenate([inv[lay.axes[0]] @ m[2].t1 for m in members])
+            t2 = np.concatenate([inv[lay.axes[1]] @ m[2].t2 for m in members])
+            stacked = LayeredTables(lay.a0, lay.rest, lay.layer_axis, lay.axes, rows, t1, t2, lay.shape)
+            self._next.setdefault(key[0], []).append(("layers", [(m[0], m[1]) for m in members], stacked, t1, t2,
+                                                       inv[lay.layer_axis], lay))
         for a, b, points in common:
             for name in (a, b):
                 if name not in self.solids:
@@ -259,8 +270,16 @@ class Nesting:
     @property
     def carried(self) -> list[str]:
         """The solids an update can move besides the ones given (children along links, common-point partners)."""
-        return sorted({item[1].child if item[0] == "link" else item[1] for items in self._next.values()
-                       for item in items})
+        names: set[str] = set()
+        for items in self._next.values():
+            for kind, *rest in items:
+                if kind == "link":
+                    names.add(rest[0].child)
+                elif kind == "layers":
+                    names.update(link.child for link, _ in rest[0])
+                else:
+                    names.add(rest[0])
+        return sorted(names)
 
     def update(self, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
         out = dict(deformed)
@@ -268,18 +287,25 @@ class Nesting:
         while queue:
             pid = queue.pop(0)
             for kind, *rest in self._next.get(pid, []):
-                if kind == "link":
-                    link, table, child, folded = rest
+                if kind == "layers":
+                    members, stacked, t1, t2, inv_layers, lay = rest
+                    todo = [i for i, (link, _) in enumerate(members) if link.child not in out]
+                    if not todo:
+                        continue
+                    nl = lay.rows.shape[0]
+                    y = stacked.apply(out[pid].control_points, t1, t2)                   # (G L, m2, m1, 3)
+                    y = np.matmul(inv_layers, y.reshape(len(members), nl, -1))           # the layer axis' refit
+                    for i in todo:
+                        link, child = members[i]
+                        cp = lay.lattice_order(y[i].reshape(nl, t2.shape[1], t1.shape[1], 3))
+                        out[link.child] = BSplineSolid.from_bases(child.bases, np.ascontiguousarray(cp),
+                                                                  child.topology)
+                        queue.append(link.child)
+                elif kind == "link":
+                    link, table, child = rest
                     if link.child in out:
                         continue
-                    if folded is not None:
-                        lay, t1, t2, inv_layers = folded
-                        y = lay.apply(out[pid].control_points, t1, t2)                    # (L, m2, m1, 3)
-                        cp = np.tensordot(inv_layers, y, axes=(1, 0))                   # the layer axis' refit
-                        out[link.child] = BSplineSolid.from_bases(child.bases, np.ascontiguousarray(
-                            lay.lattice_order(cp)), child.topology)
-                    else:
-                        out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
+                    out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
                     queue.append(link.child)
                 else:
                     b, points, (ta, tb) = rest
