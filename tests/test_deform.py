@@ -357,6 +357,21 @@ class TestNesting:
         ms.nested_solid(m.nesting[0], moved, m.solids[m.nesting[0].child].solid)
         assert all(m.solids[k].solid.derived["fit"] is f for k, f in fits.items())
 
+    def test_kept_nesting_when_the_parent_axis_is_not_one_point_bit_for_bit(self):
+        """The septum's folded refit applies while the parent's axis copies are identical; copies apart by
+        rounding (within the collapse tolerance) take the evaluate-and-refit path: the same result."""
+        from pathlib import Path
+        m = ms.load(Path(__file__).parents[1] / "muscles/vhm-right-soleus/vhm-right-soleus.myosolid.json")
+        whole = m.solids["whole"].solid
+        cp = np.array(whole.control_points)
+        cp[0] += np.random.default_rng(6).normal(scale=1e-12, size=cp[0].shape)
+        moved = ms.BSplineSolid.from_bases(whole.bases, cp, whole.topology)
+        out = ms.Nesting(m).update({"whole": moved})
+        link = next(li for li in m.nesting if li.child == "septum")
+        child = m.solids["septum"].solid
+        fresh = ms.Fit(child.bases, child.topology).solid(moved.evaluate(link.parameters.reshape(-1, 3)))
+        assert np.abs(out["septum"].control_points - fresh.control_points).max() < 1e-9
+
     def test_common_points_in_the_same_update(self):
         a = ms.box((10.0, 10.0, 20.0), shape=(4, 4, 4))
         b = ms.box((10.0, 10.0, 20.0), origin=(10.0, 0.0, 0.0), shape=(4, 4, 4))

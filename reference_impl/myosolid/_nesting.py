@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from ._document import Muscle, NestingLink
 from ._errors import MyosolidError, ParameterError, ShapeError
 from ._fit import Fit
-from ._solid import BSplineSolid
+from ._solid import BSplineSolid, grid_contract
 from ._tessellate import LayeredTables, PointTable
 from ._typing import ArrayLike, FloatArray
 
@@ -247,6 +247,17 @@ class Nesting:
                 key = (link.parent, lay.a0, lay.rest, lay.layer_axis, lay.axes, lay.t1.shape, lay.t2.shape,
                        child.bases, child.topology)
                 groups.setdefault(key, []).append((link, child, lay))
+            elif (link.stores == "sample_points" and child.topology == parent.topology == "cylinder"
+                  and table.grid_tables is not None and list(table.grid_tables[0]) == [0, 1, 2]
+                  and np.array_equal(table.grid_tables[1][0][0], np.eye(parent.shape[0])[0])):
+                # a cylinder in its parent's (u, v, w), its axis on the parent's: the refit folded into the
+                # grid tables, with the axis rule (the mean of the axis copies) applied exactly as a rank-one
+                # correction while the parent's axis copies are one point
+                tu, tv, tw = table.grid_tables[1]
+                iu, iv, iw = kept_fit(child).inverses
+                r = tv.sum(axis=1)
+                folded = (iu @ tu, iv @ tv, iw @ tw, iu[:, 0], iv @ (r - r.mean()), float(r.mean()), tw, iw)
+                self._next.setdefault(link.parent, []).append(("cylinder", link, table, child, folded))
             else:
                 self._next.setdefault(link.parent, []).append(("link", link, table, child))
         for key, members in groups.items():
@@ -273,7 +284,7 @@ class Nesting:
         names: set[str] = set()
         for items in self._next.values():
             for kind, *rest in items:
-                if kind == "link":
+                if kind in ("link", "cylinder"):
                     names.add(rest[0].child)
                 elif kind == "layers":
                     names.update(link.child for link, _ in rest[0])
@@ -293,19 +304,28 @@ class Nesting:
                     if not todo:
                         continue
                     nl = lay.rows.shape[0]
-                    y = stacked.apply(out[pid].control_points, t1, t2)                   # (G L, m2, m1, 3)
-                    y = np.matmul(inv_layers, y.reshape(len(members), nl, -1))           # the layer axis' refit
+                    y = stacked.apply(out[pid].control_points, t1, t2)                   # (G L, m1, m2, 3)
+                    y = np.matmul(inv_layers, np.ascontiguousarray(y).reshape(len(members), nl, -1))
                     for i in todo:
                         link, child = members[i]
-                        cp = lay.lattice_order(y[i].reshape(nl, t2.shape[1], t1.shape[1], 3))
+                        cp = lay.lattice_order(y[i].reshape(nl, t1.shape[1], t2.shape[1], 3))   # refit along layers
                         out[link.child] = BSplineSolid.from_bases(child.bases, np.ascontiguousarray(cp),
                                                                   child.topology)
                         queue.append(link.child)
-                elif kind == "link":
-                    link, table, child = rest
+                elif kind in ("link", "cylinder"):
+                    link, table, child = rest[:3]
                     if link.child in out:
                         continue
-                    out[link.child] = _carried(link, table.evaluate(out[pid].control_points), child)
+                    cp_p = out[pid].control_points
+                    if kind == "cylinder" and np.all(cp_p[0] == cp_p[0, :1]):
+                        a0, a1, a2, iu0, ivr, mean_r, tw, iw = rest[3]
+                        cp = grid_contract(a0, a1, a2, cp_p)               # the refit of the grid's points
+                        axis = iw @ (tw @ cp_p[0, 0])                       # the axis row of the carried axis
+                        cp -= iu0[:, None, None, None] * ivr[None, :, None, None] * axis[None, None]
+                        cp[0] = mean_r * axis[None]
+                        out[link.child] = BSplineSolid.from_bases(child.bases, cp, child.topology)
+                    else:
+                        out[link.child] = _carried(link, table.evaluate(cp_p), child)
                     queue.append(link.child)
                 else:
                     b, points, (ta, tb) = rest

@@ -59,6 +59,9 @@ class PointTable:
         self._tables = tuple(np.ascontiguousarray(t) for (vals, idx) in self.directions for t in (idx, vals[0]))
         self.n_points = x.shape[0]
         self.structure = "points"
+        # grid: (axis_of, tables): parameter direction a varies along lattice axis axis_of[a], with
+        # tables[a][i] its basis row at lattice index i; layers: see LayeredTables
+        self.grid_tables: tuple | None = None
         self.layers: LayeredTables | None = None
         if grid is not None and int(np.prod(grid)) == self.n_points:
             self._find_structure(solid, x.reshape(*grid, 3))
@@ -76,7 +79,7 @@ class PointTable:
                 line = np.moveaxis(p[..., a], axis_of[a], 0).reshape(p.shape[axis_of[a]], -1)[:, 0]
                 tabs.append(bases[a].dense(line))
             self.structure = "grid"
-            self._grid = (axis_of, tabs)
+            self.grid_tables = (axis_of, tabs)
             return
         for a0 in range(3):
             if len(deps[a0]) > 1:
@@ -110,8 +113,8 @@ class PointTable:
             raise ShapeError(f"control points: got shape {cp.shape}; need {(*self.shape, 3)}")
         if out is None:
             out = np.empty((self.n_points, 3))
-        if self.structure == "grid":
-            axis_of, tabs = self._grid
+        if self.structure == "grid" and self.grid_tables is not None:
+            axis_of, tabs = self.grid_tables
             g = grid_contract(tabs[0], tabs[1], tabs[2], cp)        # (n_u', n_v', n_w', 3) in parameter order
             out.reshape(*(g.shape[axis_of.index(ax)] for ax in range(3)), 3)[...] = np.moveaxis(
                 g, (0, 1, 2), tuple(axis_of))
@@ -144,18 +147,25 @@ class LayeredTables:
     shape: tuple          # the points' lattice shape
 
     def apply(self, cp: FloatArray, t1: FloatArray, t2: FloatArray) -> FloatArray:
-        """``t1[l] (rows[l] . C) t2[l]^T`` for every layer, (L, m2, m1, 3), in three batched products."""
+        """``t1[l] (rows[l] . C) t2[l]^T`` for every layer, (L, m1, m2, 3), in three batched products (the two
+        table products in the order with fewer operations)."""
         lat = np.moveaxis(cp, (self.a0, self.rest[0], self.rest[1]), (0, 1, 2))
         n0, n1, n2 = lat.shape[:3]
-        nl = self.rows.shape[0]
-        surf = (self.rows @ lat.reshape(n0, -1)).reshape(nl, n1, n2 * 3)         # (L, n_rest0, n_rest1 * 3)
-        x = np.matmul(t1, surf).reshape(nl, t1.shape[1], n2, 3)                   # (L, m1, n_rest1, 3)
-        x = np.ascontiguousarray(x.transpose(0, 2, 1, 3)).reshape(nl, n2, -1)     # (L, n_rest1, m1 * 3)
-        return np.matmul(t2, x).reshape(nl, t2.shape[1], t1.shape[1], 3)          # (L, m2, m1, 3)
+        nl, m1, m2 = self.rows.shape[0], t1.shape[1], t2.shape[1]
+        surf = (self.rows @ lat.reshape(n0, -1)).reshape(nl, n1, n2, 3)          # (L, n_rest0, n_rest1, 3)
+        if m1 * n1 * n2 + m2 * n2 * m1 <= m2 * n2 * n1 + m1 * n1 * m2:
+            x = np.matmul(t1, surf.reshape(nl, n1, -1)).reshape(nl, m1, n2, 3)   # rest0 first
+            x = np.ascontiguousarray(x.transpose(0, 2, 1, 3)).reshape(nl, n2, -1)
+            y = np.matmul(t2, x).reshape(nl, m2, m1, 3)
+            return y.transpose(0, 2, 1, 3)
+        x = np.ascontiguousarray(surf.transpose(0, 2, 1, 3)).reshape(nl, n2, -1)  # rest1 first
+        x = np.matmul(t2, x).reshape(nl, m2, n1, 3)
+        x = np.ascontiguousarray(x.transpose(0, 2, 1, 3)).reshape(nl, n1, -1)
+        return np.matmul(t1, x).reshape(nl, m1, m2, 3)
 
     def lattice_order(self, y: FloatArray) -> FloatArray:
-        """Layer results (L, m2, m1, 3) (or with the layer index replaced) rearranged to the lattice's axes."""
-        return np.moveaxis(y, (0, 1, 2), (self.layer_axis, self.axes[1], self.axes[0]))
+        """Layer results (L, m1, m2, 3) (or with the layer index replaced) rearranged to the lattice's axes."""
+        return np.moveaxis(y, (0, 1, 2), (self.layer_axis, self.axes[0], self.axes[1]))
 
 
 class BasisTable:
