@@ -199,8 +199,12 @@ class ViscoelasticNetwork:
     alternates the projections (local) with one linear solve (global), whose
     matrix ``M / dt^2 + A^T diag(k + c / dt) A`` is the same in x, y and z and
     constant while dt, the material and the fixed set are: it is Cholesky
-    factorised once (banded, reverse Cuthill-McKee order) and reused. Every
-    iteration lowers the potential, so the step is stable for any dt.
+    factorised once (banded, in the narrowest of the lattice orders and reverse
+    Cuthill-McKee) and reused. For the springs every iteration lowers the
+    potential (projective dynamics' guarantee); the damper's projection uses the
+    unit's current direction, so for it this is checked rather than proved (the
+    tests: energy never rises with damping; a stiff network stays bounded at a
+    dt where explicit Euler diverges).
     """
 
     def __init__(self, fit: Fit, sample_points: ArrayLike, *, stiffness=1.0, damping=0.1, mass=1.0,
