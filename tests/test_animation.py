@@ -190,6 +190,30 @@ class TestAnimateCommand:
         assert np.abs(grid[:, :, 0]).max() < 1e-9
         assert np.allclose(grid[:, :, -1, 2], 3.0, atol=1e-9)
 
+    def test_import_a_pose_of_the_sequence(self, tmp_path, capsys):
+        pytest.importorskip("pxr")
+        s = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
+        doc = tmp_path / "m.myosolid.json"
+        ms.save(ms.Muscle(solids={"whole": ms.SolidRecord("whole", s, fibre_group="whole")}, nesting=[],
+                          muscle={"name": "m"}, frame={"description": "test"}), doc)
+        stage = tmp_path / "m.usdc"
+        assert main(["animate", str(doc), "--pull-insertion", "3", "--steps", "4", "-o", str(stage)]) == 0
+        capsys.readouterr()
+        assert main(["import", str(stage), "-o", str(tmp_path / "rest.myosolid.json")]) == 0
+        assert "deformation sequence (4 time samples, 1 to 4); imported the rest pose" in capsys.readouterr().out
+        assert main(["import", str(stage), "--time", "4", "-o", str(tmp_path / "t4.myosolid.json")]) == 0
+        rest = ms.load(tmp_path / "rest.myosolid.json").solids["whole"].solid
+        t4 = ms.load(tmp_path / "t4.myosolid.json").solids["whole"].solid
+        assert np.array_equal(rest.control_points, s.control_points)
+        # the last frame, recomputed independently of the file: the same animation run again
+        anim = ms.Animation(s)
+        anim.pull_insertion(3.0, steps=4)
+        last = anim.run(4)[-1].solids[anim.solid_id]
+        assert np.abs(t4.control_points - last.control_points).max() < 1e-12
+        assert main(["import", str(stage), "--time", "9", "-o", str(tmp_path / "x.myosolid.json")]) == 2
+        assert "run from 1 to 4" in capsys.readouterr().err
+        assert not (tmp_path / "x.myosolid.json").exists()
+
     @pytest.mark.parametrize("argv, code", [
         (["--steps", "0"], "PARAMETER_INVALID"),
         (["--dt", "nan"], "PARAMETER_INVALID"),

@@ -27,14 +27,14 @@ import numpy as np
 from ._atomic import replacing
 from ._codes import CODES
 from ._document import Muscle, SolidRecord, build_muscle, canonical_order, document_error, to_document
-from ._errors import MyosolidError
+from ._errors import MyosolidError, ParameterError
 from ._fit import Fit
 from ._names import identifier, prim_name
 from ._outputs import SUFFIXES
 from ._solid import axis_spread
 from ._tolerances import DEFAULT_TOLERANCES
 
-__all__ = ["plugin_path", "register", "export_usd", "import_usd", "validate_usd", "generate_schema",
+__all__ = ["plugin_path", "register", "export_usd", "import_usd", "time_samples", "validate_usd", "generate_schema",
            "USD_PRIM_TYPE"]
 
 USD_PRIM_TYPE = "MyosolidBSplineSolid"
@@ -482,10 +482,11 @@ def _embedded_json(text, where: str):
     return data
 
 
-def stage_to_document(stage) -> dict:
-    """The format-1.0 document held by a stage written by :func:`export_usd`."""
+def stage_to_document(stage, time: float | None = None) -> dict:
+    """The format-1.0 document held by a stage written by :func:`export_usd`: the rest pose (the attributes'
+    default values), or with ``time`` the control points at that time code (a deformation sequence)."""
     try:
-        return _stage_to_document(stage)
+        return _stage_to_document(stage, time)
     except MyosolidError:
         raise
     except (TypeError, ValueError, AttributeError, IndexError, KeyError) as exc:  # a stage not written by us
@@ -493,9 +494,10 @@ def stage_to_document(stage) -> dict:
                             code="USD_NOT_MYOSOLID") from None
 
 
-def _stage_to_document(stage) -> dict:
+def _stage_to_document(stage, time: float | None = None) -> dict:
     from pxr import Usd
 
+    at = Usd.TimeCode.Default() if time is None else Usd.TimeCode(float(time))
     root = stage.GetDefaultPrim()
     if not root or not root.GetAttribute(_NS + "document"):
         raise MyosolidError("the stage holds no Myosolid muscle (no default prim with myosolid:document)",
@@ -515,7 +517,7 @@ def _stage_to_document(stage) -> dict:
         entry["degree"] = [int(g(f"{_NS}{a}Order").Get()) - 1 for a in "uvw"]
         entry["periodic"] = [str(g(f"{_NS}{a}Form").Get()) == "periodic" for a in "uvw"]
         entry["knots"] = {a: np.asarray(g(f"{_NS}{a}Knots").Get(), dtype=np.float64).tolist() for a in "uvw"}
-        cp = np.asarray(g(_NS + "controlPoints").Get(Usd.TimeCode.Default()), dtype=np.float64)
+        cp = np.asarray(g(_NS + "controlPoints").Get(at), dtype=np.float64)
         entry["control_points"] = {"shape": [*n, 3], "data": cp.ravel().tolist()}
         if present.get("samples"):
             sp = np.asarray(g(_NS + "sampleParameters").Get(), dtype=np.float64)
@@ -573,8 +575,24 @@ def _open_checked(path):
     return stage
 
 
-def import_usd(path, *, strict: bool = False) -> Muscle:
+def time_samples(path) -> list[float]:
+    """The time codes at which a stage written by :func:`export_usd` holds deformed control points (empty for a
+    stage with the rest pose only)."""
+    stage = _open_checked(path)
+    times: set[float] = set()
+    root = stage.GetDefaultPrim()
+    for prim in (root.GetChildren() if root else []):
+        attr = prim.GetAttribute(_NS + "controlPoints")
+        if attr:
+            times.update(attr.GetTimeSamples())
+    return sorted(times)
+
+
+def import_usd(path, *, strict: bool = False, time: float | None = None) -> Muscle:
     """Read a muscle from a USD file written by :func:`export_usd`, validated like a JSON document.
+
+    ``time`` reads the pose at that time code of a deformation sequence (:func:`time_samples` lists them;
+    ``myosolid animate`` writes one per frame) instead of the rest pose; it is validated the same way.
 
     Raises
     ------
@@ -582,7 +600,9 @@ def import_usd(path, *, strict: bool = False) -> Muscle:
         Like :func:`myosolid.load`: its ``report`` lists every issue (codes as :func:`validate_usd` gives
         them, without USD's own validators).
     """
-    report, migrated = _validate_usd(path, strict=strict, max_issues=10_000, usd_validators=False)
+    if time is not None and not np.isfinite(time):
+        raise ParameterError(f"time: got {time}; need a finite time code")
+    report, migrated = _validate_usd(path, strict=strict, max_issues=10_000, usd_validators=False, time=time)
     if migrated is None:
         raise document_error(path, report, strict)
     return build_muscle(migrated)
@@ -680,7 +700,8 @@ def validate_usd(path, *, strict: bool = False, max_issues: int = 100, return_do
     return (report, doc) if return_document else report
 
 
-def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_validators: bool = True):
+def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_validators: bool = True,
+                  time: float | None = None):
     """``(report, migrated document or None)``; ``usd_validators`` False skips USD's own validators (import)."""
     from ._validate import Collector, finish_report, validate_document
 
@@ -723,7 +744,7 @@ def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_vali
             else:
                 col.add("USD_VALIDATOR_WARNING", where, validator=name, message=e.GetMessage())
     try:
-        doc = stage_to_document(stage)
+        doc = stage_to_document(stage, time)
     except MyosolidError as exc:
         if exc.code in CODES and CODES[exc.code].phase == "read":   # the embedded JSON: its own code
             col.items[(exc.code, "", exc.args[0])] = _issue(exc.code, exc.args[0])

@@ -403,16 +403,26 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
-    """Import a USD file written by Myosolid back into a .myosolid.json document (lossless)."""
+    """Import a USD file written by Myosolid back into a .myosolid.json document (lossless): the rest pose, or
+    with --time the pose at one time code of a deformation sequence (myosolid animate writes one per frame)."""
     from ._document import save
-    from ._usd import import_usd, register
+    from ._usd import import_usd, register, time_samples
 
     _existing(args.file)
     _not_an_input(args.output, args.file)
+    if args.time is not None and not math.isfinite(args.time):
+        raise _Usage("PARAMETER_INVALID", f"--time: got {args.time}; need a finite time code")
     register()
-    muscle = import_usd(args.file)
+    times = time_samples(args.file)
+    if args.time is not None and times and not times[0] <= args.time <= times[-1]:
+        raise _Usage("PARAMETER_INVALID", f"--time {args.time:g}: the stage's time samples run from {times[0]:g} "
+                                          f"to {times[-1]:g}")
+    muscle = import_usd(args.file, time=args.time)
     out = save(muscle, args.output)
-    print(f"wrote {out}")
+    if args.time is None and times:
+        print(f"the stage holds a deformation sequence ({len(times)} time samples, {times[0]:g} to {times[-1]:g}); "
+              "imported the rest pose (--time T imports the pose at T)")
+    print(f"wrote {out}" + (f" (the pose at time {args.time:g})" if args.time is not None else ""))
     return 0
 
 
@@ -597,6 +607,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("import", help="import a Myosolid USD file as a JSON document", description=_cmd_import.__doc__)
     p.add_argument("file", help="a .usda/.usdc/.usd file written by myosolid export")
+    p.add_argument("--time", type=float, default=None, metavar="T",
+                   help="import the pose at time code T of a deformation sequence (default: the rest pose)")
     p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write (never implied)")
     p.set_defaults(func=_cmd_import)
 
