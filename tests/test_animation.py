@@ -165,14 +165,19 @@ class TestMaterial:
             ms.FoldMonitor(solid).check(broken)
 
 
+def _cylinder_document(tmp_path):
+    s = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
+    doc = tmp_path / "m.myosolid.json"
+    ms.save(ms.Muscle(solids={"whole": ms.SolidRecord("whole", s, fibre_group="whole")}, nesting=[],
+                      muscle={"name": "m"}, frame={"description": "test"}), doc)
+    return s, doc
+
+
 class TestAnimateCommand:
     def test_writes_a_time_sampled_stage(self, tmp_path, capsys):
         pytest.importorskip("pxr")
         from pxr import Usd
-        s = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
-        doc = tmp_path / "m.myosolid.json"
-        ms.save(ms.Muscle(solids={"whole": ms.SolidRecord("whole", s, fibre_group="whole")}, nesting=[],
-                          muscle={"name": "m"}, frame={"description": "test"}), doc)
+        s, doc = _cylinder_document(tmp_path)
         out = tmp_path / "m.usdc"
         assert main(["animate", str(doc), "--pull-insertion", "3", "--steps", "6", "--dt", "0.02",
                      "-o", str(out)]) == 0
@@ -192,10 +197,7 @@ class TestAnimateCommand:
 
     def test_import_a_pose_of_the_sequence(self, tmp_path, capsys):
         pytest.importorskip("pxr")
-        s = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
-        doc = tmp_path / "m.myosolid.json"
-        ms.save(ms.Muscle(solids={"whole": ms.SolidRecord("whole", s, fibre_group="whole")}, nesting=[],
-                          muscle={"name": "m"}, frame={"description": "test"}), doc)
+        s, doc = _cylinder_document(tmp_path)
         stage = tmp_path / "m.usdc"
         assert main(["animate", str(doc), "--pull-insertion", "3", "--steps", "4", "-o", str(stage)]) == 0
         capsys.readouterr()
@@ -220,10 +222,7 @@ class TestAnimateCommand:
         (["--pull-insertion", "1e9"], "PARAMETER_INVALID"),
     ])
     def test_bad_arguments(self, tmp_path, capsys, argv, code):
-        s = ms.cylinder(10.0, 60.0, shape=(4, 8, 8), degree=2)
-        doc = tmp_path / "m.myosolid.json"
-        ms.save(ms.Muscle(solids={"whole": ms.SolidRecord("whole", s, fibre_group="whole")}, nesting=[],
-                          muscle={"name": "m"}, frame={"description": "test"}), doc)
+        s, doc = _cylinder_document(tmp_path)
         args = ["animate", str(doc), "--pull-insertion", "1", "-o", str(tmp_path / "o.usdc")]
         assert main(args + argv) == 2
         assert f"[{code}]" in capsys.readouterr().err

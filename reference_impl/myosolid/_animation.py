@@ -180,6 +180,7 @@ class Animation:
         if not np.all(np.isfinite(mv)) or np.any(mv <= 0):
             raise ParameterError("mass: need finite masses > 0 (t)")
         net.mass = mv
+        self._volume_rule = rest.volume_rule()      # the lattice's tables, kept: every frame's solid shares them
         self.target_volume = rest.volume() if keep_volume else None
         self.nesting = Nesting(self.muscle, common) if (nested and self.muscle is not None) else None
         self.tessellation = BoundaryTessellation(rest, resolution)
@@ -288,7 +289,7 @@ class Animation:
         lap("tessellation")
         folds = self.monitor.check(root) if self.monitor is not None else None
         lap("folds")
-        volume = abs(root.volume_rule().volume(root.control_points))
+        volume = abs(self._volume_rule.volume(root.control_points))
         target = self.target_volume if self.target_volume is not None else self.rest.volume()
         drift = (float(np.linalg.norm(samples[self._held] - self._held_at[self._held], axis=1).max())
                  if self._held.any() else 0.0)
