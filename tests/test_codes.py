@@ -364,6 +364,13 @@ def _(tmp, mp):
     ms.BundleCVSF(ends, ends.copy())   # bundles that start where they end: one centroid for both ends
 
 
+@trigger("BUNDLES_NOT_OUTER")
+def _(tmp, mp):
+    outer = _circle(0.0, n=12)
+    starts = np.vstack([outer, outer[::3] * [0.4, 0.4, 1.0]])   # four bundles at 40 % depth among twelve outer
+    ms.BundleCVSF(starts, starts + [0.0, 0.0, 80.0])
+
+
 @trigger("ORIGIN_UNKNOWN")
 def _(tmp, mp):
     ms.reconstruct_mesh(trimesh.creation.cylinder(radius=5.0, height=50.0), spacing=10.0, origin="proximal",
@@ -376,6 +383,92 @@ def _(tmp, mp):
     zigzag = _loft([_circle(z, cx=30.0 * ((z // 10) % 2)) for z in np.arange(0.0, 41.0, 2.0)])
     assert zigzag.is_watertight and zigzag.body_count == 1
     ms.reconstruct_mesh(zigzag, spacing=10.0, report=False)
+
+
+# measured fibres: tracts
+def _tract_csv(tmp, rows, name="t.csv"):
+    (tmp / name).write_text("tract,x,y,z\n" + "".join(f"{r}\n" for r in rows))
+    return tmp / name
+
+
+def _straight_tracts(n=4):
+    a = np.linspace(-6.0, 6.0, n)
+    return [np.column_stack([np.full(21, x), np.full(21, y), np.linspace(-40.0, 40.0, 21)]) for x in a for y in a]
+
+
+@trigger("TRACTS_UNREADABLE")
+def _(tmp, mp):
+    ms.read_tracts(tmp / "missing.tck")
+
+
+@trigger("TRACTS_FORMAT")
+def _(tmp, mp):
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,0"], name="t.xyz"))
+
+
+@trigger("TRACTS_TOO_LARGE")
+def _(tmp, mp):
+    from myosolid._tracts import TRACT_LIMITS
+
+    mp.setitem(TRACT_LIMITS, "max_tracts", 1)
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,0", "a,0,0,1", "b,0,0,0", "b,0,0,1"]))
+
+
+@trigger("TRACTS_INVALID")
+def _(tmp, mp):
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,one"]))
+
+
+@trigger("TRACTS_NOT_FINITE")
+def _(tmp, mp):
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,inf"]))
+
+
+@trigger("TRACTS_EMPTY")
+def _(tmp, mp):
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,0", "b,0,0,1"]))
+
+
+@trigger("TRACTS_UNITS")
+def _(tmp, mp):
+    ms.read_tracts(_tract_csv(tmp, ["a,0,0,0", "a,0,0,0.001", "a,0,0,0.002"]))   # metres
+
+
+@trigger("TRACTS_OUTSIDE")
+def _(tmp, mp):
+    box = trimesh.creation.box((40.0, 40.0, 100.0))
+    ms.clean_tracts(ms.Tracts([t + 500.0 for t in _straight_tracts()], ["a"] * 16), box, [0, 0, 1])
+
+
+@trigger("TRACTS_NONE_KEPT")
+def _(tmp, mp):
+    box = trimesh.creation.box((40.0, 40.0, 100.0))
+    ms.clean_tracts(ms.Tracts(_straight_tracts(), ["a"] * 16), box, [0, 0, 1], min_length_mm=500.0)
+
+
+@trigger("TRACTS_TOO_FEW")
+def _(tmp, mp):
+    ms.TractCVSF(_straight_tracts()[:3])
+
+
+@trigger("TRACTS_DEGENERATE")
+def _(tmp, mp):
+    ms.TractCVSF([t * [1.0, 0.0, 1.0] for t in _straight_tracts()])   # every mid point on the line y = 0
+
+
+@trigger("TRACTS_FOLDED")
+def _(tmp, mp):
+    from myosolid._fibre_solids import fibre_solids
+
+    # tracts that all cross the plane x = 0 a third of the way along: a box through them must fold
+    lines = []
+    for t in _straight_tracts():
+        a = t[0, 0]
+        s = np.linspace(0.0, 1.0, len(t))
+        lines.append(np.column_stack([a - 3 * a * s, t[:, 1], t[:, 2]]))
+    tracts = ms.Tracts(lines, ["a"] * len(lines))
+    fibre_solids(ms.CleanedTracts(tracts, np.arange(len(lines)), np.zeros((len(lines), 2)),
+                                  np.full((len(lines), 2, 3), np.nan), {}))
 
 
 # nesting and deformation

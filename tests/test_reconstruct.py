@@ -194,6 +194,28 @@ class TestBundleCVSF:
         cos = np.einsum("nd,nd->n", got, known_w) / np.linalg.norm(got, axis=1) / np.linalg.norm(known_w, axis=1)
         assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.5
 
+    def test_bundles_at_several_depths_are_refused_not_folded(self):
+        """Outer and inner bundles: the profile turns back, the radial blend would fold; refused with a code."""
+        b = 24
+        v = (np.arange(b) + 0.5) / b
+        depth = np.where(np.arange(b) % 3 == 0, 0.5, 1.0)
+        starts = self._known(depth, v, np.zeros(b))
+        ends = self._known(depth, v, np.ones(b))
+        with pytest.raises(ms.ReconstructionError, match="--bundles") as e:
+            BundleCVSF(starts, ends)
+        assert e.value.code == "BUNDLES_NOT_OUTER"
+        # bundles stacked at the same angles, at two depths: refused too
+        both = np.concatenate([self._known(np.ones(12), v[::2], np.zeros(12)),
+                               self._known(np.full(12, 0.6), v[::2] + 1e-3, np.zeros(12))])
+        with pytest.raises(ms.ReconstructionError, match="outer surface") as e:
+            BundleCVSF(both, both + [0.0, 0.0, 80.0])
+        assert e.value.code == "BUNDLES_NOT_OUTER"
+        # the outer ones alone still give the exact dissection-style solid
+        outer = depth == 1.0
+        cv = BundleCVSF(starts[outer], ends[outer])
+        solid, _, _ = fit_solid(cv, shape=(4, int(outer.sum()), 6), degree=(2, 3, 3))
+        assert solid.jacobian_certificate().positive
+
     def test_bundle_file_errors(self, tmp_path):
         p = tmp_path / "b.csv"
         p.write_text("a,b\n1,2\n")

@@ -23,7 +23,10 @@ Reconstruction
     :func:`read_mesh`, :func:`slice_mesh`, :class:`ContourStack`,
     :class:`ContourCVSF`, :class:`BundleCVSF`, :class:`Bundle`,
     :func:`read_bundles`, :class:`Fit`, :func:`fit_solid`,
-    :func:`reconstruct_mesh`, :class:`Reconstruction`.
+    :func:`reconstruct_mesh`, :class:`Reconstruction`; measured fibres:
+    :func:`read_tracts`, :class:`Tracts`, :func:`clean_tracts`,
+    :class:`CleanedTracts`, :class:`TractCVSF`, :func:`reconstruct_tracts`,
+    :func:`fibre_solids`, :func:`add_fibre_solids`, :func:`tract_architecture`.
 Deformation, nesting, fibres
     :func:`preserve_volume`, :class:`VolumeProjection`,
     :class:`ViscoelasticNetwork`, :func:`invert` (and ``BSplineSolid.invert``),
@@ -31,6 +34,7 @@ Deformation, nesting, fibres
     :class:`Animation` and :class:`Frame` (interactive frames),
     :func:`link_common_points`, :class:`CommonPoints`,
     :func:`seed_fibres`, :func:`fibre_polylines`, :func:`fibre_direction`,
+    :func:`fibre_field` and :class:`FibreField` (the one fibre field),
     :func:`architecture`.
 Exports
     :func:`export` to every format of :data:`EXPORT_FORMATS`.
@@ -50,12 +54,21 @@ from ._basis import BSplineBasis, transfer_matrix, uniform_knots
 from ._codes import CODES
 from ._compartments import partition_measures, soleus_compartments
 from ._contours import ContourStack, read_mesh, slice_mesh
-from ._cvsf import Bundle, BundleCVSF, ContourCVSF, read_bundles
+from ._cvsf import Bundle, BundleCVSF, ContourCVSF, TractCVSF, read_bundles
 from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
 from ._document import DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
 from ._export import EXPORT_FORMATS, ExportResult, export
-from ._fibres import architecture, architecture_markdown, fibre_direction, fibre_polylines, seed_fibres
+from ._fibre_solids import add_fibre_solids, fibre_solids, reconstruct_tracts, tract_architecture
+from ._fibres import (
+                      FibreField,
+                      architecture,
+                      architecture_markdown,
+                      fibre_direction,
+                      fibre_field,
+                      fibre_polylines,
+                      seed_fibres,
+)
 from ._fit import Fit, fit_solid
 from ._folds import FoldMonitor, FoldReport
 from ._frames import frame_direction
@@ -66,6 +79,7 @@ from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate, VolumeR
 from ._surfaces import BSplineCurve, BSplineSurface
 from ._tessellate import BasisTable, BoundaryTessellation, PointTable
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._tracts import CleanedTracts, Tracts, clean_tracts, read_tracts
 from ._usd import export_usd, import_usd, validate_usd
 from ._usd import plugin_path as usd_plugin_path
 from ._usd import register as usd_register
@@ -80,6 +94,8 @@ __all__ = [
     "partition_measures", "soleus_compartments", "fibre_direction", "fibre_polylines",
     "Animation", "Frame", "CommonPoints", "Nesting", "PointTable", "VolumeRule", "invert", "link_common_points",
     "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
+    "CleanedTracts", "FibreField", "TractCVSF", "Tracts", "add_fibre_solids", "clean_tracts", "fibre_field",
+    "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",

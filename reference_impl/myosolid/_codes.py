@@ -252,6 +252,42 @@ _ENTRIES = [
     Code("BUNDLES_DEGENERATE", "library", "error",
          "the bundles' start and end points have the same centroid, so they give no muscle axis; check that "
          "starts are origins and ends insertions", "reconstruction"),
+    Code("TRACTS_UNREADABLE", "library", "error",
+         "the tract file could not be read (missing, a folder, not UTF-8 text); check the path", "reconstruction"),
+    Code("TRACTS_FORMAT", "library", "error",
+         "the tract file's suffix is not one read: .trk, .tck, .vtk, .vtp or .csv", "reconstruction"),
+    Code("TRACTS_TOO_LARGE", "library", "error",
+         "the tract file is beyond the read limits (512 MiB, 200,000 tracts, 20 million points), checked before "
+         "the points are read; split it", "reconstruction"),
+    Code("TRACTS_INVALID", "library", "error",
+         "the tract file is not in its format's form (the message gives the line or the streamline): CSV needs "
+         "tract (or bundle), x, y, z and optionally group and index", "reconstruction"),
+    Code("TRACTS_NOT_FINITE", "library", "error",
+         "a tract coordinate is NaN or infinite; fix or drop that tract", "reconstruction"),
+    Code("TRACTS_EMPTY", "library", "error",
+         "no tract in the file has two or more points", "reconstruction"),
+    Code("TRACTS_UNITS", "library", "error",
+         "the median step between tract points is outside 0.01-20 mm, so the points are not millimetres; "
+         "convert them", "reconstruction"),
+    Code("TRACTS_OUTSIDE", "library", "error",
+         "the tracts do not lie in the muscle (no point inside its surface, or a fibre wholly outside): put the "
+         "tracts and the mesh in one frame (.trk and .tck are read in RAS+ mm)", "reconstruction"),
+    Code("TRACTS_NONE_KEPT", "library", "error",
+         "cleaning dropped every tract (the message counts the reasons); relax the limits or check the frame",
+         "reconstruction"),
+    Code("TRACTS_TOO_FEW", "library", "error",
+         "a fibre group has fewer than 8 tracts after cleaning, too few for a fibre-aligned solid; merge groups",
+         "reconstruction"),
+    Code("TRACTS_DEGENERATE", "library", "error",
+         "the tracts span no cross-section (their mid points lie on one line across the fibres, or their region "
+         "has no four corners in convex position)", "reconstruction"),
+    Code("TRACTS_FOLDED", "library", "error",
+         "the fibre-aligned solid folds (det J <= 0) at every smoothing and lattice tried; split the fibre "
+         "group or give a lattice", "reconstruction"),
+    Code("BUNDLES_NOT_OUTER", "library", "error",
+         "a bundle lies inside the others, so the profile curve through the bundle ends turns back and the radial "
+         "blend would fold; give outer bundles only, or sweep bundles at any depth into a fibre-aligned solid "
+         "(reconstruct MESH --bundles FILE)", "reconstruction"),
     Code("ORIGIN_UNKNOWN", "library", "error",
          "the origin was asked as proximal or distal but the frame does not say whether the slice axis points "
          "superior or inferior; declare frame.axes (--frame-axes) or name the end (--origin low or high)",

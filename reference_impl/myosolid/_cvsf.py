@@ -35,7 +35,7 @@ from ._typing import ArrayLike, FloatArray
 if TYPE_CHECKING:
     from ._solid import BSplineSolid
 
-__all__ = ["ContourCVSF", "BundleCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
+__all__ = ["ContourCVSF", "BundleCVSF", "TractCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
 
 
 def _polygon_centroid_normal(loop: FloatArray) -> tuple[FloatArray, FloatArray, float]:
@@ -454,7 +454,9 @@ def read_bundles(path) -> list[Bundle]:
 
 
 class BundleCVSF:
-    """CVSF from fibre bundles (profile curves through their end points).
+    """CVSF from fibre bundles on the outer surface (profile curves through their end points).
+
+    For bundles at any depth, with intermediate points, use :class:`TractCVSF` (``reconstruct --bundles``).
 
     Parameters
     ----------
@@ -499,6 +501,31 @@ class BundleCVSF:
         self.cap1 = BSplineCurve(bv, np.linalg.solve(nv, s[order]))
         self.cap2 = BSplineCurve(bv, np.linalg.solve(nv, e[order]))
         self.start_centroid, self.end_centroid = c1, c2
+        # the radial blend spans a profile only if the profile winds once around its centroid with the angle
+        # always increasing (star-shaped): bundles at several depths break that and the solid folds
+        vv = np.linspace(0.0, 1.0, 16 * s.shape[0], endpoint=False)
+        for name, pts, c in (("start", s, c1), ("end", e, c2)):
+            r = np.linalg.norm((pts - c) - np.outer((pts - c) @ d, d), axis=1)[order]
+            dip = r / np.maximum(np.roll(r, 1), np.roll(r, -1))   # against the nearer of its two neighbours
+            if np.any(dip < 0.75):
+                k = int(np.argmin(dip))
+                raise ReconstructionError(
+                    f"the bundles' {name} points are not all on the muscle's outer surface: bundle {int(order[k])} "
+                    f"lies at {100 * dip[k]:.0f} % of the radius of both its neighbours (inside them), and a profile "
+                    "curve through it would cut into the muscle; BundleCVSF takes outer bundles only (the paper's "
+                    "profile curves): for bundles at several depths, sweep them into a fibre-aligned solid "
+                    "(myosolid reconstruct MESH --bundles FILE, or TractCVSF)", code="BUNDLES_NOT_OUTER")
+        for name, curve, c in (("start", self.cap1, c1), ("end", self.cap2, c2)):
+            q = curve.evaluate(vv) - c
+            turn = np.diff(np.unwrap(np.append(np.arctan2(q @ ey, q @ ex), np.arctan2(q[0] @ ey, q[0] @ ex))))
+            if np.any(turn <= 0):
+                k = int(np.argmin(turn)) // 16
+                raise ReconstructionError(
+                    f"the bundles' {name} points are not all on the muscle's outer surface: the {name} profile "
+                    f"turns back near bundle {int(order[k])} (a bundle lies inside the others), and the radial blend "
+                    "from the axis would fold the solid; BundleCVSF takes outer bundles only (the paper's "
+                    "profile curves): for bundles at several depths, sweep them into a fibre-aligned solid "
+                    "(myosolid reconstruct MESH --bundles FILE, or TractCVSF)", code="BUNDLES_NOT_OUTER")
 
     def __call__(self, params: ArrayLike) -> FloatArray:
         x = np.asarray(params, dtype=np.float64)
@@ -518,3 +545,288 @@ class BundleCVSF:
         starts = np.array([b.points[0] for b in bundles])
         ends = np.array([b.points[-1] for b in bundles])
         return cls(starts, ends, **kw)
+
+
+def _coons(bottom, top, left, right, u, v):
+    """Coons patch of four boundary curves (callables of one parameter to (N, 2)) at (u, v) (each (N,))."""
+    u1, v1 = u[:, None], v[:, None]
+    p00, p10, p01, p11 = bottom(np.zeros(1)), bottom(np.ones(1)), top(np.zeros(1)), top(np.ones(1))
+    return ((1 - v1) * bottom(u) + v1 * top(u) + (1 - u1) * left(v) + u1 * right(v)
+            - ((1 - u1) * (1 - v1) * p00 + u1 * (1 - v1) * p10 + (1 - u1) * v1 * p01 + u1 * v1 * p11))
+
+
+def _unrolled(xy: FloatArray, k: int = 10) -> FloatArray:
+    """2-D points re-embedded by their geodesic distances (Isomap: a k-nearest-neighbour graph, shortest paths,
+    classical scaling), oriented like the input. A crescent of points unrolls into a strip, so a square chart
+    can cover it; a convex patch comes back nearly as it was. The input is returned where the graph is not
+    connected."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components, shortest_path
+    from scipy.spatial import cKDTree
+
+    n = len(xy)
+    k = min(k, n - 1)
+    dist, idx = cKDTree(xy).query(xy, k=k + 1)
+    g = csr_matrix((dist[:, 1:].ravel(), (np.repeat(np.arange(n), k), idx[:, 1:].ravel())), shape=(n, n))
+    g = g.maximum(g.T)
+    if connected_components(g, directed=False)[0] != 1:
+        return xy
+    d2 = shortest_path(g, directed=False) ** 2
+    j = np.eye(n) - 1.0 / n
+    b = -0.5 * j @ d2 @ j
+    val, vec = np.linalg.eigh(b)
+    emb = vec[:, -2:][:, ::-1] * np.sqrt(np.maximum(val[-2:][::-1], 0.0))
+    # orient like the input: the least-squares linear map from the embedding to it keeps the sign of its det
+    a, *_ = np.linalg.lstsq(np.column_stack([emb, np.ones(n)]), xy, rcond=None)
+    m = a[:2]
+    emb = emb @ m / np.sqrt(abs(np.linalg.det(m))) if np.linalg.det(m) > 0 else emb * [1.0, -1.0]
+    return emb
+
+
+class TractCVSF:
+    """Box CVSF swept through fibre tracts: w along the tracts from origin to insertion.
+
+    The paper's profile-curve CVSF (eq. 3) generalised to many profile curves and
+    to their interior points: each tract ``T_b`` (oriented origin to insertion,
+    ends on the attachment surfaces) is a profile curve, parameterised by
+    normalised arc length ``w``; each is placed at a point ``c_b`` of a 2-D chart
+    of the cross-section (its mid point, projected along the mean fibre
+    direction onto the two principal axes of the mid points, whitened); and
+
+    ``s(u, v, w) = T(q(u, v), w)``,
+
+    where ``T(c, w)`` is a smoothing thin-plate spline through ``(c_b, T_b(w))``
+    (every ``w`` at once; its smoothing chosen by cross-validation over held-out
+    tracts, so noise is averaged and exact data are interpolated) and ``q`` maps
+    the unit square onto the tracts' region of the chart: a Coons patch of four
+    boundary arcs of the region's star-shaped outline (angular bins, smoothed),
+    between corners at 45, 135, 225 and 315 degrees, each arc blended towards
+    its chord by the least amount (:attr:`blend`) that keeps the patch's
+    Jacobian positive (a smooth outline has no corners of its own).
+
+    Parameters
+    ----------
+    lines : sequence of ndarray (n_b, 3)
+        Tracts from origin to insertion, mm; at least 8.
+    samples : int
+        Points per tract (uniform in arc length).
+    smoothing : float, optional
+        The thin-plate smoothing; default chosen by 5-fold cross-validation.
+    blend : float, optional
+        Blend of the chart's sides towards straight chords (default: the least that keeps the chart unfolded).
+    inflate : float
+        The outline is the farthest tracts' (the tracts are a sample of the fibres, so the
+        fibres reach beyond them) times this; a solid nested in its muscle is then cut to it.
+    """
+
+    def __init__(self, lines, *, samples: int = 33, smoothing: float | None = None, inflate: float = 1.0,
+                 blend: float | None = None, seed: int = 0) -> None:
+        from scipy.interpolate import RBFInterpolator
+
+        from ._tracts import resample_polyline
+
+        lines = [np.asarray(x, dtype=np.float64) for x in lines]
+        if len(lines) < 8:
+            raise ReconstructionError(f"got {len(lines)} tracts; a fibre-aligned solid needs at least 8",
+                                      code="TRACTS_TOO_FEW")
+        self.samples = int(samples)
+        self.inflate = float(inflate)
+        prof = np.stack([resample_polyline(x, self.samples) for x in lines])       # (B, S, 3)
+        chords = prof[:, -1] - prof[:, 0]
+        d = (chords / np.linalg.norm(chords, axis=1, keepdims=True)).mean(axis=0)
+        d /= np.linalg.norm(d)
+        mid = prof[:, self.samples // 2]
+        c0 = mid.mean(axis=0)
+        flat = (mid - c0) - np.outer((mid - c0) @ d, d)
+        _, sv, vt = np.linalg.svd(flat, full_matrices=False)
+        if sv[1] <= 1e-9 * max(sv[0], 1e-300):
+            raise ReconstructionError("the tracts' mid points lie on one line across the fibres: no cross-section "
+                                      "to span", code="TRACTS_DEGENERATE")
+        e1, e2 = vt[0], vt[1]
+        if np.cross(e1, e2) @ d < 0:
+            e2 = -e2
+        plane = np.column_stack([flat @ e1, flat @ e2])
+        plane = _unrolled(plane)
+        scale = plane.std(axis=0)
+        chart = plane / scale
+        centre = chart.mean(axis=0)
+        self.direction, self.centre3, self.axes, self.scale = d, c0, np.stack([e1, e2]), scale
+        self.chart = chart
+        # star-shaped outline r(theta) about the chart centre: the farthest tract per angular bin, smoothed
+        rel = chart - centre
+        ang = np.arctan2(rel[:, 1], rel[:, 0])
+        rad = np.linalg.norm(rel, axis=1)
+        nb = int(np.clip(len(rel) // 6, 8, 48))
+        bins = ((ang + np.pi) / (2 * np.pi) * nb).astype(int) % nb
+        rb = np.zeros(nb)
+        for k in range(nb):
+            sel = rad[bins == k]
+            rb[k] = sel.max() if sel.size else 0.0
+        if np.any(rb == 0):
+            good = np.flatnonzero(rb > 0)
+            rb = np.interp(np.arange(nb), good, rb[good], period=nb)
+        harm = np.fft.rfft(rb)
+        harm[6:] = 0.0
+        # the smooth outline, pushed out to every bin's farthest tract, then averaged over neighbouring bins
+        rb = np.maximum(np.maximum(np.fft.irfft(harm, nb), rb), 0.25 * rb.max())
+        rb = self.inflate * (np.roll(rb, 1) + rb + np.roll(rb, -1)) / 3.0
+        self._centre = centre
+        self._fixed_blend = blend
+        self._set_outline(-np.pi + (np.arange(nb) + 0.5) * 2 * np.pi / nb, rb)
+        # the tracts' positions through the cross-section: a smoothing thin-plate spline, every w at once
+        vals = prof.reshape(len(prof), -1)
+        if smoothing is None:
+            smoothing = self._cross_validate(chart, prof, seed)
+        self.smoothing = float(smoothing)
+        self._rbf = RBFInterpolator(chart, vals, kernel="thin_plate_spline", smoothing=self.smoothing, degree=1)
+        self._w = np.linspace(0.0, 1.0, self.samples)
+        self.profile_w = self._w
+        self.profiles = prof
+
+    def _set_outline(self, theta_b, rb) -> None:
+        centre = self._centre
+        self._outline = (theta_b, rb)
+
+        def outline(theta):
+            return np.interp(np.mod(theta + np.pi, 2 * np.pi) - np.pi, theta_b, rb, period=2 * np.pi)
+
+        least = self._corner_blend(outline, centre)
+        self.blend = least if self._fixed_blend is None else max(float(self._fixed_blend), least)
+        q = np.pi / 4
+        self._sides = tuple(self._side(outline, centre, t0, t1, self.blend)
+                            for t0, t1 in ((-3 * q, -q), (3 * q, q), (-3 * q, -5 * q), (-q, q)))  # b, t, l, r
+
+    @property
+    def outline(self) -> tuple[FloatArray, FloatArray]:
+        """The chart's outline: bin angles and radii about :attr:`chart_centre` (whitened chart units)."""
+        return self._outline
+
+    def with_outline(self, radii) -> TractCVSF:
+        """The same sweep over another outline (radii per bin of :attr:`outline`), e.g. grown to the muscle."""
+        import copy
+
+        out = copy.copy(self)
+        out._set_outline(self._outline[0], np.asarray(radii, dtype=np.float64))
+        return out
+
+    def with_smoothing(self, smoothing: float) -> TractCVSF:
+        """The same sweep with another thin-plate smoothing (the chart kept)."""
+        import copy
+
+        from scipy.interpolate import RBFInterpolator
+
+        out = copy.copy(self)
+        out.smoothing = float(smoothing)
+        out._rbf = RBFInterpolator(self.chart, self.profiles.reshape(len(self.profiles), -1),
+                                   kernel="thin_plate_spline", smoothing=out.smoothing, degree=1)
+        return out
+
+    @staticmethod
+    def _cross_validate(chart, prof, seed) -> float:
+        from scipy.interpolate import RBFInterpolator
+
+        rng = np.random.default_rng(seed)
+        fold = rng.permutation(len(chart)) % 5
+        vals = prof.reshape(len(prof), -1)
+        best, best_err = 0.0, np.inf
+        for s in (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
+            err = 0.0
+            for k in range(5):
+                tr, te = fold != k, fold == k
+                r = RBFInterpolator(chart[tr], vals[tr], kernel="thin_plate_spline", smoothing=s * tr.sum() / 100,
+                                    degree=1)
+                err += float(np.sum((r(chart[te]) - vals[te]) ** 2))
+            if err < best_err:
+                best, best_err = s * len(chart) / 100, err
+        return best
+
+    @staticmethod
+    def _side(outline, centre, t0, t1, beta):
+        """A side of the chart's square: the outline arc from angle t0 to t1 (by arc length), blended by ``beta``
+        towards the chord between its ends."""
+        def end(th):
+            return centre + outline(np.array([th]))[:, None] * np.array([[np.cos(th), np.sin(th)]])
+
+        a, b = end(t0), end(t1)
+        # the arc by its length, not its angle: the chart's lines spread evenly along every side
+        tt = np.linspace(0.0, 1.0, 257)
+        th_ = t0 + (t1 - t0) * tt
+        pts = outline(th_)[:, None] * np.column_stack([np.cos(th_), np.sin(th_)])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        s /= s[-1]
+
+        def f(t):
+            t = np.asarray(t, dtype=np.float64)
+            th = t0 + (t1 - t0) * np.interp(t, s, tt)
+            r = outline(th)
+            arc = centre + np.column_stack([r * np.cos(th), r * np.sin(th)])
+            return (1.0 - beta) * arc + beta * ((1.0 - t)[:, None] * a + t[:, None] * b)
+        return f
+
+    def _corner_blend(self, outline, centre, n: int = 41) -> float:
+        """The least blend of the sides towards straight chords (0: the outline itself; 1: the quadrilateral of
+        the four corners) for which the chart map's Jacobian is positive on an n x n grid, by bisection."""
+        q = np.pi / 4
+        g = np.linspace(0.0, 1.0, n)
+        uu, vv = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+        h = 1e-6
+
+        def ok(beta):
+            sides = [self._side(outline, centre, t0, t1, beta)
+                     for t0, t1 in ((-3 * q, -q), (3 * q, q), (-3 * q, -5 * q), (-q, q))]
+
+            def c(u, v):
+                return _coons(sides[0], sides[1], sides[2], sides[3], np.clip(u, 0, 1), np.clip(v, 0, 1))
+            du = c(uu + h, vv) - c(uu - h, vv)
+            dv = c(uu, vv + h) - c(uu, vv - h)
+            return bool(np.all(du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0] > 0))
+
+        if ok(0.0):
+            return 0.0
+        lo, hi = 0.0, 1.0
+        if not ok(hi):
+            raise ReconstructionError("the tracts' cross-section has no four corners in convex position: the "
+                                      "region they cover is not a quadrilateral-like patch", code="TRACTS_DEGENERATE")
+        for _ in range(10):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+        return hi
+
+    def chart_points(self, u, v) -> FloatArray:
+        """The chart point q(u, v) of each (u, v) (shape (N, 2))."""
+        b, t, left, right = self._sides
+        return _coons(b, t, left, right, np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
+
+    def lines_at(self, q, w) -> FloatArray:
+        """Points of the sweep at chart points ``q`` (N, 2) and every w of ``w``: shape (N, len(w), 3)."""
+        return self._at(np.asarray(q, dtype=np.float64).reshape(-1, 2), np.asarray(w, dtype=np.float64))
+
+    @property
+    def chart_centre(self) -> FloatArray:
+        """The centre of the chart's outline (2,)."""
+        return self._centre
+
+    def _at(self, q, w):
+        from scipy.interpolate import CubicSpline
+
+        prof = self._rbf(q).reshape(len(q), self.samples, 3)
+        # cubic interpolation along w through the profile samples (not-a-knot), every point at once
+        return CubicSpline(self._w, prof, axis=1)(w)          # (N, len(w), 3)
+
+    def __call__(self, params: ArrayLike) -> FloatArray:
+        x = np.asarray(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        q = self.chart_points(x[:, 0], x[:, 1])
+        out = np.empty((len(x), 3))
+        ws, back = np.unique(x[:, 2], return_inverse=True)
+        back = back.ravel()
+        pts = self._at(q, ws)                                  # (N, len(ws), 3)
+        out[:] = pts[np.arange(len(x)), back]
+        return out
+
+    def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
+        uu, vv = np.meshgrid(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64), indexing="ij")
+        q = self.chart_points(uu.ravel(), vv.ravel())
+        pts = self._at(q, np.asarray(w, dtype=np.float64))
+        return pts.reshape(len(u), len(v), len(w), 3)

@@ -18,15 +18,19 @@ Pennation is reported two ways:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ._errors import ParameterError, ShapeError
+from ._nesting import invert
 from ._solid import BSplineSolid
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["seed_fibres", "fibre_polylines", "fibre_direction", "architecture", "group_architecture", "line_of_action",
            "SOLEUS_REFERENCES", "ARCHITECTURE_DEFINITIONS", "solid_architectures", "architecture_rows",
-           "architecture_markdown", "face_centroid_area", "root_of"]
+           "architecture_markdown", "face_centroid_area", "root_of", "fibre_field", "FibreField",
+           "fibre_solid_order", "distribution"]
 
 SOLEUS_REFERENCES = {
     "Bolsterlee2018": "Bolsterlee B, Finni T, D'Souza A, Eguchi J, Clarke EC, Herbert RD. Three-dimensional "
@@ -82,6 +86,143 @@ def fibre_direction(solid: BSplineSolid, points: ArrayLike) -> tuple[FloatArray,
     return d / np.linalg.norm(d, axis=1, keepdims=True), ok
 
 
+@dataclass
+class FibreField:
+    """The fibre field at points: what :func:`fibre_field` returns.
+
+    Attributes
+    ----------
+    direction : ndarray, shape (N, 3)
+        Unit fibre direction (dV/dw of the owning solid: origin to insertion); NaN where no solid holds the point.
+    cross : ndarray, shape (N, 3)
+        Unit cross-fibre direction (dV/du made orthogonal to the fibre); NaN likewise.
+    solid : ndarray of int, shape (N,)
+        Index into ``solids`` of the innermost fibre-carrying solid holding each point; -1 for none.
+    solids : list of str
+        The fibre-carrying solids in the order they were tried.
+    params : ndarray, shape (N, 3)
+        (u, v, w) of each point in its owning solid (NaN for none).
+    distance : ndarray, shape (N,)
+        0 for a point inside its solid; for a point reached (``reach_mm``), its distance to that solid (mm);
+        NaN for none.
+    """
+
+    direction: FloatArray
+    cross: FloatArray
+    solid: np.ndarray
+    solids: list
+    params: FloatArray
+    distance: FloatArray
+
+    @property
+    def inside(self) -> np.ndarray:
+        """True where some fibre-carrying solid holds the point."""
+        return self.distance == 0.0
+
+    @property
+    def defined(self) -> np.ndarray:
+        """True where the field gives a direction (inside a solid, or within the reach of one)."""
+        return self.solid >= 0
+
+    def ids(self) -> list:
+        """The owning solid's id per point (None for none)."""
+        return [self.solids[i] if i >= 0 else None for i in self.solid]
+
+
+def _depths(muscle) -> dict:
+    parent = {link.child: link.parent for link in muscle.nesting}
+    out = {}
+    for sid in muscle.solids:
+        d, cur, seen = 0, sid, {sid}
+        while cur in parent and parent[cur] not in seen:
+            cur = parent[cur]
+            seen.add(cur)
+            d += 1
+        out[sid] = d
+    return out
+
+
+def fibre_solid_order(muscle, solids=None) -> list:
+    """Fibre-carrying solids in the order the field tries them: deepest nesting first (a compartment inside a
+    compartment wins), then larger volume first (so the most points are claimed early)."""
+    depth = _depths(muscle)
+    ids = [i for i in (solids if solids is not None else muscle.solids) if muscle.solids[i].fibre_group]
+    return sorted(ids, key=lambda i: (-depth[i], -muscle.solids[i].solid.volume()))
+
+
+def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.0, candidates: int = 8,
+                max_iter: int = 60) -> FibreField:
+    """The fibre direction at points, from the innermost fibre-carrying solid that holds each.
+
+    Parameters
+    ----------
+    muscle : Muscle
+    points : array_like, shape (N, 3), mm
+    solids : sequence of str, optional
+        The solids to consider (default: every solid with a fibre group).
+    reach_mm : float
+        A point in no nested fibre-carrying solid but within this distance of one takes that solid's direction
+        at its nearest point (``distance`` says how far), before a root solid that contains it does: the
+        fibre-aligned solids' field reaches the muscle's rim, beyond the outermost tracts. 0 gives directions
+        of containing solids only (what exports use).
+    candidates, max_iter : int
+        Inversion starts and Newton steps (see :func:`invert`).
+
+    Returns
+    -------
+    FibreField
+        Unit direction (origin to insertion), cross-fibre direction, the owning solid and its (u, v, w).
+        One rule for the whole library: exports (per-element fibres) and architecture use it.
+    """
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise ShapeError(f"points: got shape {x.shape}; need (N, 3)")
+    order = fibre_solid_order(muscle, solids)
+    depth = _depths(muscle)
+    n = len(x)
+    owner = np.full(n, -1)
+    fib = np.full((n, 3), np.nan)
+    cross = np.full((n, 3), np.nan)
+    params = np.full((n, 3), np.nan)
+    dist = np.full(n, np.nan)
+
+    def claim(k, rows, p, d):
+        J = muscle.solids[order[k]].solid.jacobian(p)
+        f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
+        c = J[:, :, 0] - np.einsum("nd,nd->n", J[:, :, 0], f)[:, None] * f
+        c /= np.linalg.norm(c, axis=1, keepdims=True)
+        owner[rows], fib[rows], cross[rows], params[rows], dist[rows] = k, f, c, p, d
+
+    def contain(ks):
+        for k in ks:
+            todo = np.flatnonzero(owner < 0)
+            if not todo.size:
+                return
+            p, ok = invert(muscle.solids[order[k]].solid, x[todo], candidates=candidates, max_iter=max_iter)
+            if ok.any():
+                claim(k, todo[ok], p[ok], 0.0)
+
+    nested = [k for k, sid in enumerate(order) if depth[sid] > 0]
+    contain(nested)
+    if reach_mm > 0:   # near a nested fibre solid: its direction at the nearest point, before the root claims
+        todo = np.flatnonzero(owner < 0)
+        best = np.full(todo.size, np.inf)
+        for k in nested:
+            if not todo.size:
+                break
+            solid = muscle.solids[order[k]].solid
+            p, _ = invert(solid, x[todo], candidates=candidates, max_iter=max_iter)
+            for a, b in enumerate(solid.bases):   # the nearest point of the domain the iteration reached
+                p[:, a] = p[:, a] % 1.0 if b.periodic else np.clip(p[:, a], 0.0, 1.0)
+            d = np.linalg.norm(solid.evaluate(p) - x[todo], axis=1)
+            take = (d <= reach_mm) & (d < best)
+            if take.any():
+                claim(k, todo[take], p[take], d[take])
+                best[take] = d[take]   # a nearer solid tried later takes the point over
+    contain([k for k in range(len(order)) if k not in nested])
+    return FibreField(fib, cross, owner, order, params, dist)
+
+
 def face_centroid_area(solid: BSplineSolid, w: float):
     """Area centroid (mm) and area (mm^2) of the face w = 0 or 1."""
     params, da, _ = _face_grid(solid, w)
@@ -121,7 +262,8 @@ def _fibre_measures(solid: BSplineSolid, uv: FloatArray, *, points_per_span: int
             "attach_insertion": ends["insertion"]}
 
 
-def _stats(x: FloatArray) -> dict:
+def distribution(x: FloatArray) -> dict:
+    """mean, sd, p5, median and p95 of a sample: every distribution the architecture reports print."""
     return {"mean": float(np.mean(x)), "sd": float(np.std(x, ddof=1)) if len(x) > 1 else 0.0,
             "p5": float(np.percentile(x, 5)), "median": float(np.median(x)), "p95": float(np.percentile(x, 95))}
 
@@ -172,9 +314,10 @@ def group_architecture(solids: list[BSplineSolid], n_fibres: int, seed: int, lin
     return {
         "volume_mm3": volume,
         "fibres": int(len(lengths)),
-        "fibre_length_mm": _stats(lengths),
-        "pennation_line_of_action_deg": _stats(pen),
-        "attachment_angle_deg": {"origin": _stats(np.concatenate(ao)), "insertion": _stats(np.concatenate(ai))},
+        "fibre_length_mm": distribution(lengths),
+        "pennation_line_of_action_deg": distribution(pen),
+        "attachment_angle_deg": {"origin": distribution(np.concatenate(ao)),
+                                 "insertion": distribution(np.concatenate(ai))},
         "pcsa_mm2": {"volume_over_length": volume / lf, "with_pennation": float(volume * np.cos(theta) / lf)},
         "line_of_action": line.tolist(),
         "origin_area_mm2": float(a_origin),

@@ -555,3 +555,60 @@ def banded_cholesky_solve(rows, b):
             b[c, j] = xj
             for r in range(j - lo):
                 b[c, lo + r] -= rows[j, off + r] * xj
+
+
+@njit(cache=True, nogil=True)
+def ray_parity(points, tris, start, members, lo, size, nx, ny, out):
+    """Parity of the crossings of a +z ray from each point with a closed triangle mesh (odd: inside).
+
+    Triangles are binned by their (x, y) bounding boxes on a grid (``start``/``members``: CSR lists per cell,
+    cell ``(i, j)`` at ``i * ny + j``); each point tests only its cell's triangles. A crossing is counted
+    when the point's (x, y) lies in the triangle's projection by half-open edge rules (so a ray through a
+    shared edge or vertex counts once) and the triangle lies above the point.
+    """
+    for n in range(points.shape[0]):
+        x, y, z = points[n, 0], points[n, 1], points[n, 2]
+        i = int((x - lo[0]) / size)
+        j = int((y - lo[1]) / size)
+        if i < 0 or j < 0 or i >= nx or j >= ny:
+            out[n] = False
+            continue
+        c = i * ny + j
+        count = 0
+        for m in range(start[c], start[c + 1]):
+            t = members[m]
+            inside = True
+            sign = 0
+            for e in range(3):
+                ax, ay = tris[t, e, 0], tris[t, e, 1]
+                bx, by = tris[t, (e + 1) % 3, 0], tris[t, (e + 1) % 3, 1]
+                cross = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+                if cross == 0.0:   # on the edge's line: the edge owns the point only from one side (top-left)
+                    if not (by > ay or (by == ay and bx < ax)):
+                        inside = False
+                        break
+                    continue
+                s = 1 if cross > 0.0 else -1
+                if sign == 0:
+                    sign = s
+                elif s != sign:
+                    inside = False
+                    break
+            if not inside or sign == 0:
+                continue
+            # height of the triangle's plane above (x, y)
+            ux = tris[t, 1, 0] - tris[t, 0, 0]
+            uy = tris[t, 1, 1] - tris[t, 0, 1]
+            uz = tris[t, 1, 2] - tris[t, 0, 2]
+            vx = tris[t, 2, 0] - tris[t, 0, 0]
+            vy = tris[t, 2, 1] - tris[t, 0, 1]
+            vz = tris[t, 2, 2] - tris[t, 0, 2]
+            nxp = uy * vz - uz * vy
+            nyp = uz * vx - ux * vz
+            nzp = ux * vy - uy * vx
+            if nzp == 0.0:
+                continue
+            zt = tris[t, 0, 2] - (nxp * (x - tris[t, 0, 0]) + nyp * (y - tris[t, 0, 1])) / nzp
+            if zt > z:
+                count += 1
+        out[n] = count % 2 == 1

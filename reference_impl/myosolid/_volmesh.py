@@ -343,39 +343,29 @@ def _nested_radii(muscle, body_id: str) -> list[float]:
 def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id: str, groups: list,
                     solids: list) -> None:
     """Group, fibre direction and region solid of each cell from the compartment holding its centre."""
-    from ._nesting import invert
+    from ._fibres import fibre_field, fibre_solid_order
 
-    # deepest first (a compartment inside a compartment wins), then big ones first: each claims its cells, so
-    # fewer points are tried on the next; two starts and 30 damped Newton steps decide inside or outside
-    nested = [(d, c) for d, c in _descendants(muscle, body_id) if muscle.solids[c].fibre_group]
+    # the library's one fibre field (deepest first, then big ones first: each claims its points, so fewer are
+    # tried on the next); two starts and 30 damped Newton steps decide inside or outside
+    nested = [c for d, c in _descendants(muscle, body_id) if muscle.solids[c].fibre_group]
     if not nested:
         return
-    comps = [c for d, c in sorted(nested, key=lambda dc: (-dc[0], -muscle.solids[dc[1]].solid.volume()))]
+    comps = fibre_solid_order(muscle, nested)
     for t in mesh.cells:
         uvw = cell_centres(mesh, mesh.cell_data["grid_cell"][t])
         uniq, back = np.unique(uvw, axis=0, return_inverse=True)
         back = back.ravel()
         x = body_solid.evaluate(uniq)
+        field = fibre_field(muscle, x, solids=comps, reach_mm=0.0, candidates=2, max_iter=30)
         owner = np.full(len(uniq), -1)
-        fib = np.zeros((len(uniq), 3))
-        cross = np.zeros((len(uniq), 3))
-        for cid in comps:
-            todo = np.flatnonzero(owner < 0)
-            if not todo.size:
-                break
-            child = muscle.solids[cid].solid
-            p, inside = invert(child, x[todo], candidates=2, max_iter=30)
-            hit = todo[inside]
-            if not hit.size:
+        for k, cid in enumerate(field.solids):
+            rows = field.solid == k
+            if not rows.any():
                 continue
-            J = child.jacobian(p[inside])
-            f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
-            c = J[:, :, 0] - np.einsum("nd,nd->n", J[:, :, 0], f)[:, None] * f
-            c /= np.linalg.norm(c, axis=1, keepdims=True)
-            owner[hit] = solids.index(cid) if cid in solids else len(solids)
             if cid not in solids:
                 solids.append(cid)
-            fib[hit], cross[hit] = f, c
+            owner[rows] = solids.index(cid)
+        fib, cross = field.direction, field.cross
         have = owner[back] >= 0
         sel = np.flatnonzero(have)
         grp = mesh.cell_data["fibre_group"][t]

@@ -262,17 +262,30 @@ def _cmd_format(args: argparse.Namespace) -> int:
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    """Reconstruct a muscle solid from a closed surface mesh by axial contours; write a document and a fit report."""
+    """Reconstruct a muscle solid from a closed surface mesh by axial contours; write a document and a fit report.
+
+    With --tracts (tractography) or --bundles (digitised fibre bundles) the tracts are cleaned against the mesh
+    (cut at the surface, filtered, oriented, extrapolated) and fibre-aligned box solids, one per fibre group, are
+    swept through them and nested in the whole muscle; the report adds the cleaning counts, how closely the
+    solids' w lines follow the tracts and the architecture from solids and from tracts.
+    """
     import json
 
     from ._atomic import atomic_write_text
     from ._document import save
     from ._reconstruct import reconstruct_mesh, reconstruction_muscle
 
-    _existing(args.mesh)
-    _not_an_input(args.output, args.mesh)
+    fibres = args.tracts or args.bundles
+    if args.tract_groups and not fibres:
+        raise _Usage("PARAMETER_INVALID", "--tract-groups needs --tracts or --bundles")
+    if args.tracts and args.bundles:
+        raise _Usage("PARAMETER_INVALID", "--tracts and --bundles: give one of them")
+    inputs = [x for x in (args.mesh, fibres, args.tract_groups) if x]
+    for x in inputs:
+        _existing(x)
+    _not_an_input(args.output, *inputs)
     if args.report:
-        _not_an_input(args.report, args.mesh, args.output)
+        _not_an_input(args.report, *inputs, args.output)
     progress = _progress()
 
     frame = {"description": args.frame or "the source mesh's frame (mm), unchanged"}
@@ -285,6 +298,30 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     name = args.name or Path(args.mesh).name.split(".")[0]
     muscle = reconstruction_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
                                    license=args.license, attribution=args.attribution, frame=frame)
+    if fibres:
+        from ._fibre_solids import add_fibre_solids, read_tract_groups, reconstruct_tracts
+        from ._reconstruct import sha256_of
+
+        groups = read_tract_groups(args.tract_groups) if args.tract_groups else None
+        clean = {"min_length_mm": args.min_tract_length, "max_turn_deg": args.max_turn,
+                 "extrapolate": not args.no_extrapolate}
+        if args.bundles:   # digitised bundles are measured points, not noisy tracking: no turn or outlier limits
+            clean.update(max_turn_deg=180.0, max_deviation_deg=180.0)
+        solids, trep = reconstruct_tracts(rec.solid, rec.mesh, fibres, groups=groups,
+                                          shape=tuple(args.fibre_shape) if args.fibre_shape else None,
+                                          clean=clean, progress=progress)
+        add_fibre_solids(muscle, solids)
+        rec.report["tracts"] = trep
+        muscle.solids["whole"].fit_report = rec.report
+        kind = "bundles" if args.bundles else "tractography"
+        assert muscle.provenance is not None   # reconstruction_muscle always writes it
+        muscle.provenance.setdefault("sources", []).append(
+            {"name": Path(fibres).name, "kind": args.fibres_kind, "sha256": sha256_of(fibres)})
+        muscle.provenance["notes"] += (f" Fibre-aligned solids ({', '.join(s.id for s in solids)}) swept through the "
+                                       f"{kind} in {Path(fibres).name} ({trep['cleaning']['kept']} of "
+                                       f"{trep['cleaning']['read']} kept by cleaning), nested in the whole muscle.")
+        if args.fibres_kind != "real":
+            muscle.provenance.setdefault("modelled", []).append(f"the {kind} are {args.fibres_kind}, not measured")
     out = save(muscle, args.output)
     progress(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB)")
     if args.report:
@@ -524,7 +561,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="write the report to this file (a text summary still goes to stdout)")
     p.set_defaults(func=_cmd_validate)
 
-    p = sub.add_parser("reconstruct", help="fit a solid to a closed surface mesh (axial contours)",
+    p = sub.add_parser("reconstruct", help="fit a solid to a closed surface mesh (axial contours), and fibre-aligned "
+                                           "solids to tracts",
                        description=_cmd_reconstruct.__doc__)
     p.add_argument("mesh", help="closed surface mesh in mm (.stl, .obj, .ply, optionally .xz or .gz)")
     p.add_argument("--spacing", type=float, required=True, metavar="MM", help="contour spacing in mm")
@@ -550,6 +588,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which end is the origin (w = 0): proximal/distal need --frame-axes naming the slice axis "
                         "superior or inferior; low/high name the end of the slice axis; auto (default) is proximal "
                         "with such a frame, else low")
+    p.add_argument("--tracts", metavar="FILE",
+                   help="tractography (.trk, .tck, .vtk, .vtp, or CSV tract,x,y,z[,group]) in the mesh's frame, mm: "
+                        "cleaned against the mesh and swept into fibre-aligned solids nested in the whole muscle")
+    p.add_argument("--bundles", metavar="FILE.csv",
+                   help="digitised fibre bundles (CSV bundle,group,index,x,y,z: start, intermediate and end points), "
+                        "swept like --tracts (no turn or outlier limits)")
+    p.add_argument("--tract-groups", metavar="FILE.csv",
+                   help="CSV tract,group: the fibre group of each tract by name (default: the file's own groups)")
+    p.add_argument("--fibre-shape", type=int, nargs=3, metavar=("NU", "NV", "NW"),
+                   help="lattice of each fibre-aligned solid (default from the tract count and fibre length)")
+    p.add_argument("--min-tract-length", type=float, default=10.0, metavar="MM",
+                   help="drop tracts shorter than this inside the muscle (default 10)")
+    p.add_argument("--max-turn", type=float, default=30.0, metavar="DEG",
+                   help="drop tracts turning more than this between successive 5 mm chords (default 30)")
+    p.add_argument("--no-extrapolate", action="store_true",
+                   help="do not extend tract ends to the muscle surface")
+    p.add_argument("--fibres-kind", choices=("real", "synthetic", "modelled"), default="real",
+                   help="provenance of the tracts or bundles (default real)")
     p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("architecture", help="fibre lengths, pennation and PCSA of a muscle document",
