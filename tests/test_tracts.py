@@ -233,7 +233,8 @@ class TestFibreSolids:
     def test_goals_on_held_out_tracts(self, fitted):
         muscle, solids, _, pts, tang = fitted
         f = ms.fibre_field(muscle, pts)
-        ok = f.defined & (f.solid != f.solids.index("whole"))
+        assert "whole" not in f.solids         # the whole muscle's w is no fibre once measured ones are in
+        ok = f.defined
         assert ok.mean() >= 0.95
         ang = _angles(f.direction[ok], tang[ok])
         assert np.median(ang) <= 10.0 and np.percentile(ang, 90) <= 25.0
@@ -282,12 +283,17 @@ class TestFibreSolids:
         follow = report["solids"]["fibres"]["follow"]
         assert follow["distance_to_fibre_mm"]["mean"] < 1.0
 
-    def test_groups_give_one_solid_each(self, data, whole):
+    def test_groups_give_one_solid_each(self, data, whole, tmp_path):
         mesh, tracts, info = data
         real = [t for t, i in zip(tracts, info, strict=True) if i is not None][:200]
         groups = ["left" if t[:, 0].mean() < 0 else "right" for t in real]
         solids, report = ms.reconstruct_tracts(whole, mesh, ms.Tracts(real, groups))
         assert sorted(s.group for s in solids) == ["left", "right"]
+        muscle = ms.add_fibre_solids(ms.Muscle(solids={"whole": ms.SolidRecord("whole", whole, fibre_group="whole")}),
+                                     solids)
+        assert muscle.solids["whole"].fibre_group is None    # measured fibres: not a partition of the muscle
+        rep = ms.validate_file(ms.save(muscle, tmp_path / "two.myosolid.json"))
+        assert rep.valid, rep.issues
         for s in solids:
             x = s.solid.evaluate(np.random.default_rng(0).random((100, 3)))
             assert np.median(np.sign(x[:, 0])) == (-1 if s.group == "left" else 1)

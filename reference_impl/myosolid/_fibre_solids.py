@@ -368,8 +368,16 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
     return out
 
 
-def add_fibre_solids(muscle: Muscle, solids: list[FibreSolid], *, parent: str | None = "whole") -> Muscle:
-    """Add fibre-aligned solids to a muscle document, nested in ``parent`` (by their samples) when given."""
+def add_fibre_solids(muscle: Muscle, solids: list[FibreSolid], *, parent: str | None = "whole",
+                     parent_fibres: bool = False) -> Muscle:
+    """Add fibre-aligned solids to a muscle document, nested in ``parent`` (by their samples) when given.
+
+    The parent's own fibre group is removed unless ``parent_fibres``: once measured fibres describe the
+    muscle, the whole solid's ``w`` (along the muscle) is not a fibre direction, and fibre-aligned solids
+    cover the tracts' region, not a partition of the muscle (spec ``#fibre-aligned``).
+    """
+    if parent is not None and not parent_fibres and parent in muscle.solids:
+        muscle.solids[parent].fibre_group = None
     for fs in solids:
         if fs.id in muscle.solids:
             raise ParameterError(f"solid id {fs.id!r} is already in the document")
