@@ -375,6 +375,39 @@ class TestReconstructTractsCommand:
         assert rep["tracts"]["cleaning"]["read"] == len(tracts[::2])
         assert ms.validate_file(out).valid
 
+    def test_bundles_at_several_depths_with_intermediate_points(self, data, tmp_path, capsys):
+        """Dissection-style bundles (start, two intermediate points, end) at every depth: the fibre-aligned
+        solid's w lines pass within a fraction of a millimetre of every digitised point."""
+        from myosolid.cli import main
+
+        mesh = data[0]
+        mesh.export(tmp_path / "spindle.stl")
+        fascicles = [f for f in st.true_fascicles(60, seed=7) if np.linalg.norm(np.diff(f, axis=0), axis=1).sum() > 20]
+        rows = ["bundle,group,index,x,y,z"]
+        pts = []
+        for b, f in enumerate(fascicles):
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(f, axis=0), axis=1))])
+            for k, t in enumerate(np.linspace(0.0, s[-1], 4)):
+                p = np.array([np.interp(t, s, f[:, d]) for d in range(3)])
+                pts.append(p)
+                rows.append(f"b{b},posterior,{k},{float(p[0])!r},{float(p[1])!r},{float(p[2])!r}")
+        (tmp_path / "bundles.csv").write_text("\n".join(rows) + "\n")
+        out = tmp_path / "b.myosolid.json"
+        rc = main(["reconstruct", str(tmp_path / "spindle.stl"), "--spacing", "10", "--origin", "low", "--bundles",
+                   str(tmp_path / "bundles.csv"), "--fibres-kind", "synthetic", "-o", str(out)])
+        assert rc == 0, capsys.readouterr()
+        m = ms.load(out)
+        fib = m["fibres"]
+        assert m.solids["fibres"].fibre_group == "posterior"
+        rep = m.solids["whole"].fit_report["tracts"]
+        assert rep["cleaning"]["kept"] >= 0.9 * len(fascicles)
+        assert rep["solids"]["fibres"]["follow"]["distance_to_fibre_mm"]["mean"] < 0.5
+        # the digitised points are on the solid: inside it or within half a millimetre of its boundary (the
+        # outermost bundles bound its chart, so some lie on its side faces, a few just beyond)
+        f = ms.fibre_field(m, np.array(pts), reach_mm=5.0)
+        assert f.defined.all() and np.mean(f.distance < 0.5) >= 0.85 and np.nanmax(f.distance) < 3.0
+        assert fib.jacobian_certificate().status == "positive"
+
     def test_bad_combinations_exit_2_before_work(self, tmp_path, capsys):
         from myosolid.cli import main
 

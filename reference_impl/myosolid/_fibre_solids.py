@@ -269,8 +269,20 @@ def _grown(parent: BSplineSolid, cvsf: TractCVSF, *, most: float = 1.6, keep: fl
     return grown
 
 
+def _trimmed(x: FloatArray, margin: float) -> FloatArray:
+    """A polyline with ``margin`` mm of arc length taken off each end (kept whole if shorter than 4 margins)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))])
+    if margin <= 0 or s[-1] <= 4 * margin:
+        return x
+    inner = (s > margin) & (s < s[-1] - margin)
+    a = np.array([np.interp(margin, s, x[:, d]) for d in range(3)])
+    b = np.array([np.interp(s[-1] - margin, s, x[:, d]) for d in range(3)])
+    return np.vstack([a, x[inner], b])
+
+
 def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, groups: dict | None = None,
-                 shape=None, degree=(3, 3, 3), prefix: str = "fibres", progress=None) -> list[FibreSolid]:
+                 shape=None, degree=(3, 3, 3), end_margin_mm: float = 0.5, prefix: str = "fibres",
+                 progress=None) -> list[FibreSolid]:
     """Fit one fibre-aligned box solid per fibre group of cleaned tracts (see the module notes).
 
     Parameters
@@ -282,6 +294,10 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
         Group by tract id, overriding the tracts' own.
     shape : (n_u, n_v, n_w), optional
         Default :func:`default_fibre_shape`.
+    end_margin_mm : float
+        The sweep runs through the tracts less this much at each end, so that its end faces lie just inside
+        the surface the tracts end on (and inside the whole solid fitted to it): cutting fibres at the
+        whole solid's boundary, where the two surfaces differ, would crease the end faces.
 
     Raises
     ------
@@ -299,6 +315,7 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
     for g, idx in by_group.items():
         t0 = time.perf_counter()
         lines = [tr.polylines[k] for k in idx]
+        swept = [_trimmed(x, end_margin_mm) for x in lines]
         if len(lines) < 8:
             raise ReconstructionError(f"fibre group {g!r} has {len(lines)} tracts after cleaning; a fibre-aligned "
                                       "solid needs at least 8 (merge it with another group)", code="TRACTS_TOO_FEW")
@@ -310,12 +327,12 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
         tries = []
         found = None
         cert = None
-        plain = TractCVSF(lines)
+        plain = TractCVSF(swept)
         charts = [("grown", None), ("tracts", None), ("tracts", 0.6), ("tracts", 1.0)]
         if parent is None:
             charts = charts[1:]
         for outline, blend in charts:
-            base_cv = plain if blend is None else TractCVSF(lines, blend=blend, smoothing=plain.smoothing)
+            base_cv = plain if blend is None else TractCVSF(swept, blend=blend, smoothing=plain.smoothing)
             if outline == "grown" and parent is not None:
                 base_cv = _grown(parent, plain)
             inflate = base_cv.inflate
