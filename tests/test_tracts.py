@@ -298,6 +298,29 @@ class TestFibreSolids:
             x = s.solid.evaluate(np.random.default_rng(0).random((100, 3)))
             assert np.median(np.sign(x[:, 0])) == (-1 if s.group == "left" else 1)
 
+    def test_exports_give_every_element_a_measured_fibre(self, fitted):
+        """The whole muscle carries no fibres of its own: cells outside the fibre-aligned solid take the nearest
+        one's direction, never the whole muscle's lengthwise w; point fibres follow the same rule."""
+        from myosolid._volmesh import muscle_mesh
+
+        muscle, solids, _, _, _ = fitted
+        vm, summary = muscle_mesh(muscle, (4, 24, 16))
+        for t, cells in vm.cells.items():
+            centres = vm.points[cells].mean(axis=1)
+            truth = st.field(centres)
+            got = vm.cell_data["fiber"][t]
+            ang = _angles(got, truth)
+            assert np.percentile(ang, 95) < 10.0, np.percentile(ang, 95)
+            assert set(np.unique(vm.cell_data["solid_id"][t])) == {vm.solids.index("fibres")}
+        pang = _angles(vm.point_data["fiber"], st.field(vm.points))
+        assert np.percentile(pang, 95) < 10.0
+
+    def test_duplicate_tracts_are_no_singular_sweep(self, data, whole):
+        mesh, tracts, info = data
+        real = [t for t, i in zip(tracts, info, strict=True) if i is not None][:60]
+        solids, _ = ms.reconstruct_tracts(whole, mesh, ms.Tracts(real + real, ["whole"] * 120))
+        assert solids[0].solid.jacobian_certificate().status == "positive"
+
     def test_too_few_tracts_in_a_group(self, data, whole):
         mesh, tracts, info = data
         real = [t for t, i in zip(tracts, info, strict=True) if i is not None][:60]
@@ -339,6 +362,23 @@ class TestFibreField:
         f5 = ms.fibre_field(muscle, p, reach_mm=5.0)
         assert f0.ids() == ["whole"] and f5.ids() == ["inner"]
         assert abs(f5.distance[0] - 4.0) < 1e-6 and not f5.inside[0]
+
+    def test_reach_stays_inside_the_muscle(self, muscle):
+        """Beyond the muscle (the outer box) nothing is reached, however near a fibre-aligned solid."""
+        f = ms.fibre_field(muscle, np.array([[0.0, 0.0, 101.0], [0.0, 0.0, 54.0]]), reach_mm=1000.0)
+        assert f.ids() == [None, "inner"]
+
+    def test_bad_arguments_have_codes(self, muscle):
+        for kw, match in (({"solids": ["nope"]}, "no solid 'nope'"), ({"reach_mm": -1.0}, "reach_mm"),
+                          ({"reach_mm": float("nan")}, "reach_mm")):
+            with pytest.raises(ms.ParameterError, match=match):
+                ms.fibre_field(muscle, np.zeros((1, 3)), **kw)
+        muscle.solids["inner"].fibre_group = None
+        try:
+            with pytest.raises(ms.ParameterError, match="no fibre group"):
+                ms.fibre_field(muscle, np.zeros((1, 3)), solids=["inner"])
+        finally:
+            muscle.solids["inner"].fibre_group = "posterior"
 
     def test_exports_use_the_same_field(self, muscle):
         from myosolid._volmesh import muscle_mesh
@@ -404,12 +444,23 @@ class TestReconstructTractsCommand:
         assert rep["solids"]["fibres"]["follow"]["distance_to_fibre_mm"]["mean"] < 0.5
         # the digitised points are on the solid: inside it or within half a millimetre of its boundary (the
         # outermost bundles bound its chart, so some lie on its side faces, a few just beyond)
-        f = ms.fibre_field(m, np.array(pts), reach_mm=5.0)
-        assert f.defined.all() and np.mean(f.distance < 0.5) >= 0.85 and np.nanmax(f.distance) < 3.0
+        x = np.array(pts)
+        p, _ = fib.invert(x)
+        d = np.linalg.norm(fib.evaluate(np.clip(p, 0.0, 1.0)) - x, axis=1)   # to the nearest point of the box
+        assert np.mean(d < 0.5) >= 0.85 and d.max() < 3.0, (np.mean(d < 0.5), d.max())
         assert fib.jacobian_certificate().status == "positive"
 
     def test_bad_combinations_exit_2_before_work(self, tmp_path, capsys):
         from myosolid.cli import main
+
+        (tmp_path / "ok.csv").write_text("tract,x,y,z\na,0,0,0\na,0,0,1\n")
+        for extra, code, said in ((["--report", str(tmp_path / "ok.csv")], "OUTPUT_IS_INPUT", "--report"),
+                                  (["--fibre-shape", "1", "1", "1"], "PARAMETER_INVALID", "--fibre-shape"),
+                                  (["--max-turn", "-5"], "PARAMETER_INVALID", "--max-turn")):
+            rc = main(["reconstruct", str(tmp_path / "ok.csv"), "--spacing", "10", "--tracts", str(tmp_path / "ok.csv"),
+                       "-o", str(tmp_path / "o.myosolid.json"), *extra])
+            err = capsys.readouterr().err
+            assert rc == 2 and code in err and said in err, err
 
         (tmp_path / "m.stl").write_text("solid x\nendsolid x\n")
         (tmp_path / "t.csv").write_text("tract,x,y,z\n")

@@ -79,7 +79,7 @@ from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate, VolumeR
 from ._surfaces import BSplineCurve, BSplineSurface
 from ._tessellate import BasisTable, BoundaryTessellation, PointTable
 from ._tolerances import DEFAULT_TOLERANCES, Tolerances
-from ._tracts import CleanedTracts, Tracts, clean_tracts, read_tracts
+from ._tracts import TRACT_LIMITS, CleanedTracts, Tracts, clean_tracts, read_tracts
 from ._usd import export_usd, import_usd, validate_usd
 from ._usd import plugin_path as usd_plugin_path
 from ._usd import register as usd_register
@@ -94,8 +94,8 @@ __all__ = [
     "partition_measures", "soleus_compartments", "fibre_direction", "fibre_polylines",
     "Animation", "Frame", "CommonPoints", "Nesting", "PointTable", "VolumeRule", "invert", "link_common_points",
     "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
-    "CleanedTracts", "FibreField", "TractCVSF", "Tracts", "add_fibre_solids", "clean_tracts", "fibre_field",
-    "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
+    "TRACT_LIMITS", "CleanedTracts", "FibreField", "TractCVSF", "Tracts", "add_fibre_solids", "clean_tracts",
+    "fibre_field", "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",

@@ -601,8 +601,8 @@ class TractCVSF:
     the unit square onto the tracts' region of the chart: a Coons patch of four
     boundary arcs of the region's star-shaped outline (angular bins, smoothed),
     between corners at 45, 135, 225 and 315 degrees, each arc blended towards
-    its chord by the least amount (:attr:`blend`) that keeps the patch's
-    Jacobian positive (a smooth outline has no corners of its own).
+    its chord near its ends by the least amount (:attr:`blend`) that keeps the
+    patch's Jacobian positive (a smooth outline has no corners of its own).
 
     Parameters
     ----------
@@ -612,15 +612,18 @@ class TractCVSF:
         Points per tract (uniform in arc length).
     smoothing : float, optional
         The thin-plate smoothing; default chosen by 5-fold cross-validation.
+    outline_length : float
+        Tracts shorter than this share of the median length shape the sweep but not the chart's outline.
     blend : float, optional
-        Blend of the chart's sides towards straight chords (default: the least that keeps the chart unfolded).
+        Blend of the chart's sides towards straight chords, 0 to 2 (up to 1 at the corners only; default: the
+        least that keeps the chart unfolded).
     inflate : float
         The outline is the farthest tracts' (the tracts are a sample of the fibres, so the
         fibres reach beyond them) times this; a solid nested in its muscle is then cut to it.
     """
 
     def __init__(self, lines, *, samples: int = 33, smoothing: float | None = None, inflate: float = 1.0,
-                 blend: float | None = None, seed: int = 0) -> None:
+                 blend: float | None = None, outline_length: float = 0.4, seed: int = 0) -> None:
         from scipy.interpolate import RBFInterpolator
 
         from ._tracts import resample_polyline
@@ -653,7 +656,10 @@ class TractCVSF:
         self.direction, self.centre3, self.axes, self.scale = d, c0, np.stack([e1, e2]), scale
         self.chart = chart
         # star-shaped outline r(theta) about the chart centre: the farthest tract per angular bin, smoothed
-        rel = chart - centre
+        # the outline from tracts of at least ``outline_length`` of the median length: where origin and insertion
+        # surfaces meet (a pennate muscle's tips) fibres shrink to nothing, and a box reaching there would fold
+        lengths = np.linalg.norm(np.diff(prof, axis=1), axis=2).sum(axis=1)
+        rel = chart[lengths >= outline_length * np.median(lengths)] - centre
         ang = np.arctan2(rel[:, 1], rel[:, 0])
         rad = np.linalg.norm(rel, axis=1)
         nb = int(np.clip(len(rel) // 6, 8, 48))
@@ -678,7 +684,12 @@ class TractCVSF:
         if smoothing is None:
             smoothing = self._cross_validate(chart, prof, seed)
         self.smoothing = float(smoothing)
-        self._rbf = RBFInterpolator(chart, vals, kernel="thin_plate_spline", smoothing=self.smoothing, degree=1)
+        try:
+            self._rbf = RBFInterpolator(chart, vals, kernel="thin_plate_spline", smoothing=self.smoothing, degree=1)
+        except np.linalg.LinAlgError:
+            raise ReconstructionError("the tracts give a singular sweep (tracts at one place across the fibres, "
+                                      "e.g. duplicates, with no smoothing); give a smoothing > 0",
+                                      code="TRACTS_DEGENERATE") from None
         self._w = np.linspace(0.0, 1.0, self.samples)
         self.profile_w = self._w
         self.profiles = prof
@@ -709,6 +720,15 @@ class TractCVSF:
         out._set_outline(self._outline[0], np.asarray(radii, dtype=np.float64))
         return out
 
+    def with_blend(self, blend: float) -> TractCVSF:
+        """The same sweep with its chart's sides blended towards chords by at least ``blend`` (0 to 2)."""
+        import copy
+
+        out = copy.copy(self)
+        out._fixed_blend = float(blend)
+        out._set_outline(*self._outline)
+        return out
+
     def with_smoothing(self, smoothing: float) -> TractCVSF:
         """The same sweep with another thin-plate smoothing (the chart kept)."""
         import copy
@@ -729,12 +749,17 @@ class TractCVSF:
         fold = rng.permutation(len(chart)) % 5
         vals = prof.reshape(len(prof), -1)
         best, best_err = 0.0, np.inf
-        for s in (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
+        # never exactly 0: tracts at one chart point (duplicates) would make the interpolation singular
+        for s in (1e-6, 1e-3, 1e-2, 1e-1, 1.0, 10.0):
             err = 0.0
             for k in range(5):
                 tr, te = fold != k, fold == k
-                r = RBFInterpolator(chart[tr], vals[tr], kernel="thin_plate_spline", smoothing=s * tr.sum() / 100,
-                                    degree=1)
+                try:
+                    r = RBFInterpolator(chart[tr], vals[tr], kernel="thin_plate_spline",
+                                        smoothing=s * tr.sum() / 100, degree=1)
+                except np.linalg.LinAlgError:
+                    err = np.inf
+                    break
                 err += float(np.sum((r(chart[te]) - vals[te]) ** 2))
             if err < best_err:
                 best, best_err = s * len(chart) / 100, err
@@ -742,8 +767,9 @@ class TractCVSF:
 
     @staticmethod
     def _side(outline, centre, t0, t1, beta):
-        """A side of the chart's square: the outline arc from angle t0 to t1 (by arc length), blended by ``beta``
-        towards the chord between its ends."""
+        """A side of the chart's square: the outline arc from angle t0 to t1 (by arc length), blended towards the
+        chord between its ends by ``min(beta, 1) h + max(beta - 1, 0) (1 - h)``, ``h = |2t - 1|^4``: ``beta`` up to
+        1 sharpens the corners only, from 1 to 2 it straightens the whole side (2: the chord)."""
         def end(th):
             return centre + outline(np.array([th]))[:, None] * np.array([[np.cos(th), np.sin(th)]])
 
@@ -760,12 +786,17 @@ class TractCVSF:
             th = t0 + (t1 - t0) * np.interp(t, s, tt)
             r = outline(th)
             arc = centre + np.column_stack([r * np.cos(th), r * np.sin(th)])
-            return (1.0 - beta) * arc + beta * ((1.0 - t)[:, None] * a + t[:, None] * b)
+            # towards the chord near the corners first (a smooth outline has no corner of its own), then along
+            # the whole side: beta in [0, 1] blends the ends, beta in [1, 2] the rest up to the straight chord
+            h = np.abs(2.0 * t - 1.0)[:, None] ** 4
+            near = min(beta, 1.0) * h + max(beta - 1.0, 0.0) * (1.0 - h)
+            return (1.0 - near) * arc + near * ((1.0 - t)[:, None] * a + t[:, None] * b)
         return f
 
     def _corner_blend(self, outline, centre, n: int = 41) -> float:
-        """The least blend of the sides towards straight chords (0: the outline itself; 1: the quadrilateral of
-        the four corners) for which the chart map's Jacobian is positive on an n x n grid, by bisection."""
+        """The least blend of the sides towards straight chords (0: the outline itself; 2: the quadrilateral of
+        the four corners; see :meth:`_side`) for which the chart map's Jacobian is positive on an n x n grid, by
+        bisection."""
         q = np.pi / 4
         g = np.linspace(0.0, 1.0, n)
         uu, vv = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
@@ -783,11 +814,11 @@ class TractCVSF:
 
         if ok(0.0):
             return 0.0
-        lo, hi = 0.0, 1.0
+        lo, hi = 0.0, 2.0
         if not ok(hi):
             raise ReconstructionError("the tracts' cross-section has no four corners in convex position: the "
                                       "region they cover is not a quadrilateral-like patch", code="TRACTS_DEGENERATE")
-        for _ in range(10):
+        for _ in range(11):
             mid = 0.5 * (lo + hi)
             lo, hi = (lo, mid) if ok(mid) else (mid, hi)
         return hi

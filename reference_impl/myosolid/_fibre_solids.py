@@ -76,7 +76,7 @@ def _follow(solid: BSplineSolid, lines, n_w: int = 129) -> dict:
     between the tract's tangent and dV/dw at the tract's points."""
     mids = np.array([x[len(x) // 2] for x in lines])
     p, ok = invert(solid, mids)
-    dist, ang = [], []
+    dist: list = []
     w = np.linspace(0.0, 1.0, n_w)
     for x, pm, good in zip(lines, p, ok, strict=True):
         if not good:
@@ -90,12 +90,15 @@ def _follow(solid: BSplineSolid, lines, n_w: int = 129) -> dict:
     J = solid.jacobian(q[inside])
     f = J[:, :, 2] / np.linalg.norm(J[:, :, 2], axis=1, keepdims=True)
     ang = np.degrees(np.arccos(np.clip(np.abs(np.einsum("nd,nd->n", f, tang[inside])), 0.0, 1.0)))
-    dd = np.concatenate(dist) if dist else np.zeros(1)
-    return {"distance_to_fibre_mm": {"mean": float(dd.mean()), "p95": float(np.percentile(dd, 95))},
+    dd = np.concatenate(dist) if dist else np.full(1, np.nan)
+    return {"distance_to_fibre_mm": {"mean": float(dd.mean()), "p95": float(np.percentile(dd, 95)),
+                                     "tracts": int(ok.sum())},
+            "tracts_with_mid_point_outside": int((~ok).sum()),
             "angle_to_tracts_deg": {"median": float(np.median(ang)), "p90": float(np.percentile(ang, 90))},
             "tract_points_inside": float(inside.mean()),
-            "method": "per tract: the fibre through its mid point, sampled at 129 w, nearest-point distances; angles "
-                      "between the tract's chord over +/-3 mm and dV/dw at its points (as lines)"}
+            "method": "per tract whose mid point lies in the solid: the fibre through that point, sampled at 129 w, "
+                      "nearest-point distances (tracts_with_mid_point_outside counts the others); angles between "
+                      "each tract's chord over +/-3 mm and dV/dw at its points inside the solid (as lines)"}
 
 
 def tract_architecture(lines, *, line: FloatArray, volume_mm3: float, end_normals: FloatArray | None = None) -> dict:
@@ -328,41 +331,47 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
         found = None
         cert = None
         plain = TractCVSF(swept)
-        charts = [("grown", None), ("tracts", None), ("tracts", 0.6), ("tracts", 1.0)]
-        if parent is None:
-            charts = charts[1:]
-        for outline, blend in charts:
-            base_cv = plain if blend is None else TractCVSF(swept, blend=blend, smoothing=plain.smoothing)
-            if outline == "grown" and parent is not None:
-                base_cv = _grown(parent, plain)
-            inflate = base_cv.inflate
-            for factor in (1.0, 10.0, 100.0):
-                sm = base_cv.smoothing * factor + (factor - 1.0) * 0.1 * len(lines) / 100
-                cv = base_cv if factor == 1.0 else base_cv.with_smoothing(sm)
-                for sh in ([base] if shape else [base, (base[0] + 2, base[1] + 2, base[2])]):
-                    fit = Fit(default_bases(sh, degree, "box"), "box")
-                    moved = np.zeros(fit.n_samples, dtype=bool)
-                    pparams = None
-                    samples = cv.on_grid(*fit.sample_grid).reshape(-1, 3)
+        grown = _grown(parent, plain) if parent is not None else plain
+        wider = (base[0] + 2, base[1] + 2, base[2])
+        strong = plain.smoothing * 10.0 + 0.9 * len(lines) / 100
+        # (chart blend, smoothing, lattice): the chart grown to the muscle first; then its corners, then its
+        # sides, straightened (each fold seen so far sits at the chart's corners and edges, where fibres shrink)
+        plan = [(blend, sm, sh) for blend in (None, 0.6, 1.0, 1.3, 1.6, 2.0)
+                for sm, sh in ((plain.smoothing, base), (plain.smoothing, wider), (strong, base))]
+        if shape:
+            plan = [(bl, sm, sh) for bl, sm, sh in plan if sh == base]
+        charts: dict = {}
+        seen = set()
+        for blend, sm, sh in plan:
+            key = (blend, sm)
+            if key not in charts:
+                cv = grown if blend is None else grown.with_blend(blend)
+                charts[key] = cv if sm == plain.smoothing else cv.with_smoothing(sm)
+            if (charts[key].blend, sm, sh) in seen:   # a blend below the chart's least is that least: tried
+                continue
+            seen.add((charts[key].blend, sm, sh))
+            cv = charts[key]
+            fit = Fit(default_bases(sh, degree, "box"), "box")
+            moved = np.zeros(fit.n_samples, dtype=bool)
+            pparams = None
+            samples = cv.on_grid(*fit.sample_grid).reshape(-1, 3)
+            solid = fit.solid(samples, method="partitioned")
+            try:
+                if parent is not None:
+                    samples, pparams, moved = _held_samples(parent, solid, fit.sample_grid)
                     solid = fit.solid(samples, method="partitioned")
-                    try:
-                        if parent is not None:
-                            samples, pparams, moved = _held_samples(parent, solid, fit.sample_grid)
-                            solid = fit.solid(samples, method="partitioned")
-                    except ReconstructionError:
-                        tries.append({"inflate": inflate, "blend": cv.blend, "smoothing": cv.smoothing,
-                                      "shape": list(sh), "jacobian": "a fibre outside the muscle"})
-                        break
-                    cert = solid.jacobian_certificate()
-                    tries.append({"inflate": inflate, "blend": cv.blend, "smoothing": cv.smoothing, "shape": list(sh),
-                                  "jacobian": cert.status})
-                    if cert.status != "folded":
-                        found = (cv, sh, solid, fit, samples, moved, pparams, cert)
-                        break
-                if found:
-                    break
-            if found:
+            except ReconstructionError:
+                tries.append({"inflate": cv.inflate, "blend": cv.blend, "smoothing": cv.smoothing, "shape": list(sh),
+                              "jacobian": "a fibre outside the muscle"})
+                continue
+            cert = solid.jacobian_certificate()
+            tries.append({"inflate": cv.inflate, "blend": cv.blend, "smoothing": cv.smoothing, "shape": list(sh),
+                          "jacobian": cert.status, "where": [round(float(x), 4) for x in cert.where]})
+            if cert.status != "folded":
+                found = (cv, sh, solid, fit, samples, moved, pparams, cert)
                 break
+            say(f"  group {g!r}: lattice {'x'.join(map(str, sh))}, smoothing {cv.smoothing:.3g}, chart blend "
+                f"{cv.blend:.2f} folds near (u, v, w) = {np.round(cert.where, 2).tolist()}; trying the next")
         sid = prefix if len(by_group) == 1 else f"{prefix}_{g}"
         if found is None:
             where = np.round(cert.where, 3).tolist() if cert is not None else "its boundary"
@@ -372,15 +381,21 @@ def fibre_solids(cleaned: CleanedTracts, parent: BSplineSolid | None = None, *, 
                 "cross or fan out too sharply for one box; split the group (--tract-groups) or give --fibre-shape",
                 code="TRACTS_FOLDED")
         cvsf, sh, solid, fit, samples, moved, pparams, cert = found
+        share = solid.volume() / parent.volume() if parent is not None else float("nan")
         rep = {"group": g, "tracts": len(lines), "shape": list(sh), "degree": list(degree),
                "smoothing": cvsf.smoothing, "samples_moved_into_parent": int(moved.sum()),
+               "volume_share_of_parent": share,
                "jacobian": {"status": cert.status, "lower_bound": cert.lower_bound, "where": list(cert.where)},
                "tries": tries, "chart_blend": cvsf.blend, "chart_inflate": cvsf.inflate,
                "follow": _follow(solid, lines)}
         rep["time_s"] = time.perf_counter() - t0
-        say(f"fibre solid {sid!r}: {len(lines)} tracts, lattice {'x'.join(map(str, sh))}, w lines within "
-            f"{rep['follow']['distance_to_fibre_mm']['mean']:.2f} mm (mean) of the tracts, angle median "
-            f"{rep['follow']['angle_to_tracts_deg']['median']:.1f} deg; det J {cert.status}")
+        fo = rep["follow"]
+        say(f"fibre solid {sid!r}: {len(lines)} tracts, lattice {'x'.join(map(str, sh))}; "
+            f"{100 * fo['tract_points_inside']:.0f} % of tract points inside it ({fo['tracts_with_mid_point_outside']} "
+            f"tracts' mid points outside), {100 * share:.0f} % of the muscle's volume; w lines within "
+            f"{fo['distance_to_fibre_mm']['mean']:.2f} mm (mean) of the tracts inside, angle median "
+            f"{fo['angle_to_tracts_deg']['median']:.1f} deg; det J {cert.status} ({len(tries)} "
+            f"{'try' if len(tries) == 1 else 'tries'})")
         out.append(FibreSolid(sid, g, solid, samples, fit.sample_parameters, pparams, rep, idx))
     return out
 

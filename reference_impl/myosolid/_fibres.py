@@ -105,6 +105,9 @@ class FibreField:
     distance : ndarray, shape (N,)
         0 for a point inside its solid; for a point reached (``reach_mm``), its distance to that solid (mm);
         NaN for none.
+
+    Properties: ``inside`` (held by its solid: distance 0), ``defined`` (a direction is given: inside, or
+    reached); ``ids()`` gives the owning solid's id per point (None where undefined).
     """
 
     direction: FloatArray
@@ -146,6 +149,14 @@ def fibre_solid_order(muscle, solids=None) -> list:
     """Fibre-carrying solids in the order the field tries them: deepest nesting first (a compartment inside a
     compartment wins), then larger volume first (so the most points are claimed early)."""
     depth = _depths(muscle)
+    if solids is not None:
+        unknown = [i for i in solids if i not in muscle.solids]
+        if unknown:
+            raise ParameterError(f"solids: no solid {unknown[0]!r}; the document has {', '.join(muscle.solids)}")
+        bare = [i for i in solids if not muscle.solids[i].fibre_group]
+        if bare:
+            raise ParameterError(f"solids: {bare[0]!r} has no fibre group, so no fibre direction; the fibre-carrying "
+                                 f"solids are {', '.join(i for i in muscle.solids if muscle.solids[i].fibre_group)}")
     ids = [i for i in (solids if solids is not None else muscle.solids) if muscle.solids[i].fibre_group]
     return sorted(ids, key=lambda i: (-depth[i], -muscle.solids[i].solid.volume()))
 
@@ -161,10 +172,11 @@ def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.
     solids : sequence of str, optional
         The solids to consider (default: every solid with a fibre group).
     reach_mm : float
-        A point in no nested fibre-carrying solid but within this distance of one takes that solid's direction
-        at its nearest point (``distance`` says how far), before a root solid that contains it does: the
-        fibre-aligned solids' field reaches the muscle's rim, beyond the outermost tracts. 0 gives directions
-        of containing solids only (what exports use).
+        A point inside a muscle (a root solid) but in none of its nested fibre-carrying solids, within this
+        distance of one, takes that solid's direction at its nearest point (``distance`` says how far), before
+        the root itself (if it carries fibres) does: the fibre-aligned solids' field reaches the muscle's rim,
+        beyond the outermost tracts. 0 gives directions of containing solids only; ``inf`` the nearest
+        nested solid however far (what volumetric exports use where the muscle carries no fibres of its own).
     candidates, max_iter : int
         Inversion starts and Newton steps (see :func:`invert`).
 
@@ -177,6 +189,11 @@ def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.
     x = np.asarray(points, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != 3:
         raise ShapeError(f"points: got shape {x.shape}; need (N, 3)")
+    if not np.all(np.isfinite(x)):
+        raise ShapeError("points: need finite coordinates")
+    reach_mm = float(reach_mm)
+    if not reach_mm >= 0:
+        raise ParameterError(f"reach_mm: got {reach_mm}; need a distance >= 0 (inf: the nearest solid, however far)")
     order = fibre_solid_order(muscle, solids)
     depth = _depths(muscle)
     n = len(x)
@@ -204,21 +221,30 @@ def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.
 
     nested = [k for k, sid in enumerate(order) if depth[sid] > 0]
     contain(nested)
-    if reach_mm > 0:   # near a nested fibre solid: its direction at the nearest point, before the root claims
-        todo = np.flatnonzero(owner < 0)
-        best = np.full(todo.size, np.inf)
+    if reach_mm > 0 and nested:   # near a nested fibre solid, inside its muscle: its direction at the nearest point
+        parent = {link.child: link.parent for link in muscle.nesting}
+        roots: dict = {}
         for k in nested:
+            roots.setdefault(root_of(order[k], parent), []).append(k)
+        best = np.full(n, np.inf)
+        for root, ks in roots.items():
+            todo = np.flatnonzero(owner < 0)
             if not todo.size:
                 break
-            solid = muscle.solids[order[k]].solid
-            p, _ = invert(solid, x[todo], candidates=candidates, max_iter=max_iter)
-            for a, b in enumerate(solid.bases):   # the nearest point of the domain the iteration reached
-                p[:, a] = p[:, a] % 1.0 if b.periodic else np.clip(p[:, a], 0.0, 1.0)
-            d = np.linalg.norm(solid.evaluate(p) - x[todo], axis=1)
-            take = (d <= reach_mm) & (d < best)
-            if take.any():
-                claim(k, todo[take], p[take], d[take])
-                best[take] = d[take]   # a nearer solid tried later takes the point over
+            _, in_root = invert(muscle.solids[root].solid, x[todo], candidates=candidates, max_iter=max_iter)
+            todo = todo[in_root]      # the field reaches the muscle's rim, never outside the muscle
+            for k in ks:
+                if not todo.size:
+                    break
+                solid = muscle.solids[order[k]].solid
+                p, _ = invert(solid, x[todo], candidates=candidates, max_iter=max_iter)
+                for a, b in enumerate(solid.bases):   # the nearest point of the domain the iteration reached
+                    p[:, a] = p[:, a] % 1.0 if b.periodic else np.clip(p[:, a], 0.0, 1.0)
+                d = np.linalg.norm(solid.evaluate(p) - x[todo], axis=1)
+                take = (d <= reach_mm) & (d < best[todo])
+                if take.any():
+                    claim(k, todo[take], p[take], d[take])
+                    best[todo[take]] = d[take]   # a nearer solid tried later takes the point over
     contain([k for k in range(len(order)) if k not in nested])
     return FibreField(fib, cross, owner, order, params, dist)
 
@@ -404,7 +430,8 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
                                     n_fibres=n_fibres, seed=seed)
     out = {"solids": {}, "groups": {}, "definitions": dict(ARCHITECTURE_DEFINITIONS)}
     for sid, rec in muscle.solids.items():
-        out["solids"][sid] = {**per_solid[sid], "fibre_group": rec.fibre_group}
+        if rec.fibre_group:   # a solid without fibres (a muscle whose fibres are in fibre-aligned solids) has none
+            out["solids"][sid] = {**per_solid[sid], "fibre_group": rec.fibre_group}
     for group, ids in muscle.fibre_groups().items():
         # nested solids (compartments) are pennate against the line of action of the muscle they sit in
         roots = {root_of(i, parent) for i in ids}

@@ -60,6 +60,8 @@ class Tracts:
     ----------
     polylines : list of ndarray, shape (n_i, 3)
     groups : list of str
+        The fibre group of each (CSV ``group``, a ``.trk`` per-streamline ``group`` as ``group<N>``; else
+        ``"whole"``, the muscle as one group).
     source : dict
         ``path``, ``format``, ``frame`` (in words) and ``units`` ("mm").
     ids : list of str
@@ -121,7 +123,7 @@ def _read_nibabel(path: Path, fmt: str):
                                    f"{TRACT_LIMITS['max_points']} points", code="TRACTS_TOO_LARGE")
             lines.append(pts)
             g = item.data_for_streamline.get("group") if item.data_for_streamline else None
-            groups.append("tracts" if g is None else f"group{int(np.asarray(g).ravel()[0])}")
+            groups.append("whole" if g is None else f"group{int(np.asarray(g).ravel()[0])}")
     except ReconstructionError:
         raise
     except Exception as exc:  # noqa: BLE001  (a truncated body surfaces while iterating)
@@ -179,7 +181,7 @@ def _read_legacy_vtk(path: Path, data: bytes):
                 break
             key = words[0].upper()
             if key == "DATASET" and words[1].upper() != "POLYDATA":
-                raise _error(path, f"a VTK {words[1]} dataset; tracts are POLYDATA with LINES")
+                raise _error(path, f"a VTK {words[1]} dataset; tracts are POLYDATA with LINES (polylines)")
             if key == "POINTS":
                 points = values(3 * int(words[1]), words[2]).reshape(-1, 3)
             elif key == "LINES":
@@ -198,6 +200,8 @@ def _read_legacy_vtk(path: Path, data: bytes):
                         lines.append(flat[k + 1:k + 1 + m])
                         k += m + 1
                 break
+    except ReconstructionError:
+        raise
     except (ValueError, IndexError) as exc:
         raise _error(path, f"damaged VTK record ({exc})") from None
     if points is None:
@@ -269,7 +273,7 @@ def _read_vtk(path: Path):
     lines = _read_vtp(path, data) if path.suffix.lower() == ".vtp" else _read_legacy_vtk(path, data)
     if len(lines) > TRACT_LIMITS["max_tracts"]:
         raise _error(path, f"more than {TRACT_LIMITS['max_tracts']} tracts", code="TRACTS_TOO_LARGE")
-    return lines, ["tracts"] * len(lines), "as written in the file (mm)", None
+    return lines, ["whole"] * len(lines), "as written in the file (mm)", None
 
 
 def _read_csv(path: Path, text: str):
@@ -291,7 +295,7 @@ def _read_csv(path: Path, text: str):
             raise _error(path, f"line {line}: index and x, y, z must be numbers") from None
         if not all(math.isfinite(c) for c in xyz):
             raise _error(path, f"line {line}: coordinates must be finite", code="TRACTS_NOT_FINITE")
-        g = (r.get("group") or "").strip() or "tracts"
+        g = (r.get("group") or "").strip() or "whole"
         if name in groups and groups[name] != g:
             raise _error(path, f"line {line}: tract {name!r} changes group ({groups[name]!r} to {g!r})")
         groups[name] = g
@@ -307,7 +311,7 @@ def _read_csv(path: Path, text: str):
     return lines, gs, "as written in the file (mm)", ids
 
 
-def read_tracts(path, *, frame: str | None = None) -> Tracts:
+def read_tracts(path, *, frame: str | None = None, check_units: bool = True) -> Tracts:
     """Read fibre tracts (polylines, mm) from ``.trk``, ``.tck``, ``.vtk``, ``.vtp`` or ``.csv``.
 
     Parameters
@@ -315,6 +319,9 @@ def read_tracts(path, *, frame: str | None = None) -> Tracts:
     path : path
     frame : str, optional
         The frame in words, when the file's own statement is not the whole story.
+    check_units : bool
+        Refuse a median step outside 0.01-20 mm (tractography steps 0.2-2 mm). Off for digitised bundles,
+        whose few points per bundle lie far apart.
 
     Returns
     -------
@@ -367,9 +374,10 @@ def read_tracts(path, *, frame: str | None = None) -> Tracts:
     ids = [ids[i] for i in keep] if ids else [str(i) for i in keep]
     steps = np.concatenate([np.linalg.norm(np.diff(x, axis=0), axis=1) for x in lines])
     med = float(np.median(steps))
-    if not STEP_RANGE_MM[0] <= med <= STEP_RANGE_MM[1]:
-        raise _error(path, f"the median step between tract points is {med:.3g}; tractography steps 0.2-2 mm, so "
-                           "the points are not in millimetres (convert them, e.g. metres x 1000)", code="TRACTS_UNITS")
+    if check_units and not STEP_RANGE_MM[0] <= med <= STEP_RANGE_MM[1]:
+        raise _error(path, f"the median step between tract points is {med:.3g}, outside {STEP_RANGE_MM[0]:g}-"
+                           f"{STEP_RANGE_MM[1]:g} mm (tractography steps 0.2-2 mm), so the points are not in "
+                           "millimetres (convert them, e.g. metres x 1000)", code="TRACTS_UNITS")
     source = {"path": str(p), "format": suffix[1:], "frame": frame or said, "units": "mm",
               "median_step_mm": med}
     return Tracts(lines, groups, source, ids)

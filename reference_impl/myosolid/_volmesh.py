@@ -351,21 +351,27 @@ def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id:
     if not nested:
         return
     comps = fibre_solid_order(muscle, nested)
+    # a body with fibres of its own keeps them outside its compartments; one without (measured fibres in
+    # fibre-aligned solids that cover the tracts' region, spec #fibre-aligned) takes the nearest one's everywhere
+    reach = 0.0 if muscle.solids[body_id].fibre_group else math.inf
+    if reach:
+        ff = fibre_field(muscle, mesh.points, solids=comps, reach_mm=reach, candidates=2, max_iter=30)
+        mesh.point_data["fiber"][ff.defined] = ff.direction[ff.defined]
     for t in mesh.cells:
         uvw = cell_centres(mesh, mesh.cell_data["grid_cell"][t])
         uniq, back = np.unique(uvw, axis=0, return_inverse=True)
         back = back.ravel()
         x = body_solid.evaluate(uniq)
-        field = fibre_field(muscle, x, solids=comps, reach_mm=0.0, candidates=2, max_iter=30)
+        ff = fibre_field(muscle, x, solids=comps, reach_mm=reach, candidates=2, max_iter=30)
         owner = np.full(len(uniq), -1)
-        for k, cid in enumerate(field.solids):
-            rows = field.solid == k
+        for k, cid in enumerate(ff.solids):
+            rows = ff.solid == k
             if not rows.any():
                 continue
             if cid not in solids:
                 solids.append(cid)
             owner[rows] = solids.index(cid)
-        fib, cross = field.direction, field.cross
+        fib, cross = ff.direction, ff.cross
         have = owner[back] >= 0
         sel = np.flatnonzero(have)
         grp = mesh.cell_data["fibre_group"][t]

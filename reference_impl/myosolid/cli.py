@@ -103,11 +103,11 @@ def _same_file(a, b) -> bool:
         return False
 
 
-def _not_an_input(output, *inputs) -> None:
+def _not_an_input(output, *inputs, option: str = "-o") -> None:
     """Refuse an output that is one of the inputs (it would be destroyed): ``OUTPUT_IS_INPUT``, exit 2."""
     for i in inputs:
         if output is not None and i is not None and _same_file(output, i):
-            raise _Usage("OUTPUT_IS_INPUT", f"-o {output} is the input {i}: write somewhere else")
+            raise _Usage("OUTPUT_IS_INPUT", f"{option} {output} is also {i}: write somewhere else")
 
 
 def _existing(*paths) -> None:
@@ -285,8 +285,21 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         _existing(x)
     _not_an_input(args.output, *inputs)
     if args.report:
-        _not_an_input(args.report, *inputs, args.output)
+        _not_an_input(args.report, *inputs, args.output, option="--report")
+    if args.fibre_shape and min(args.fibre_shape) < 4:
+        raise _Usage("PARAMETER_INVALID", f"--fibre-shape {' '.join(map(str, args.fibre_shape))}: need at least 4 "
+                                          "control points per direction (cubic)")
+    for opt, val in (("--min-tract-length", args.min_tract_length), ("--max-turn", args.max_turn)):
+        if not np.isfinite(val) or val <= 0:
+            raise _Usage("PARAMETER_INVALID", f"{opt} {val:g}: need a positive number")
     progress = _progress()
+    tracts = groups = None
+    if fibres:   # read the tracts (and their groups) before the whole muscle's fit: bad input fails at once
+        from ._fibre_solids import read_tract_groups
+        from ._tracts import read_tracts
+
+        tracts = read_tracts(fibres, check_units=not args.bundles)
+        groups = read_tract_groups(args.tract_groups) if args.tract_groups else None
 
     frame = {"description": args.frame or "the source mesh's frame (mm), unchanged"}
     if args.frame_axes:
@@ -299,15 +312,14 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     muscle = reconstruction_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
                                    license=args.license, attribution=args.attribution, frame=frame)
     if fibres:
-        from ._fibre_solids import add_fibre_solids, read_tract_groups, reconstruct_tracts
+        from ._fibre_solids import add_fibre_solids, reconstruct_tracts
         from ._reconstruct import sha256_of
 
-        groups = read_tract_groups(args.tract_groups) if args.tract_groups else None
         clean = {"min_length_mm": args.min_tract_length, "max_turn_deg": args.max_turn,
                  "extrapolate": not args.no_extrapolate}
         if args.bundles:   # digitised bundles are measured points, not noisy tracking: no turn or outlier limits
             clean.update(max_turn_deg=180.0, max_deviation_deg=180.0)
-        solids, trep = reconstruct_tracts(rec.solid, rec.mesh, fibres, groups=groups,
+        solids, trep = reconstruct_tracts(rec.solid, rec.mesh, tracts, groups=groups,
                                           shape=tuple(args.fibre_shape) if args.fibre_shape else None,
                                           clean=clean, progress=progress)
         add_fibre_solids(muscle, solids)
@@ -361,6 +373,23 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
     print(architecture_markdown(arch, kind="groups"))
     print("\nsolids\n")
     print(architecture_markdown(arch, kind="solids"))
+    for sid, rec in muscle.solids.items():   # fibre-aligned solids: the same measures taken on their tracts
+        tracts = (rec.fit_report or {}).get("tracts")
+        if not isinstance(tracts, dict) or not isinstance(tracts.get("architecture"), dict):
+            continue
+        rows = tracts["architecture"].get("from_tracts", {})
+        print(f"\nmeasured on the cleaned tracts (fit report of {sid!r}; lengths of cubic fits, pennation of the "
+              "chords against the muscle's line of action)\n")
+        print("| solid | tracts | fascicle length (mm) | pennation, line of action (deg) | attachment angle at origin "
+              "(deg) | PCSA (cm^2) |\n| --- | --- | --- | --- | --- | --- |")
+        for fid, a in rows.items():
+            try:
+                att = a.get("attachment_angle_deg", {}).get("origin", {}).get("mean")
+                print(f"| {fid} | {a['tracts']} | {a['fascicle_length_mm']['mean']:.1f} +/- "
+                      f"{a['fascicle_length_mm']['sd']:.1f} | {a['pennation_line_of_action_deg']['mean']:.1f} | "
+                      f"{'-' if att is None else f'{att:.1f}'} | {a['pcsa_mm2']['with_pennation'] / 100:.1f} |")
+            except (KeyError, TypeError, AttributeError):
+                print(f"| {fid} | (report not readable) | | | | |")
     return 0
 
 
@@ -589,11 +618,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "superior or inferior; low/high name the end of the slice axis; auto (default) is proximal "
                         "with such a frame, else low")
     p.add_argument("--tracts", metavar="FILE",
-                   help="tractography (.trk, .tck, .vtk, .vtp, or CSV tract,x,y,z[,group]) in the mesh's frame, mm: "
-                        "cleaned against the mesh and swept into fibre-aligned solids nested in the whole muscle")
+                   help="tractography (.trk, .tck, .vtk, .vtp, or CSV tract,x,y,z[,group][,index]) in the mesh's "
+                        "frame, mm: cleaned against the mesh and swept into fibre-aligned solids nested in the whole "
+                        "muscle")
     p.add_argument("--bundles", metavar="FILE.csv",
-                   help="digitised fibre bundles (CSV bundle,group,index,x,y,z: start, intermediate and end points), "
-                        "swept like --tracts (no turn or outlier limits)")
+                   help="digitised fibre bundles (CSV bundle,x,y,z[,group][,index]: start, any intermediate and end "
+                        "points, any depth), mm, swept like --tracts (no step, turn or outlier limits)")
     p.add_argument("--tract-groups", metavar="FILE.csv",
                    help="CSV tract,group: the fibre group of each tract by name (default: the file's own groups)")
     p.add_argument("--fibre-shape", type=int, nargs=3, metavar=("NU", "NV", "NW"),
