@@ -124,9 +124,19 @@ def tractography(n: int = 300, *, seed: int = 0, noise: float = 0.3, step: float
     """Noisy, partly truncated tracts with spurious ones; returns (tracts, truth) where ``truth`` holds the exact
     fascicle of each real tract (None for spurious), the cut at each end (mm) and a shuffled order."""
     rng = np.random.default_rng(seed + 1)
-    truth = true_fascicles(n, seed)
+
+    def start(r):
+        return np.array([r.uniform(-A / 2, A / 2), r.uniform(-B / 2, B / 2), r.uniform(20, L - 20)])
+    return _observe(true_fascicles(n, seed), rng, start, int(spurious * n), noise=noise, step=step,
+                    cut_share=cut_share)
+
+
+def _observe(fascicles, rng, start, n_spurious: int, *, noise: float, step: float, cut_share: float):
+    """What tracking makes of exact fascicles: sampled every ``step`` mm, a share cut short at one or both ends,
+    half reversed (tracking has no sense), with Gaussian noise; and ``n_spurious`` random walks from ``start(rng)``
+    turning 50 degrees a step. Returns (tracts, info) shuffled; info holds each real tract's fascicle and cuts."""
     tracts, info = [], []
-    for f in truth:
+    for f in fascicles:
         r = resample(f, step)
         cut = [0, 0]
         if rng.random() < cut_share:
@@ -137,11 +147,11 @@ def tractography(n: int = 300, *, seed: int = 0, noise: float = 0.3, step: float
         if len(r) < 3:
             continue
         if rng.random() < 0.5:
-            r = r[::-1]           # tracking has no sense: half come insertion first
+            r = r[::-1]
         tracts.append(r + rng.normal(0.0, noise, r.shape))
         info.append({"fascicle": f, "cut_points": cut})
-    for _ in range(int(spurious * n)):
-        q = np.array([rng.uniform(-A / 2, A / 2), rng.uniform(-B / 2, B / 2), rng.uniform(20, L - 20)])
+    for _ in range(n_spurious):
+        q = start(rng)
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
         pts = [q]
@@ -303,32 +313,5 @@ def tracts_in_mesh(mesh, field, n: int = 300, *, seed: int = 0, noise: float = 0
         f = np.vstack([back[i, ::-1][:-1], fwd[i]])
         keep = np.concatenate([[True], np.linalg.norm(np.diff(f, axis=0), axis=1) > 1e-9])
         fascicles.append(f[keep])
-    rng2 = np.random.default_rng(seed + 1)
-    tracts, info = [], []
-    for f in fascicles:
-        r = resample(f, step)
-        cut = [0, 0]
-        if rng2.random() < cut_share:
-            for e in (0, 1):
-                if rng2.random() < 0.6:
-                    cut[e] = int(rng2.integers(1, max(2, len(r) // 5)))
-        r = r[cut[0]:len(r) - cut[1]]
-        if len(r) < 3:
-            continue
-        if rng2.random() < 0.5:
-            r = r[::-1]
-        tracts.append(r + rng2.normal(0.0, noise, r.shape))
-        info.append({"fascicle": f, "cut_points": cut})
-    for _ in range(int(spurious * n)):
-        q = seeds[int(rng2.integers(n))]
-        d = rng2.normal(size=3)
-        d /= np.linalg.norm(d)
-        pts = [q]
-        for _ in range(int(rng2.integers(15, 60))):
-            d = d + np.tan(np.radians(50)) * rng2.normal(size=3) / np.sqrt(3)
-            d /= np.linalg.norm(d)
-            pts.append(pts[-1] + step * d)
-        tracts.append(np.array(pts))
-        info.append(None)
-    order = rng2.permutation(len(tracts))
-    return [tracts[i] for i in order], [info[i] for i in order]
+    return _observe(fascicles, np.random.default_rng(seed + 1), lambda r: seeds[int(r.integers(n))],
+                    int(spurious * n), noise=noise, step=step, cut_share=cut_share)
