@@ -315,3 +315,14 @@ def tracts_in_mesh(mesh, field, n: int = 300, *, seed: int = 0, noise: float = 0
         fascicles.append(f[keep])
     return _observe(fascicles, np.random.default_rng(seed + 1), lambda r: seeds[int(r.integers(n))],
                     int(spurious * n), noise=noise, step=step, cut_share=cut_share)
+
+
+def write_mat(path, tracts):
+    """MATLAB .mat as the MuscleDTI-style pipelines write it: tracts_xyz (3 x N) and fibindex (n x 2, 1-based)."""
+    import scipy.io
+
+    xyz = np.concatenate(tracts).T
+    ends = np.cumsum([len(t) for t in tracts])
+    fibindex = np.column_stack([ends - [len(t) for t in tracts] + 1, ends])
+    scipy.io.savemat(str(path), {"tracts_xyz": xyz, "fibindex": fibindex.astype(float)})
+    return path

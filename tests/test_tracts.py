@@ -43,7 +43,8 @@ class TestReadTracts:
     WRITERS = {"csv": (".csv", st.write_csv, 1e-6), "trk": (".trk", st.write_trk, 1e-4),
                "tck": (".tck", st.write_tck, 1e-4), "vtk": (".vtk", st.write_vtk, 1e-6),
                "vtk-binary": (".vtk", st.write_vtk_binary, 1e-4), "vtp": (".vtp", st.write_vtp, 1e-12),
-               "vtp-binary": (".vtp", lambda p, t: st.write_vtp(p, t, binary=True), 0.0)}
+               "vtp-binary": (".vtp", lambda p, t: st.write_vtp(p, t, binary=True), 0.0),
+               "mat": (".mat", st.write_mat, 0.0)}
 
     @pytest.mark.parametrize("kind", sorted(WRITERS))
     def test_every_format_reads_back_what_was_written(self, data, tmp_path, kind):
@@ -87,6 +88,19 @@ class TestReadTracts:
         with pytest.raises(ms.ReconstructionError, match=where) as e:
             ms.read_tracts(p)
         assert e.value.code == code
+
+    def test_a_mat_file_with_a_bad_index_names_the_row(self, tmp_path):
+        import scipy.io
+
+        p = tmp_path / "t.mat"
+        scipy.io.savemat(str(p), {"tracts_xyz": np.zeros((3, 10)), "fibindex": np.array([[1.0, 5.0], [6.0, 11.0]])})
+        with pytest.raises(ms.ReconstructionError, match="fibindex row 2") as e:
+            ms.read_tracts(p)
+        assert e.value.code == "TRACTS_INVALID"
+        scipy.io.savemat(str(p), {"xyz": np.zeros((3, 10))})
+        with pytest.raises(ms.ReconstructionError, match="tracts_xyz") as e:
+            ms.read_tracts(p)
+        assert e.value.code == "TRACTS_INVALID"
 
     def test_metres_are_refused_as_not_millimetres(self, data, tmp_path):
         p = st.write_csv(tmp_path / "m.csv", [t / 1000.0 for t in data[1][:20]])

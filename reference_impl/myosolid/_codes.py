@@ -255,13 +255,14 @@ _ENTRIES = [
     Code("TRACTS_UNREADABLE", "library", "error",
          "the tract file could not be read (missing, a folder, not UTF-8 text); check the path", "reconstruction"),
     Code("TRACTS_FORMAT", "library", "error",
-         "the tract file's suffix is not one read: .trk, .tck, .vtk, .vtp or .csv", "reconstruction"),
+         "the tract file's suffix is not one read: .trk, .tck, .vtk, .vtp, .csv or .mat", "reconstruction"),
     Code("TRACTS_TOO_LARGE", "library", "error",
          "the tract file is beyond the read limits (512 MiB, 200,000 tracts, 20 million points), checked before "
          "the points are read; split it", "reconstruction"),
     Code("TRACTS_INVALID", "library", "error",
-         "the tract file is not in its format's form (the message gives the line or the streamline): CSV needs "
-         "tract (or bundle), x, y, z and optionally group and index", "reconstruction"),
+         "the tract file is not in its format's form (the message gives the line, streamline or row): CSV needs "
+         "tract (or bundle), x, y, z and optionally group and index; .mat needs tracts_xyz and fibindex",
+         "reconstruction"),
     Code("TRACTS_NOT_FINITE", "library", "error",
          "a tract coordinate is NaN or infinite; fix or drop that tract", "reconstruction"),
     Code("TRACTS_EMPTY", "library", "error",

@@ -4,8 +4,9 @@
 (through nibabel's streamlines API, in RAS+ millimetres through the header's
 affine), VTK polylines (legacy ``.vtk`` POLYDATA, ASCII or binary, and XML ``.vtp``,
 read here: meshio reads neither) and CSV
-(``tract,x,y,z`` and optional ``group`` and ``index``, mm). Digitised bundles
-(``bundle,group,index,x,y,z``) read the same way.
+(``tract,x,y,z`` and optional ``group`` and ``index``, mm) and MATLAB ``.mat`` of
+the MuscleDTI-style pipelines (``tracts_xyz`` and ``fibindex``, mm). Digitised
+bundles (``bundle,group,index,x,y,z``) read the same way.
 
 :func:`clean_tracts` does what users of muscle tractography expect before a
 tract is trusted (after Bolsterlee et al. 2015-2019 and the MuscleDTI toolbox):
@@ -45,7 +46,7 @@ from ._typing import FloatArray
 __all__ = ["Tracts", "read_tracts", "CleanedTracts", "clean_tracts", "SurfaceTest", "TRACT_SUFFIXES",
            "polyline_lengths", "resample_polyline", "TRACT_LIMITS"]
 
-TRACT_SUFFIXES = (".trk", ".tck", ".vtk", ".vtp", ".csv")
+TRACT_SUFFIXES = (".trk", ".tck", ".vtk", ".vtp", ".csv", ".mat")
 # read limits, checked before the points are read
 TRACT_LIMITS = {"max_bytes": 512 * 2 ** 20, "max_tracts": 200_000, "max_points": 20_000_000}
 # the median step of tractography is 0.2-2 mm; outside [0.01, 20] mm the units are not millimetres
@@ -276,6 +277,42 @@ def _read_vtk(path: Path):
     return lines, ["whole"] * len(lines), "as written in the file (mm)", None
 
 
+def _read_mat(path: Path):
+    """MATLAB ``.mat`` of the MuscleDTI-style pipelines: ``tracts_xyz`` (3 x N points, or N x 3) and ``fibindex``
+    (n x 2: first and last column of each tract, 1-based)."""
+    import scipy.io
+
+    try:
+        data = scipy.io.loadmat(str(path), variable_names=["tracts_xyz", "fibindex"])
+    except Exception as exc:  # noqa: BLE001  (scipy raises several kinds on a damaged or v7.3 file)
+        raise _error(path, f"not a readable MATLAB file ({type(exc).__name__}: {exc}); MATLAB v7.3 (HDF5) files "
+                           "need saving with -v7") from None
+    if "tracts_xyz" not in data or "fibindex" not in data:
+        raise _error(path, "need the variables tracts_xyz (3 x N points) and fibindex (n x 2, 1-based first and "
+                           f"last point); found {', '.join(k for k in data if not k.startswith('__')) or 'none'}")
+    xyz = np.asarray(data["tracts_xyz"], dtype=np.float64)
+    idx = np.asarray(data["fibindex"])
+    if xyz.ndim != 2 or 3 not in xyz.shape:
+        raise _error(path, f"tracts_xyz: got shape {xyz.shape}; need 3 x N")
+    if xyz.shape[0] == 3 and xyz.shape[1] != 3:
+        xyz = xyz.T
+    if idx.ndim != 2 or idx.shape[1] != 2:
+        raise _error(path, f"fibindex: got shape {idx.shape}; need n x 2")
+    if xyz.shape[0] > TRACT_LIMITS["max_points"]:
+        raise _error(path, f"{xyz.shape[0]} points; the limit is {TRACT_LIMITS['max_points']}", code="TRACTS_TOO_LARGE")
+    if len(idx) > TRACT_LIMITS["max_tracts"]:
+        raise _error(path, f"{len(idx)} tracts; the limit is {TRACT_LIMITS['max_tracts']}", code="TRACTS_TOO_LARGE")
+    if not np.all(np.isfinite(idx)) or np.any(idx != np.round(idx)):
+        raise _error(path, "fibindex: need whole numbers")
+    idx = idx.astype(np.int64)
+    lines = []
+    for row, (a, b) in enumerate(idx, start=1):
+        if not 1 <= a <= b <= len(xyz):
+            raise _error(path, f"fibindex row {row}: columns {a} to {b}; need 1 <= first <= last <= {len(xyz)}")
+        lines.append(xyz[a - 1:b])
+    return lines, ["whole"] * len(lines), "as written in the file (mm)", None
+
+
 def _read_csv(path: Path, text: str):
     reader = csv.DictReader(text.splitlines())
     fields = set(reader.fieldnames or ())
@@ -312,7 +349,7 @@ def _read_csv(path: Path, text: str):
 
 
 def read_tracts(path, *, frame: str | None = None, check_units: bool = True) -> Tracts:
-    """Read fibre tracts (polylines, mm) from ``.trk``, ``.tck``, ``.vtk``, ``.vtp`` or ``.csv``.
+    """Read fibre tracts (polylines, mm) from ``.trk``, ``.tck``, ``.vtk``, ``.vtp``, ``.csv`` or ``.mat``.
 
     Parameters
     ----------
@@ -357,6 +394,8 @@ def read_tracts(path, *, frame: str | None = None, check_units: bool = True) -> 
         lines, groups, said, ids = _read_nibabel(p, suffix)
     elif suffix in (".vtk", ".vtp"):
         lines, groups, said, ids = _read_vtk(p)
+    elif suffix == ".mat":
+        lines, groups, said, ids = _read_mat(p)
     else:
         try:
             text = p.read_text(encoding="utf-8")

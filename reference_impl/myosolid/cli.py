@@ -618,9 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "superior or inferior; low/high name the end of the slice axis; auto (default) is proximal "
                         "with such a frame, else low")
     p.add_argument("--tracts", metavar="FILE",
-                   help="tractography (.trk, .tck, .vtk, .vtp, or CSV tract,x,y,z[,group][,index]) in the mesh's "
-                        "frame, mm: cleaned against the mesh and swept into fibre-aligned solids nested in the whole "
-                        "muscle")
+                   help="tractography (.trk, .tck, .vtk, .vtp, MuscleDTI .mat, or CSV tract,x,y,z[,group][,index]) "
+                        "in the mesh's frame, mm: cleaned against the mesh and swept into fibre-aligned solids nested "
+                        "in the whole muscle")
     p.add_argument("--bundles", metavar="FILE.csv",
                    help="digitised fibre bundles (CSV bundle,x,y,z[,group][,index]: start, any intermediate and end "
                         "points, any depth), mm, swept like --tracts (no step, turn or outlier limits)")
