@@ -102,6 +102,43 @@ class TestReadTracts:
             ms.read_tracts(p)
         assert e.value.code == "TRACTS_INVALID"
 
+    def test_compressed_arrays_cannot_inflate_past_the_limits(self, tmp_path, monkeypatch):
+        """A zlib-compressed .vtp block that inflates beyond the size its header states, or a header beyond the
+        read limits, is refused before memory grows; likewise a .mat whose arrays are beyond them."""
+        import base64
+        import zlib
+
+        import scipy.io
+
+        def vtp(raw_points: bytes, stated: int) -> str:
+            comp = zlib.compress(raw_points)
+            hdr = np.array([1, stated, stated, len(comp)], dtype="<u4").tobytes()
+            pts = base64.b64encode(hdr).decode() + base64.b64encode(comp).decode()
+            conn = " ".join(map(str, range(4)))
+            return ('<?xml version="1.0"?><VTKFile type="PolyData" version="1.0" byte_order="LittleEndian" '
+                    'header_type="UInt32" compressor="vtkZLibDataCompressor"><PolyData><Piece NumberOfPoints="4" '
+                    'NumberOfLines="1"><Points><DataArray type="Float64" NumberOfComponents="3" format="binary">'
+                    f'{pts}</DataArray></Points><Lines><DataArray type="Int64" Name="connectivity" format="ascii">'
+                    f'{conn}</DataArray><DataArray type="Int64" Name="offsets" format="ascii">4</DataArray></Lines>'
+                    "</Piece></PolyData></VTKFile>")
+
+        good = np.array([[0.0, 0, 0], [0, 0, 1], [0, 0, 2], [0, 0, 3]]).tobytes()
+        (tmp_path / "ok.vtp").write_text(vtp(good, len(good)))
+        assert np.array_equal(ms.read_tracts(tmp_path / "ok.vtp").polylines[0][:, 2], [0, 1, 2, 3])
+        (tmp_path / "bomb.vtp").write_text(vtp(good + bytes(10 ** 6), len(good)))   # states 96 bytes, holds 1 MB
+        with pytest.raises(ms.ReconstructionError, match="beyond its stated size") as e:
+            ms.read_tracts(tmp_path / "bomb.vtp")
+        assert e.value.code == "TRACTS_INVALID"
+        monkeypatch.setitem(TRACT_LIMITS, "max_points", 2)
+        with pytest.raises(ms.ReconstructionError, match="uncompressed") as e:
+            ms.read_tracts(tmp_path / "ok.vtp")
+        assert e.value.code == "TRACTS_TOO_LARGE"
+        scipy.io.savemat(str(tmp_path / "big.mat"), {"tracts_xyz": np.zeros((3, 10)), "fibindex": [[1.0, 10.0]]},
+                         do_compression=True)
+        with pytest.raises(ms.ReconstructionError, match="tracts_xyz has shape") as e:
+            ms.read_tracts(tmp_path / "big.mat")
+        assert e.value.code == "TRACTS_TOO_LARGE"
+
     def test_metres_are_refused_as_not_millimetres(self, data, tmp_path):
         p = st.write_csv(tmp_path / "m.csv", [t / 1000.0 for t in data[1][:20]])
         with pytest.raises(ms.ReconstructionError, match="not in millimetres") as e:

@@ -617,12 +617,15 @@ class TractCVSF:
     blend : float, optional
         Blend of the chart's sides towards straight chords, 0 to 2 (up to 1 at the corners only; default: the
         least that keeps the chart unfolded).
+
+    Attributes
+    ----------
     inflate : float
-        The outline is the farthest tracts' (the tracts are a sample of the fibres, so the
-        fibres reach beyond them) times this; a solid nested in its muscle is then cut to it.
+        Mean growth of the outline beyond the farthest tracts (1 as built; set where the chart is grown
+        towards a muscle, :func:`myosolid._fibre_solids` ``_grown``).
     """
 
-    def __init__(self, lines, *, samples: int = 33, smoothing: float | None = None, inflate: float = 1.0,
+    def __init__(self, lines, *, samples: int = 33, smoothing: float | None = None,
                  blend: float | None = None, outline_length: float = 0.4, seed: int = 0) -> None:
         from scipy.interpolate import RBFInterpolator
 
@@ -633,7 +636,7 @@ class TractCVSF:
             raise ReconstructionError(f"got {len(lines)} tracts; a fibre-aligned solid needs at least 8",
                                       code="TRACTS_TOO_FEW")
         self.samples = int(samples)
-        self.inflate = float(inflate)
+        self.inflate = 1.0
         prof = np.stack([resample_polyline(x, self.samples) for x in lines])       # (B, S, 3)
         chords = prof[:, -1] - prof[:, 0]
         d = (chords / np.linalg.norm(chords, axis=1, keepdims=True)).mean(axis=0)
@@ -675,7 +678,7 @@ class TractCVSF:
         harm[6:] = 0.0
         # the smooth outline, pushed out to every bin's farthest tract, then averaged over neighbouring bins
         rb = np.maximum(np.maximum(np.fft.irfft(harm, nb), rb), 0.25 * rb.max())
-        rb = self.inflate * (np.roll(rb, 1) + rb + np.roll(rb, -1)) / 3.0
+        rb = (np.roll(rb, 1) + rb + np.roll(rb, -1)) / 3.0
         self._centre = centre
         self._fixed_blend = blend
         self._set_outline(-np.pi + (np.arange(nb) + 0.5) * 2 * np.pi / nb, rb)
@@ -691,7 +694,6 @@ class TractCVSF:
                                       "e.g. duplicates, with no smoothing); give a smoothing > 0",
                                       code="TRACTS_DEGENERATE") from None
         self._w = np.linspace(0.0, 1.0, self.samples)
-        self.profile_w = self._w
         self.profiles = prof
 
     def _set_outline(self, theta_b, rb) -> None:

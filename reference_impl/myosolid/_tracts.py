@@ -81,12 +81,6 @@ class Tracts:
     def __len__(self) -> int:
         return len(self.polylines)
 
-    def subset(self, keep) -> Tracts:
-        """The tracts at indices ``keep`` (e.g. every other one, to hold some out)."""
-        idx = [int(i) for i in np.arange(len(self))[keep]] if not isinstance(keep, list) else keep
-        return Tracts([self.polylines[i] for i in idx], [self.groups[i] for i in idx], dict(self.source),
-                      [self.ids[i] for i in idx])
-
     def points(self) -> FloatArray:
         """Every vertex, shape (sum n_i, 3)."""
         return np.concatenate(self.polylines) if self.polylines else np.empty((0, 3))
@@ -246,9 +240,19 @@ def _read_vtp(path: Path, data: bytes):
         # the header is itself base64 of its own length; the blocks follow
         hdr_b64 = int(np.ceil(hdr_len / 3) * 4)
         body = base64.b64decode(text[hdr_b64:])
+        # the header gives the uncompressed size: refused beyond the limits before anything is inflated, and no
+        # block may inflate past its stated size (a small file cannot unpack into unbounded memory)
+        block = int(np.frombuffer(raw[head.itemsize:2 * head.itemsize], head)[0])
+        if nb * block > 3 * 8 * TRACT_LIMITS["max_points"]:
+            raise _error(path, f"a DataArray of {nb * block} bytes uncompressed; beyond the read limits",
+                         code="TRACTS_TOO_LARGE")
         out, k = [], 0
         for sz in sizes:
-            out.append(zlib.decompress(body[k:k + int(sz)]))
+            inflater = zlib.decompressobj()
+            part = inflater.decompress(body[k:k + int(sz)], block)
+            if inflater.unconsumed_tail:
+                raise _error(path, "a compressed block inflates beyond its stated size")
+            out.append(part)
             k += int(sz)
         return np.frombuffer(b"".join(out), dt)
 
@@ -265,6 +269,8 @@ def _read_vtp(path: Path, data: bytes):
         conn = array(conn_el).astype(np.int64)
         off = np.concatenate([[0], array(off_el).astype(np.int64)])
         return [pts[conn[off[k]:off[k + 1]]] for k in range(len(off) - 1)]
+    except ReconstructionError:
+        raise
     except (ValueError, IndexError, zlib.error) as exc:
         raise _error(path, f"damaged DataArray ({exc})") from None
 
@@ -283,7 +289,15 @@ def _read_mat(path: Path):
     import scipy.io
 
     try:
+        # the variables' shapes from their headers first: a compressed file could inflate without bound
+        shapes = {name: shape for name, shape, _ in scipy.io.whosmat(str(path))}
+        for name in ("tracts_xyz", "fibindex"):
+            if int(np.prod(shapes.get(name, (0,)), dtype=np.float64)) > 3 * TRACT_LIMITS["max_points"]:
+                raise _error(path, f"{name} has shape {shapes[name]}; beyond the read limits",
+                             code="TRACTS_TOO_LARGE")
         data = scipy.io.loadmat(str(path), variable_names=["tracts_xyz", "fibindex"])
+    except ReconstructionError:
+        raise
     except Exception as exc:  # noqa: BLE001  (scipy raises several kinds on a damaged or v7.3 file)
         raise _error(path, f"not a readable MATLAB file ({type(exc).__name__}: {exc}); MATLAB v7.3 (HDF5) files "
                            "need saving with -v7") from None
