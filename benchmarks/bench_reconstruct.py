@@ -2,9 +2,15 @@
 
 Goals: re-fit after moving all samples of a 10x12x10 cylinder solid in <= 0.5 ms (median) and, with the
 factorised `Fit` built beforehand, at least 2x faster than splipy's interpolation of a box lattice of the
-same size; a whole `reconstruct`
-(slicing, CVSF, fit, report) under 10 s on one core. Also prints how accuracy trades against
-lattice size on the real Visible Human meshes (10 mm contours).
+same size. Per bundled muscle, from 10 mm contours at the default tolerance (the lattice chosen by
+`reconstruct --tolerance`): mean two-sided surface distance <= 0.2 mm, p95 <= 0.6 mm, volume within
+0.5 %, det J positive, the whole reconstruction (slicing, lattice search, CVSF, fit, report) under 15 s on
+one core, at least the accuracy of a quadratic loft with 32 points a ring through the same contours, and,
+at equal accuracy, fewer control points than that loft has points. The loft (``tests/loft_oracle.py``) is
+built here from scipy; "equal accuracy" is the fewest ring points on the same contour planes whose solid
+is at least as close to the mesh as the loft, mean and p95 both, measured by the same routine. The
+solid's surface is its outer shell (``n_v x n_w`` control points, the loft's counterpart); the whole
+lattice is printed beside it. The BodyParts3D soleus is reported (it is refused: see the closing table).
 
 Two rows are timed against splipy, which rebuilds and inverts its collocation matrices on every call:
 re-fit with a pre-built factorised `Fit` (direct manipulation and simulation, the paper's interactive
@@ -26,6 +32,10 @@ import numpy as np  # noqa: E402
 
 import myosolid as ms  # noqa: E402
 from myosolid._fit import Fit  # noqa: E402
+from myosolid._reconstruct import LatticeChoice, _fit_chosen, _sample_mesh, closest_points  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.loft_oracle import loft_mesh  # noqa: E402
 
 SOURCES = Path(__file__).resolve().parents[1] / "muscles" / "sources"
 MESHES = {
@@ -33,7 +43,31 @@ MESHES = {
     "VHM soleus": SOURCES / "visible-human-du-soleus" / "VHM_Right_Muscle_Soleus_smooth.stl.xz",
     "VHM medial gastrocnemius": SOURCES / "visible-human-du-leg" / "VHM_Right_Muscle_GastrocnemiusMedial_smooth.stl.xz",
     "VHM tibialis anterior": SOURCES / "visible-human-du-leg" / "VHM_Right_Muscle_TibialisAnterior_smooth.stl.xz",
+    "BodyParts3D soleus": SOURCES / "bodyparts3d-soleus" / "FMA22558.stl.xz",
 }
+
+
+def two_sided(surface, mesh, n: int = 20000) -> tuple[float, float]:
+    """Mean and p95 of the two-sided distance, points uniform by area on each side, exact closest points."""
+    a, b = _sample_mesh(surface, n, 0), _sample_mesh(mesh, n, 1)
+    d = np.concatenate([closest_points(mesh, a)[1], closest_points(surface, b)[1]])
+    return float(d.mean()), float(np.percentile(d, 95))
+
+
+def solid_surface(solid):
+    return solid.boundary_mesh((4, 8 * solid.shape[1], 8 * solid.shape[2]))
+
+
+def equal_accuracy(mesh, rec, target) -> tuple[int, float, float] | None:
+    """The fewest ring points (step 2) on the reconstruction's contour planes whose solid is at least as close
+    to the mesh as ``target`` (mean, p95); None if 64 do not reach it."""
+    for n_v in range(16, 66, 2):
+        choice = LatticeChoice(n_v, [float(h) for h in rec.stack.heights], list(rec.stack.contours), [], [], True)
+        solid = _fit_chosen(mesh, rec.stack, choice, rec.solid.degree, lambda m: None)[0]
+        m, p = two_sided(solid_surface(solid), mesh)
+        if m <= target[0] and p <= target[1]:
+            return n_v * len(choice.heights), m, p
+    return None
 
 
 def main() -> int:
@@ -72,37 +106,51 @@ def main() -> int:
     goals.check("cylinder re-fit time", t_refit * 1e3, 0.5, unit=" ms", higher_is_better=False)
     goals.check("re-fit with pre-built Fit vs splipy interpolation (box)", t_splipy / t_box, 2.0)
 
-    print("\nwhole reconstruct from 10 mm contours (slicing, CVSF, fit, report with 20,000 points a side):")
-    worst = 0.0
-    for name in ("VHM soleus", "VHF soleus"):
+    print("\nper muscle, 10 mm contours, default tolerance "
+          f"({ms.DEFAULT_TOLERANCE_MM} mm p95); distances both ways in mm; the loft through the same contours:")
+    print("| muscle | lattice | shell / all control points | planes (inserted) | mean | p95 | volume | det J | time "
+          "| loft 32: points, mean, p95 | equal accuracy: shell points, mean, p95 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    rows = []
+    for name, path in MESHES.items():
+        mesh = ms.read_mesh(path)
         t = time.perf_counter()
         try:
-            rec = ms.reconstruct_mesh(MESHES[name], spacing=10.0)
-            outcome = f"solid {'x'.join(map(str, rec.solid.shape))}"
+            rec = ms.reconstruct_mesh(mesh, spacing=10.0)
         except ms.ReconstructionError as exc:
-            outcome = f"refused [{exc.code}]"
+            print(f"| {name} | refused [{exc.code}] | | | | | | | {time.perf_counter() - t:.1f} s | | |")
+            rows.append((name, None))
+            continue
         dt = time.perf_counter() - t
-        worst = max(worst, dt)
-        print(f"  {name}: {dt:.2f} s, {outcome}")
-    goals.check("whole reconstruct time", worst, 10.0, unit=" s", higher_is_better=False)
-
-    print("\naccuracy against lattice size (10 mm contours; distance both ways, mm):")
-    print("| muscle | lattice | control points | mean | p95 | max | volume | mid-plane area (median) | det J |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for name in ("VHF soleus", "VHM medial gastrocnemius", "VHM tibialis anterior"):
-        stack = ms.slice_mesh(ms.read_mesh(MESHES[name]), 10.0)
-        k = len(stack.contours)
-        for shape in ((4, 16, k // 2 + 2), (4, 16, k + 1), (4, 24, k + 1), (4, 32, k + 1), (6, 24, 2 * k)):
-            try:
-                rec = ms.reconstruct_mesh(MESHES[name], spacing=10.0, shape=shape, n_surface=5000)
-            except ms.ReconstructionError as exc:
-                print(f"| {name} | {'x'.join(map(str, shape))} | - | refused [{exc.code}] | | | | | |")
-                continue
-            r = rec.report
-            d = r["surface_distance"]["both"]
-            print(f"| {name} | {'x'.join(map(str, shape))} | {rec.solid.n_control_points} | {d['mean_mm']:.3f} | "
-                  f"{d['p95_mm']:.3f} | {d['max_mm']:.2f} | {100 * r['volume']['relative_error']:+.2f} % | "
-                  f"{100 * r['mid_plane_areas']['median_relative_error']:.2f} % | {r['jacobian']['status']} |")
+        r = rec.report
+        d = r["surface_distance"]["both"]
+        lat = r["parameters"]["lattice"]
+        loft = loft_mesh(rec.stack.contours, rec.stack.heights, rec.stack.axis, n=32)
+        loft_points = 32 * len(rec.stack.heights)
+        lm, lp = two_sided(loft, mesh)
+        sm, sp = two_sided(solid_surface(rec.solid), mesh)
+        eq = equal_accuracy(mesh, rec, (lm, lp))
+        eq_text = "not reached" if eq is None else f"{eq[0]}, {eq[1]:.3f}, {eq[2]:.3f}"
+        print(f"| {name} | {'x'.join(map(str, rec.solid.shape))} | {lat['shell_control_points']} / "
+              f"{rec.solid.n_control_points} | {lat['planes']} ({len(lat['inserted_planes_mm'])}) | "
+              f"{d['mean_mm']:.3f} | {d['p95_mm']:.3f} | {100 * r['volume']['relative_error']:+.2f} % | "
+              f"{r['jacobian']['status']} | {dt:.1f} s | {loft_points}, {lm:.3f}, {lp:.3f} | {eq_text} |")
+        rows.append((name, (d, r, dt, (sm, sp), (lm, lp), loft_points, eq)))
+    for name, row in rows:
+        if row is None:
+            goals.check(f"{name}: reconstructs (1 = yes)", 0.0, 1.0)
+            continue
+        d, r, dt, (sm, sp), (lm, lp), loft_points, eq = row
+        goals.check(f"{name}: mean distance", d["mean_mm"], 0.2, unit=" mm", higher_is_better=False)
+        goals.check(f"{name}: p95 distance", d["p95_mm"], 0.6, unit=" mm", higher_is_better=False)
+        goals.check(f"{name}: |volume error|", 100 * abs(r["volume"]["relative_error"]), 0.5, unit=" %",
+                    higher_is_better=False)
+        goals.check(f"{name}: det J positive (1 = yes)", float(r["jacobian"]["status"] == "positive"), 1.0)
+        goals.check(f"{name}: reconstruction time", dt, 15.0, unit=" s", higher_is_better=False)
+        goals.check(f"{name}: loft mean / solid mean", lm / sm, 1.0)
+        goals.check(f"{name}: loft p95 / solid p95", lp / sp, 1.0)
+        goals.check(f"{name}: loft points / shell control points at equal accuracy",
+                    0.0 if eq is None else loft_points / eq[0], 1.0)
     return goals.finish()
 
 

@@ -382,7 +382,7 @@ def _(tmp, mp):
     # a closed tube whose section jumps 30 mm sideways every 10 mm (6 times its radius): the fitted solid folds
     zigzag = _loft([_circle(z, cx=30.0 * ((z // 10) % 2)) for z in np.arange(0.0, 41.0, 2.0)])
     assert zigzag.is_watertight and zigzag.body_count == 1
-    ms.reconstruct_mesh(zigzag, spacing=10.0, report=False)
+    ms.reconstruct_mesh(zigzag, spacing=10.0, shape="uniform", report=False)
 
 
 # measured fibres: tracts

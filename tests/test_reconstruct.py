@@ -14,6 +14,8 @@ from myosolid._fit import fit_solid
 from myosolid._reconstruct import closest_points, reconstruct_mesh
 from myosolid.cli import main
 
+from .loft_oracle import loft_mesh
+
 SOURCES = Path(__file__).resolve().parents[1] / "muscles" / "sources"
 MESHES = {
     "VHF soleus": SOURCES / "visible-human-du-soleus" / "VHF_Right_Muscle_Soleus_smooth.stl.xz",
@@ -22,6 +24,15 @@ MESHES = {
     "VHM tibialis anterior": SOURCES / "visible-human-du-leg" / "VHM_Right_Muscle_TibialisAnterior_smooth.stl.xz",
     "BodyParts3D soleus": SOURCES / "bodyparts3d-soleus" / "FMA22558.stl.xz",
 }
+
+
+def _two_sided(a, b, n: int = 6000) -> tuple[float, float]:
+    """Mean and p95 of the two-sided distance between two closed meshes: points uniform by area on each,
+    trimesh's own closest-point query on the other (not the library's distance routine)."""
+    pa, _ = trimesh.sample.sample_surface(a, n, seed=3)
+    pb, _ = trimesh.sample.sample_surface(b, n, seed=4)
+    d = np.concatenate([trimesh.proximity.closest_point(b, pa)[1], trimesh.proximity.closest_point(a, pb)[1]])
+    return float(d.mean()), float(np.percentile(d, 95))
 
 
 def _perimeter(loop) -> float:
@@ -260,6 +271,113 @@ def reconstructions():
     return get
 
 
+def _revolved(profile_z, profile_r, sections: int = 256, ellipse: float = 1.0) -> trimesh.Trimesh:
+    """A closed surface of revolution (optionally squashed to an ellipse) from a profile r(z), capped flat."""
+    t = np.arange(sections) / sections * 2 * np.pi
+    rings = [np.stack([r * np.cos(t), ellipse * r * np.sin(t), np.full(sections, z)], -1)
+             for z, r in zip(profile_z, profile_r, strict=True)]
+    v = np.vstack(rings + [[0, 0, profile_z[0]], [0, 0, profile_z[-1]]])
+    n, k = sections, len(rings)
+    faces = []
+    for j in range(k - 1):
+        for i in range(n):
+            a, b, c, d = j * n + i, j * n + (i + 1) % n, (j + 1) * n + i, (j + 1) * n + (i + 1) % n
+            faces += [[a, b, d], [a, d, c]]
+    for i in range(n):
+        faces += [[k * n, (i + 1) % n, i], [k * n + 1, (k - 1) * n + i, (k - 1) * n + (i + 1) % n]]
+    mesh = trimesh.Trimesh(v, np.array(faces), process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+class TestLatticeByTolerance:
+    def test_contour_knots_put_one_function_at_each_contour(self):
+        rng = np.random.default_rng(2)
+        w = np.concatenate([[0.0], np.sort(rng.uniform(0.05, 0.95, 14)), [1.0]])
+        w = np.unique(np.round(w, 3))
+        from myosolid._reconstruct import contour_knots
+        basis = contour_knots(w)
+        m = basis.maxima()
+        assert basis.n == len(w) and m[0] == 0.0 and m[-1] == 1.0
+        assert np.all(np.diff(m) > 0)
+        # each maximum lies between its contour's neighbours (Schoenberg-Whitney: the collocation is regular)
+        assert np.all(m[1:-1] > w[:-2]) and np.all(m[1:-1] < w[2:])
+        assert np.linalg.cond(basis.dense(m)) < 1e3
+
+    def test_plane_distances_between_concentric_circles(self):
+        from myosolid._reconstruct import plane_distances
+        t = np.arange(4000) / 4000 * 2 * np.pi
+        a = np.stack([10.0 * np.cos(t), 10.0 * np.sin(t), np.zeros_like(t)], -1)
+        b = np.stack([10.5 * np.cos(t), 10.5 * np.sin(t), np.zeros_like(t)], -1)
+        d = plane_distances(a, b, 2)
+        assert d.min() == pytest.approx(0.5, abs=2e-4) and d.max() == pytest.approx(0.5, abs=2e-4)
+        assert d.size == pytest.approx((2 * np.pi * 10 + 2 * np.pi * 10.5) / 0.25, rel=0.01)
+
+    def test_arc_map_is_arc_length_at_zero_and_follows_bends(self):
+        from myosolid._cvsf import _arc_map
+        t = np.arange(1024) / 1024 * 2 * np.pi
+        ellipse = np.stack([30.0 * np.cos(t), 6.0 * np.sin(t), np.zeros_like(t)], -1)[None]
+        v = np.linspace(0.0, 1.0, 97)[:-1]
+        assert np.array_equal(_arc_map(ellipse, 0.0)(v), v)
+        s = _arc_map(ellipse, 0.8)(v)
+        assert np.all(np.diff(s) > 0)
+        # points crowd at the bends (the ends of the long axis, arc fractions 0 and 0.5) and thin out on the flats
+        step = np.diff(np.r_[s, s[0] + 1.0])
+        bend = step[np.argmin(np.abs(s - 0.5))]
+        flat = step[np.argmin(np.abs(s - 0.25))]
+        assert bend < 0.5 * flat
+
+    def test_harmonic_maps_kept_give_the_same_cvsf(self):
+        rng = np.random.default_rng(4)
+        crescent = []
+        for z in np.linspace(0.0, 40.0, 5):
+            t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+            r = 10 + 5 * np.cos(t) + 0.1 * rng.standard_normal(200)
+            x, y = r * np.cos(t), r * np.sin(t) * (0.5 + 0.45 * np.cos(t))
+            crescent.append(np.stack([x - 6 * np.cos(t) ** 2, y, np.full_like(t, z)], -1))
+        cache: dict = {}
+        a = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache)
+        assert len(cache) == 5
+        b = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache)
+        c = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16)
+        p = np.random.default_rng(0).random((200, 3))
+        assert np.array_equal(a(p), b(p)) and np.array_equal(a(p), c(p)) and len(cache) == 5
+        # the rim is the lateral surface exactly, whatever resolution the interior map has
+        p[:, 0] = 1.0
+        assert np.abs(a(p) - a.lateral.evaluate(p[:, 1:])).max() < 1e-9
+
+    def test_polygon_parity_agrees_with_matplotlib(self):
+        from matplotlib.path import Path as MplPath
+
+        from myosolid._cvsf import _inside_polygon
+        t = np.linspace(0, 2 * np.pi, 77, endpoint=False)
+        star = np.stack([(5 + 3 * np.cos(5 * t)) * np.cos(t), (5 + 3 * np.cos(5 * t)) * np.sin(t)], -1)
+        q = np.random.default_rng(1).uniform(-9, 9, (5000, 2))
+        assert np.array_equal(_inside_polygon(q, star), MplPath(star).contains_points(q))
+
+    def test_a_bump_between_planes_gets_a_plane_and_an_ellipse_few_points(self):
+        z = np.linspace(0.0, 80.0, 321)
+        # a spindle with rounded tips and a narrow bulge midway between the 40 and 50 mm planes
+        r = 8.0 * np.sqrt(np.clip(1.0 - ((z - 40.0) / 40.0) ** 2, 0.002, None)) + 3.0 * np.exp(
+            -0.5 * ((z - 45.0) / 1.5) ** 2)
+        mesh = _revolved(z, r, ellipse=0.7)
+        rec = reconstruct_mesh(mesh, spacing=10.0, tolerance=0.3, n_surface=6000)
+        lat = rec.report["parameters"]["lattice"]
+        assert any(40.0 < h < 50.0 for h in lat["inserted_planes_mm"])
+        assert lat["ring_points"] <= 28      # a smooth ellipse needs few points a ring
+        d = rec.report["surface_distance"]["both"]
+        assert d["p95_mm"] <= 0.3 and d["mean_mm"] <= 0.1, d
+        assert rec.report["jacobian"]["status"] == "positive"
+        # the mesh's volume by revolution of the profile (trapezoidal frusta), independent of the report
+        frusta = np.pi / 3 * np.diff(z) * (r[:-1] ** 2 + r[:-1] * r[1:] + r[1:] ** 2) * 0.7
+        assert rec.solid.volume() == pytest.approx(frusta.sum(), rel=0.01)
+        with pytest.raises(ms.ParameterError):
+            reconstruct_mesh(mesh, spacing=10.0, tolerance=0.3, shape=(4, 24, 10))
+        with pytest.raises(ms.ParameterError):
+            reconstruct_mesh(mesh, spacing=10.0, tolerance=-1.0)
+
+
 class TestRealData:
     @pytest.mark.parametrize("name", ["VHF soleus", "VHM soleus", "VHM medial gastrocnemius",
                                       "VHM tibialis anterior"])
@@ -267,11 +385,22 @@ class TestRealData:
         rec = reconstructions(name)
         rep = rec.report
         d = rep["surface_distance"]["both"]
-        assert d["mean_mm"] <= 0.3 and d["p95_mm"] <= 1.0
-        assert abs(rep["volume"]["relative_error"]) <= 0.01
-        assert rep["mid_plane_areas"]["median_relative_error"] <= 0.02
+        assert d["mean_mm"] <= 0.2 and d["p95_mm"] <= 0.6
+        assert abs(rep["volume"]["relative_error"]) <= 0.005
+        assert rep["mid_plane_areas"]["median_relative_error"] <= 0.01
         assert rep["jacobian"]["status"] == "positive"
-        assert rec.solid.n_control_points <= 4000
+        lat = rep["parameters"]["lattice"]
+        assert lat["tolerance_mm"] == ms.DEFAULT_TOLERANCE_MM and lat["ring_points"] == rec.solid.shape[1]
+        assert lat["planes"] == len(rec.stack.heights) == rec.solid.shape[2]     # one w function per contour
+        assert set(lat["inserted_planes_mm"]) <= set(rec.stack.heights.tolist())
+        # at least the accuracy of a quadratic loft with 32 points a ring through the same contours, built
+        # by scipy here and measured by a separate distance routine (trimesh's)
+        loft = loft_mesh(rec.stack.contours, rec.stack.heights, rec.stack.axis, n=32)
+        solid_surface = rec.solid.boundary_mesh((4, 8 * rec.solid.shape[1], 8 * rec.solid.shape[2]))
+        m_loft, p_loft = _two_sided(loft, rec.mesh)
+        m_solid, p_solid = _two_sided(solid_surface, rec.mesh)
+        assert m_solid <= m_loft and p_solid <= p_loft
+        assert abs(m_solid - d["mean_mm"]) <= 0.1 * d["mean_mm"] + 0.005   # the report agrees with trimesh
         assert rep["sample_residual_relative"] <= 1e-9
         # the volume goal against the source file read here, not against the report's (or the fit's) own mesh
         mesh_mm3 = _source_mesh_volume(MESHES[name])

@@ -273,7 +273,9 @@ class TestFibreSolids:
         link = muscle.nesting[0]
         assert (link.child, link.parent, link.stores) == (fs.id, "whole", "sample_points")
         again = ms.nested_solid(link, whole, fs.solid)
-        assert np.abs(again.control_points - fs.solid.control_points).max() < 1e-9
+        # the link's parameters locate the samples to the inversion's tolerance; the refit carries that over
+        diagonal = float(np.linalg.norm(np.ptp(fs.solid.control_points.reshape(-1, 3), axis=0)))
+        assert np.abs(again.control_points - fs.solid.control_points).max() < 1e-10 * diagonal
 
     def test_the_document_validates(self, fitted, tmp_path):
         muscle = fitted[0]

@@ -73,7 +73,7 @@ from ._fit import Fit, fit_solid
 from ._folds import FoldMonitor, FoldReport
 from ._frames import frame_direction
 from ._nesting import CommonPoints, Nesting, embed, invert, link_common_points, nested_solid, update_nested
-from ._reconstruct import Reconstruction, fit_contour_sets, reconstruct_mesh
+from ._reconstruct import DEFAULT_TOLERANCE_MM, Reconstruction, choose_lattice, fit_contour_sets, reconstruct_mesh
 from ._shapes import box, cylinder, ring_radius_factor, tube
 from ._solid import AXES, TOPOLOGIES, BSplineSolid, JacobianCertificate, VolumeRule
 from ._surfaces import BSplineCurve, BSplineSurface
@@ -97,7 +97,8 @@ __all__ = [
     "TRACT_LIMITS", "CleanedTracts", "FibreField", "TractCVSF", "Tracts", "add_fibre_solids", "clean_tracts",
     "fibre_field", "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
-    "fit_contour_sets", "fit_solid", "read_bundles", "read_mesh", "reconstruct_mesh", "slice_mesh",
+    "fit_contour_sets", "fit_solid", "DEFAULT_TOLERANCE_MM", "choose_lattice", "read_bundles", "read_mesh",
+    "reconstruct_mesh", "slice_mesh",
     "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",
     "from_document", "load",
     "save", "validate_bytes", "validate_document", "validate_file",

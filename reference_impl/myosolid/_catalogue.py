@@ -106,7 +106,10 @@ def build_entry(recipe: dict, out_dir: Path, sources: Path, *, progress=None) ->
     """Build one catalogue entry; returns its index record (raises ReconstructionError if refused)."""
     say = progress or (lambda m: None)
     src = sources / recipe["source"]
-    rec = reconstruct_mesh(src, spacing=recipe["spacing_mm"], frame=recipe["frame"], origin="proximal", progress=say)
+    # the modelled compartments are fitted through the whole muscle's lattice, and are certified fold-free on
+    # the uniform lattice: the catalogue keeps it (lattices chosen by tolerance are finer and not yet used here)
+    rec = reconstruct_mesh(src, spacing=recipe["spacing_mm"], frame=recipe["frame"], origin="proximal",
+                           shape="uniform", progress=say)
     whole = rec.solid
     comps, calib = soleus_compartments(whole, recipe["frame"], targets=SoleusTargets())
     say(f"compartments: {len(comps)} solids, fibre layers {_layers_text(calib)}; posterior share "

@@ -35,6 +35,8 @@ from ._typing import ArrayLike, FloatArray
 if TYPE_CHECKING:
     from ._solid import BSplineSolid
 
+HARMONIC_LATTICE = 24       # the harmonic map's interior lattice: perimeter / (8 x this) apart
+
 __all__ = ["ContourCVSF", "BundleCVSF", "TractCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
 
 
@@ -60,6 +62,36 @@ def _resample_closed(loop: FloatArray, fractions: FloatArray, start: float = 0.0
     total = s[-1]
     target = ((start + np.asarray(fractions)) % 1.0) * total
     return np.stack([np.interp(target, s, pts[:, d]) for d in range(3)], axis=-1)
+
+
+def _arc_map(aligned: FloatArray, strength: float):
+    """The map v -> arc-length fraction shared by a stack of aligned dense rings (K, F, 3).
+
+    ``strength`` 0 is arc length. Otherwise the ring points follow the density
+    ``(1 - strength) + strength * g / mean(g)``, ``g`` the square root of the curvature (turning per unit
+    length) averaged over the stack and smoothed over 1/32 of the perimeter: equal interpolation error
+    per interval for a cubic, where plain arc length leaves it all at the bends.
+    """
+    if strength <= 0:
+        return lambda v: np.asarray(v, dtype=np.float64) % 1.0
+    k, f = aligned.shape[:2]
+    d = np.roll(aligned, -1, axis=1) - aligned
+    length = np.linalg.norm(d, axis=2)
+    t = d / np.maximum(length[..., None], 1e-300)
+    turn = np.arccos(np.clip(np.einsum("kfd,kfd->kf", t, np.roll(t, 1, axis=1)), -1.0, 1.0))
+    kappa = turn / np.maximum(0.5 * (length + np.roll(length, 1, axis=1)), 1e-300)
+    g = np.sqrt(kappa * length.sum(axis=1, keepdims=True)).mean(axis=0)   # scale-free per ring, then averaged
+    width = max(1, f // 32)
+    kern = np.exp(-0.5 * (np.arange(-3 * width, 3 * width + 1) / width) ** 2)
+    g = np.convolve(np.concatenate([g[-3 * width:], g, g[:3 * width]]), kern / kern.sum(), mode="valid")
+    rho = (1.0 - strength) + strength * g / g.mean()
+    cdf = np.concatenate([[0.0], np.cumsum(rho)])
+    cdf /= cdf[-1]
+    s = np.arange(f + 1) / f
+
+    def arc(v):
+        return np.interp(np.asarray(v, dtype=np.float64) % 1.0, cdf, s)
+    return arc
 
 
 def _kernel_point(ring: FloatArray, centroid: FloatArray, normal: FloatArray,
@@ -112,15 +144,14 @@ def _kernel_point(ring: FloatArray, centroid: FloatArray, normal: FloatArray,
 
 def _inside_polygon(q: FloatArray, poly: FloatArray) -> np.ndarray:
     """Even-odd test of points q (N, 2) against a closed polygon (M, 2)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    qy, qx = q[:, 1:2], q[:, 0:1]
-    cond = (a[None, :, 1] > qy) != (b[None, :, 1] > qy)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xint = a[None, :, 0] + (qy - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (b[None, :, 1] - a[None, :, 1])
-    return (np.count_nonzero(cond & (qx < xint), axis=1) % 2) == 1
+    from ._kernels import polygon_parity
+    out = np.zeros(len(q), dtype=np.bool_)
+    polygon_parity(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(poly, dtype=np.float64), out)
+    return out
 
 
-def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: FloatArray) -> FloatArray:
+def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: FloatArray, *,
+                      spacing: float | None = None) -> FloatArray:
     """Points of a planar closed ring's interior at polar parameters, by a discrete harmonic map.
 
     The ring's interior is triangulated and mapped onto the unit disk by a Tutte
@@ -128,6 +159,8 @@ def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: Fl
     ``2 pi m / M``; Tutte's theorem makes that map one-to-one, so its inverse,
     evaluated at ``u (cos 2 pi v, sin 2 pi v)``, gives interior points that never
     fold, for any simple contour (crescents included). ``u = 0`` is one point.
+    The interior points lie on a triangular lattice ``spacing`` mm apart (default
+    the ring's mean edge; a coarser one keeps the cost linear in a dense ring).
 
     Returns an array of shape (len(u), len(v), 3).
     """
@@ -145,6 +178,7 @@ def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: Fl
     if loop_orientation(p) < 0:
         raise ReconstructionError("internal: ring orientation", code="CONTOUR_DEGENERATE")
     h = np.mean(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1))
+    h = max(h, spacing or 0.0)
     lo, hi = p.min(axis=0), p.max(axis=0)
     gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + h, h), np.arange(lo[1], hi[1] + h, h * np.sqrt(3) / 2))
     gx = gx + (np.arange(gx.shape[0]) % 2)[:, None] * h / 2  # a triangular lattice
@@ -251,7 +285,16 @@ class ContourCVSF:
     whole stack, to ``"harmonic"``: each contour's interior is the inverse of a
     Tutte (harmonic) map onto the unit disk, polar (u, v) on the disk, which
     cannot fold; the maps are interpolated through the stack like the contours.
-    The lateral surface (u = 1) is the same either way.
+    The maps are built at ``interior_points`` points a ring (their cost grows with
+    the square of it) and their rim is moved onto the lateral surface, the
+    difference blended in linearly in u, so the lateral surface (u = 1) is the
+    same either way, at the full ``ring_points`` resolution. ``harmonic_cache`` (a
+    dict) keeps the maps by ring, for a caller that rebuilds the CVSF with a few
+    contours added (passing the first build's ``arc_of_v`` too, so that the other
+    rings stay as they were).
+    *Ring spacing*: ``curvature_spacing`` 0 places the ring points by arc length
+    (the method); between 0 and 1 it moves them towards the contours' bends, by
+    one map ``arc_of_v`` shared by the whole stack (see :func:`_arc_map`).
     *Twist*: each contour's start point is the cyclic shift that best matches the
     previous contour (least squares after removing the centroid offset); the
     first contour starts where it meets the ray from its centroid along the
@@ -263,7 +306,9 @@ class ContourCVSF:
     """
 
     def __init__(self, contours, *, ring_points: int = 96, degree: int = 2, axis: str = "kernel",
-                 kernel_keep: float = 0.5, radial: str = "auto", radial_points: int = 9) -> None:
+                 kernel_keep: float = 0.5, radial: str = "auto", radial_points: int = 9,
+                 interior_points: int = 24, curvature_spacing: float = 0.0,
+                 harmonic_cache: dict | None = None, arc_of_v=None) -> None:
         if axis not in ("kernel", "centroid"):
             raise ParameterError(f"axis: got {axis!r}; need 'kernel' or 'centroid'")
         if radial not in ("auto", "linear", "harmonic"):
@@ -301,7 +346,7 @@ class ContourCVSF:
         ffrac = np.arange(fine) / fine
         ref_axis = np.eye(3)[int(np.argmin(np.abs(direction)))]
         ref_axis = ref_axis - (ref_axis @ direction) * direction
-        rings = []
+        starts, aligned = [], []
         prev = None
         for k, c in enumerate(loops):
             dense = _resample_closed(c, ffrac)
@@ -314,7 +359,14 @@ class ContourCVSF:
                 corr = np.fft.ifft(np.fft.fft(rel, axis=0) * np.conj(np.fft.fft(prel, axis=0)), axis=0).real
                 start = int(np.argmax(corr.sum(axis=1)))
             prev = np.roll(dense, -start, axis=0)
-            rings.append(_resample_closed(c, self._frac, start=start / fine))
+            starts.append(start / fine)
+            aligned.append(prev)
+        # v -> arc-length fraction: the identity (the method's arc length), or one map for the whole stack
+        # that puts more ring points where the contours bend (the same map on every contour keeps the
+        # correspondence between contours that arc length gives)
+        self.ring_spacing = float(curvature_spacing)
+        self.arc_of_v = arc_of_v or _arc_map(np.array(aligned), self.ring_spacing)
+        rings = [_resample_closed(c, self.arc_of_v(self._frac), start=st) for c, st in zip(loops, starts, strict=True)]
         self.rings = np.array(rings)                       # (K, M, 3)
         self.centroids = cents
         # w of each contour: its height along the stack direction (for parallel slices, exactly the
@@ -337,7 +389,9 @@ class ContourCVSF:
         # the points) when the centroid does not see the whole ring, where the linear radial blend
         # would fold (det J < 0).
         dense_v = np.arange(8 * ring_points) / (8 * ring_points)
-        dense_rings = self.lateral.evaluate_grid(dense_v, self.w_params).transpose(1, 0, 2)
+        # (the surface at w_k is ring k's own periodic interpolant: evaluated from it alone, a ring does not
+        # change when other contours are added, and its harmonic map can be kept)
+        dense_rings = np.einsum("vj,jkd->kvd", bv.dense(dense_v), around)
         centres, margins = [], []
         for ring, c, (_, nrm, _) in zip(dense_rings, cents, info, strict=True):
             nrm = nrm if nrm @ direction >= 0 else -nrm
@@ -356,20 +410,35 @@ class ContourCVSF:
         self.radial = radial
         self.volume_map: BSplineSolid | None = None
         if radial == "harmonic":
-            self._build_harmonic(dense_v, dense_rings, [i[1] for i in info], direction, bv, bw, nv, nw,
-                                 int(radial_points))
+            self._build_harmonic(dense_rings, [i[1] for i in info], direction, bw, nw, int(radial_points),
+                                 min(int(interior_points), ring_points), harmonic_cache)
 
-    def _build_harmonic(self, dense_v, dense_rings, normals, direction, bv, bw, nv, nw, n_u) -> None:
-        """The interior from a harmonic (Tutte) map of every contour onto the disk, interpolated through the stack."""
+    def _build_harmonic(self, dense_rings, normals, direction, bw, nw, n_u, n_v, cache=None) -> None:
+        """The interior from a harmonic (Tutte) map of every contour onto the disk, interpolated through the stack.
+
+        The map is built at ``n_v`` points a ring (its cost grows with the square of the ring resolution);
+        :meth:`__call__` then moves its boundary onto the full-resolution lateral surface, blending the
+        difference in linearly from the axis, so ``u = 1`` is the lateral surface exactly.
+        """
         from ._solid import BSplineSolid
 
         bu = BSplineBasis(2, uniform_knots(n_u, 2), axis="u")
+        bv = BSplineBasis(self.degree, uniform_knots(n_v, self.degree, periodic=True), periodic=True, axis="v")
+        nv = bv.dense(bv.maxima())
         u = bu.maxima()
         v = bv.maxima()
+        stride = max(1, dense_rings.shape[1] // (8 * n_v))
         grids = []
-        for ring, nrm in zip(dense_rings, normals, strict=True):
+        for ring, nrm in zip(dense_rings[:, ::stride], normals, strict=True):
             nrm = nrm if nrm @ direction >= 0 else -nrm
-            grids.append(harmonic_disk_map(ring, nrm, u, v))
+            key = (np.ascontiguousarray(ring).tobytes(), nrm.tobytes(), n_u, n_v)
+            if cache is not None and key in cache:
+                grids.append(cache[key])
+                continue
+            perimeter = float(np.linalg.norm(np.roll(ring, -1, axis=0) - ring, axis=1).sum())
+            grids.append(harmonic_disk_map(ring, nrm, u, v, spacing=perimeter / (8 * HARMONIC_LATTICE)))
+            if cache is not None:
+                cache[key] = grids[-1]
         g = np.array(grids)                                     # (K, n_u, n_v, 3)
         nu_ = bu.dense(u)
         x = np.linalg.solve(nu_, g.transpose(1, 0, 2, 3).reshape(n_u, -1)).reshape(n_u, *g.shape[0:1], *g.shape[2:])
@@ -391,15 +460,20 @@ class ContourCVSF:
         if x.ndim != 2 or x.shape[1] != 3:
             raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
         if self.volume_map is not None:
-            return self.volume_map.evaluate(x)
+            rim = x.copy()
+            rim[:, 0] = 1.0
+            return self.volume_map.evaluate(x) + x[:, :1] * (self.lateral.evaluate(x[:, 1:])
+                                                             - self.volume_map.evaluate(rim))
         u = x[:, :1]
         return (1.0 - u) * self.axis.evaluate(x[:, 2]) + u * self.lateral.evaluate(x[:, 1:])
 
     def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
         """The CVSF on a tensor grid, shape (len(u), len(v), len(w), 3)."""
-        if self.volume_map is not None:
-            return self.volume_map.evaluate_grid(u, v, w)
         lat = self.lateral.evaluate_grid(v, w)                      # (V, W, 3)
+        if self.volume_map is not None:
+            u = np.asarray(u, dtype=np.float64)
+            rim = self.volume_map.evaluate_grid(np.ones(1), v, w)[0]
+            return self.volume_map.evaluate_grid(u, v, w) + u[:, None, None, None] * (lat - rim)[None]
         ax = self.axis.evaluate(w)                                  # (W, 3)
         u = np.asarray(u, dtype=np.float64)[:, None, None, None]
         return (1.0 - u) * ax[None, None] + u * lat[None]

@@ -612,3 +612,21 @@ def ray_parity(points, tris, start, members, lo, size, nx, ny, out):
             if zt > z:
                 count += 1
         out[n] = count % 2 == 1
+
+
+@njit(cache=True, nogil=True)
+def polygon_parity(q, poly, out):
+    """Even-odd test of 2-D points ``q`` (N, 2) against the closed polygon ``poly`` (M, 2): a +x ray from each
+    point, edges counted by the half-open rule on y (a vertex on the ray counts once)."""
+    m = poly.shape[0]
+    for n in range(q.shape[0]):
+        x, y = q[n, 0], q[n, 1]
+        inside = False
+        for i in range(m):
+            ax, ay = poly[i, 0], poly[i, 1]
+            bx, by = poly[(i + 1) % m, 0], poly[(i + 1) % m, 1]
+            if (ay > y) != (by > y):
+                xint = ax + (y - ay) * (bx - ax) / (by - ay)
+                if x < xint:
+                    inside = not inside
+        out[n] = inside

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ._basis import BSplineBasis, uniform_knots
 from ._contours import ContourStack, loop_area, loops_at, read_mesh, slice_mesh
 from ._cvsf import ContourCVSF
 from ._document import Muscle, SolidRecord
@@ -23,11 +24,14 @@ from ._errors import ParameterError, ReconstructionError
 from ._fit import Fit, fit_solid
 from ._frames import frame_direction
 from ._solid import BSplineSolid, sample_residual
+from ._surfaces import BSplineSurface
 from ._tessellate import BoundaryTessellation
+from ._typing import FloatArray
 from ._version import __version__
 
 __all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
-           "DEFAULT_DEGREE"]
+           "DEFAULT_DEGREE", "DEFAULT_TOLERANCE_MM", "choose_lattice", "LatticeChoice", "contour_knots",
+           "plane_distances"]
 
 DEFAULT_SHAPE_V = 24
 DEFAULT_DEGREE = (2, 3, 3)
@@ -205,6 +209,234 @@ def default_shape(cvsf: ContourCVSF) -> tuple[int, int, int]:
     return (4, DEFAULT_SHAPE_V, k + 1) if cvsf.radial == "linear" else (5, DEFAULT_SHAPE_V, k)
 
 
+# ------------------------------------------------------------------ lattices by tolerance
+DEFAULT_TOLERANCE_MM = 0.3
+LATERAL_POINTS = 64          # ring resolution of the CVSF's lateral surface when the lattice is chosen
+CURVATURE_SPACING = 0.8      # how far the ring points follow the contours' bends (0: arc length)
+RING_START, RING_STEP, RING_MAX = 16, 4, 64
+RING_SHARE = 0.4            # share of the tolerance the error at the contour planes may take
+MIN_PLANE_GAP_MM = 1.25      # planes are inserted only into gaps at least twice this
+SATURATION = 0.05            # a refinement that improves the p95 by less than this share is not pursued
+
+
+def contour_knots(w_params: FloatArray, degree: int = 3) -> BSplineBasis:
+    """A clamped basis with one function per contour and knots averaged from the contours' parameters
+    (de Boor's averaging), so the basis maxima, where the samples sit, follow the contours even where
+    their spacing is uneven."""
+    t = np.asarray(w_params, dtype=np.float64)
+    inner = np.array([t[j + 1:j + degree + 1].mean() for j in range(len(t) - degree - 1)])
+    return BSplineBasis(degree, np.r_[[0.0] * (degree + 1), inner, [1.0] * (degree + 1)], axis="w")
+
+
+def _to_polyline(q: FloatArray, poly: FloatArray) -> FloatArray:
+    """Distance from points q (N, 2) to the closed polyline poly (M, 2): exact over the 8 nearest segments."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    mid = 0.5 * (a + b)
+    k = min(8, len(mid))
+    _, idx = cKDTree(mid).query(q, k=k)
+    idx = np.asarray(idx).reshape(len(q), -1)
+    pa, ab = a[idx], (b - a)[idx]
+    t = np.clip(np.einsum("nkd,nkd->nk", q[:, None] - pa, ab) / np.maximum(np.einsum("nkd,nkd->nk", ab, ab),
+                                                                            1e-300), 0.0, 1.0)
+    return np.linalg.norm(pa + t[..., None] * ab - q[:, None], axis=2).min(axis=1)
+
+
+def _even(poly: FloatArray, step: float) -> FloatArray:
+    closed = np.vstack([poly, poly[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(0.0, s[-1], step)
+    return np.stack([np.interp(t, s, closed[:, d]) for d in range(closed.shape[1])], -1)
+
+
+def plane_distances(section: FloatArray, ring: FloatArray, axis: int, *, step: float = 0.25) -> FloatArray:
+    """Two-sided in-plane distances between two closed loops in one plane (points every ``step`` mm on each)."""
+    keep = [d for d in range(3) if d != axis]
+    a, b = section[:, keep], ring[:, keep]
+    return np.concatenate([_to_polyline(_even(a, step), b), _to_polyline(_even(b, step), a)])
+
+
+@dataclass
+class _Lateral:
+    """The solid's lateral surface (u = 1) for a ring resolution and contour set, without the interior."""
+
+    surface: BSplineSurface
+    w_table: FloatArray
+    z_table: FloatArray
+
+    def ring_at(self, h: float, n: int = 512) -> FloatArray:
+        w = float(np.interp(h, self.z_table, self.w_table))
+        return self.surface.evaluate_grid(np.arange(n) / n, np.array([w]))[:, 0]
+
+
+def _lateral(cvsf: ContourCVSF, n_v: int, axis: int, degree=DEFAULT_DEGREE) -> _Lateral:
+    bv = BSplineBasis(degree[1], uniform_knots(n_v, degree[1], periodic=True), periodic=True, axis="v")
+    bw = contour_knots(cvsf.w_params, degree[2])
+    vm, wm = bv.maxima(), bw.maxima()
+    pts = cvsf.lateral.evaluate_grid(vm, wm)
+    cp = np.linalg.solve(bv.dense(vm), pts.reshape(n_v, -1)).reshape(n_v, bw.n, 3)
+    cp = np.linalg.solve(bw.dense(wm), cp.transpose(1, 0, 2).reshape(bw.n, -1)).reshape(bw.n, n_v, 3)
+    surf = BSplineSurface((bv, bw), cp.transpose(1, 0, 2))
+    wt = np.linspace(0.0, 1.0, 4001)
+    zt = surf.evaluate_grid(np.zeros(1), wt)[0, :, axis]
+    if zt[-1] < zt[0]:
+        wt, zt = wt[::-1], zt[::-1]
+    return _Lateral(surf, wt, np.maximum.accumulate(zt))
+
+
+@dataclass
+class LatticeChoice:
+    """What :func:`choose_lattice` chose, and why."""
+
+    ring_points: int
+    heights: list
+    contours: list
+    inserted: list
+    rounds: list
+    met: bool
+
+
+def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None, degree=DEFAULT_DEGREE,
+                   say=None) -> LatticeChoice:
+    """Ring resolution and contour planes (w knots) meeting ``tolerance`` with the fewest control points.
+
+    ``tolerance`` is the p95 of the two-sided distance to the mesh, measured in the contour planes and
+    midway between them (the mean target is a third of it). Each round fits the lateral surface alone
+    (the solid's u = 1 face depends only on its u = 1 samples): where the error at the contour planes
+    (between ring samples) is over three quarters of the budget, the ring gets ``RING_STEP`` more points;
+    otherwise each gap whose mid-plane error exceeds the tolerance gets a contour plane in its middle (a
+    knot inserted there, the mesh cut exactly). It stops when both targets are met, or nothing is left
+    to refine (``met`` False, said in the report).
+
+    ``sections(h)`` gives the mesh's loop at height h (default: the largest loop of the plane).
+    """
+    say = say or (lambda m: None)
+    a = stack.axis
+    if sections is None:
+        v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+
+        cut: dict = {}
+
+        def sections(h):
+            if h not in cut:
+                loops = loops_at(v, e, fe, a, float(h))
+                cut[h] = max(loops, key=lambda lp: abs(loop_area(lp, a))) if loops else None
+            return cut[h]
+    heights, contours = [float(h) for h in stack.heights], list(stack.contours)
+    n_v = RING_START
+    inserted: list[float] = []
+    rounds: list[dict] = []
+    cvsf = None
+    met = False
+    ring_p95 = np.inf
+    ring_saturated = planes_saturated = False
+    undo = None
+    last_p95 = np.inf
+    for _ in range(40):
+        if cvsf is None:
+            cvsf = ContourCVSF(contours, ring_points=LATERAL_POINTS, radial="linear",
+                               curvature_spacing=CURVATURE_SPACING)
+        lat = _lateral(cvsf, n_v, a, degree)
+        at_contours = [plane_distances(c, lat.ring_at(h), a) for h, c in zip(heights, contours, strict=True)]
+        mids = 0.5 * (np.asarray(heights[1:]) + np.asarray(heights[:-1]))
+        between = []
+        for h in mids:
+            sec = sections(h)
+            between.append(plane_distances(sec, lat.ring_at(h), a) if sec is not None else np.zeros(0))
+        ring_d = np.concatenate(at_contours)
+        all_d = np.concatenate([ring_d, *between])
+        mean, p95 = float(all_d.mean()), float(np.percentile(all_d, 95))
+        if undo is not None and p95 > (1.0 - SATURATION) * last_p95:
+            # the planes just inserted did not pay: take them out again and insert no more
+            rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95,
+                           "step": "planes removed again: they improved the p95 by less than "
+                                   f"{100 * SATURATION:g} %"})
+            heights, contours, inserted = undo
+            undo, planes_saturated, cvsf = None, True, None
+            continue
+        undo = None
+        rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95})
+        say(f"lattice: {n_v} points a ring, {len(heights)} planes: in-plane distance mean {mean:.3f} mm, "
+            f"p95 {p95:.3f} mm")
+        new_ring_p95 = float(np.percentile(ring_d, 95))
+        if new_ring_p95 > (1.0 - SATURATION) * ring_p95 and n_v > RING_START:
+            ring_saturated = True   # more ring points no longer pay (the contours' own detail, the CVSF)
+        ring_p95 = new_ring_p95
+        ring_over = ring_p95 > RING_SHARE * tolerance or ring_d.mean() > RING_SHARE * tolerance / 3
+        if ring_over and n_v < RING_MAX and not ring_saturated:
+            n_v += RING_STEP
+            continue
+        if p95 <= tolerance and mean <= tolerance / 3:
+            met = not ring_over
+            break
+        gaps = np.diff(heights)
+        bad = [i for i, d in enumerate(between) if d.size and np.percentile(d, 95) > tolerance
+               and abs(gaps[i]) >= 2 * MIN_PLANE_GAP_MM]
+        if not bad or planes_saturated:
+            if n_v < RING_MAX and not ring_saturated:
+                n_v += RING_STEP
+                continue
+            break
+        undo = (list(heights), list(contours), list(inserted))
+        last_p95 = p95
+        for i in sorted(bad, reverse=True):
+            heights.insert(i + 1, float(mids[i]))
+            contours.insert(i + 1, sections(mids[i]))
+            inserted.append(float(mids[i]))
+        cvsf = None
+    return LatticeChoice(n_v, heights, contours, sorted(inserted), rounds, met)
+
+
+def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say):
+    """The solid on a chosen lattice; a fold inserts a contour plane in its gap (up to 6 times)."""
+    tries: list[dict] = []
+    maps: dict = {}
+    v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+    a = stack.axis
+    arc = None
+    for _ in range(7):
+        cvsf = ContourCVSF(choice.contours, ring_points=LATERAL_POINTS, curvature_spacing=CURVATURE_SPACING,
+                           interior_points=choice.ring_points, harmonic_cache=maps, arc_of_v=arc)
+        arc = cvsf.arc_of_v
+        n_u = 4 if cvsf.radial == "linear" else 5
+        bases = (BSplineBasis(degree[0], uniform_knots(n_u, degree[0]), axis="u"),
+                 BSplineBasis(degree[1], uniform_knots(choice.ring_points, degree[1], periodic=True), periodic=True,
+                              axis="v"),
+                 contour_knots(cvsf.w_params, degree[2]))
+        fit = Fit(bases, "cylinder")
+        samples = cvsf.on_grid(*fit.sample_grid).reshape(-1, 3)
+        solid = fit.solid(samples, method="partitioned")
+        cert = solid.jacobian_certificate()
+        if cert.status != "folded":
+            return solid, fit, samples, cvsf, cert, tries
+        h = float(solid.evaluate(np.array([cert.where]))[0, a])
+        hs = np.asarray(choice.heights)
+        j = int(np.clip(np.argmin(np.abs(0.5 * (hs[1:] + hs[:-1]) - h)), 0, len(hs) - 2)) + 1  # the gap holding h
+        tries.append({"folded_at_mm": h, "where": [float(x) for x in cert.where]})
+        if abs(hs[j] - hs[j - 1]) < 2 * MIN_PLANE_GAP_MM:
+            break
+        mid = 0.5 * (hs[j] + hs[j - 1])
+        loops = loops_at(v, e, fe, a, mid)
+        if not loops:
+            break
+        choice.heights.insert(j, float(mid))
+        choice.contours.insert(j, max(loops, key=lambda lp: abs(loop_area(lp, a))))
+        choice.inserted.append(float(mid))
+        say(f"fit: det J folds at {'xyz'[a]} = {h:.1f} mm; a contour plane inserted at {mid:.1f} mm")
+    return solid, fit, samples, cvsf, cert, tries
+
+
+def _lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, tries) -> dict:
+    return {"tolerance_mm": tol, "target": {"p95_mm": tol, "mean_mm": tol / 3},
+            "ring_points": choice.ring_points, "ring_spacing": f"curvature {CURVATURE_SPACING:g}",
+            "planes": len(choice.heights), "inserted_planes_mm": sorted(choice.inserted),
+            "w_knots": "averaged from the contour parameters (one basis function per contour)",
+            "met_in_planes": choice.met, "rounds": choice.rounds, "fold_repairs": tries,
+            "shell_control_points": int(solid.shape[1] * solid.shape[2]),
+            "why": "the fewest ring points whose error at the contour planes is within three quarters of the "
+                   "tolerance, then contour planes inserted midway where a gap's error exceeds it"}
+
+
 @dataclass
 class Reconstruction:
     """What :func:`reconstruct_mesh` made: the solid, its fit, CVSF, contours and report."""
@@ -257,7 +489,8 @@ def origin_end(origin: str, frame: dict | None, axis: str) -> tuple[str, str, st
 
 
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
-                     multi_loop: str = "largest", report: bool = True, n_surface: int = 20000, seed: int = 0,
+                     tolerance: float | None = None, multi_loop: str = "largest", report: bool = True,
+                     n_surface: int = 20000, seed: int = 0,
                      origin: str = "auto", frame: dict | None = None, progress=None) -> Reconstruction:
     """Reconstruct a muscle solid from a closed surface mesh by the contour method.
 
@@ -267,9 +500,14 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         Closed surface in mm (``.stl``, ``.stl.xz`` ...).
     spacing : float
         Contour spacing in mm along ``axis``.
-    shape : (n_u, n_v, n_w), optional
-        Lattice; default ``(4, 24, contours + 1)``, or ``(5, 24, contours)`` when the
-        contours need the harmonic radial map.
+    shape : (n_u, n_v, n_w) or "uniform", optional
+        A fixed lattice with uniform knots, ``n_v`` points a ring in the CVSF too; ``"uniform"`` is
+        ``(4, 24, contours + 1)``, or ``(5, 24, contours)`` with the harmonic radial map. Without it
+        the lattice is chosen by ``tolerance`` (:func:`choose_lattice`).
+    tolerance : float, optional
+        The p95 two-sided distance to meet (mm; the mean target is a third of it), default
+        ``DEFAULT_TOLERANCE_MM``: chooses the ring resolution and inserts contour planes (w knots)
+        where the error is; the report's ``parameters.lattice`` says what was chosen and why.
     degree : (p_u, p_v, p_w)
     multi_loop : {"largest", "refuse"}
     origin : {"auto", "proximal", "distal", "low", "high"}
@@ -302,17 +540,35 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     say(f"orientation: {how_origin} (w = 0)")
     say(f"contours: {len(stack.contours)} planes every {spacing:g} mm along {axis}"
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
-    cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]) if shape else DEFAULT_SHAPE_V)
-    shape = shape or default_shape(cvsf)
+    choice = None
+    if shape is None:
+        tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
+        if not np.isfinite(tol) or tol <= 0:
+            raise ParameterError(f"tolerance: got {tolerance}; need a positive distance in mm")
+        choice = choose_lattice(mesh, stack, tol, degree=degree, say=say)
+        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
+        solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say)
+        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
+    else:
+        if tolerance is not None:
+            raise ParameterError("tolerance and shape: give one (a tolerance chooses the lattice)")
+        if isinstance(shape, str):
+            if shape != "uniform":
+                raise ParameterError(f"shape: got {shape!r}; need (n_u, n_v, n_w) or 'uniform'")
+            cvsf = ContourCVSF(stack.contours, ring_points=DEFAULT_SHAPE_V)
+            shape = default_shape(cvsf)
+        else:
+            cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]))
+        solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
+        cert = solid.jacobian_certificate()
+        tries = []
     bad = np.flatnonzero(cvsf.star_margins < 0)
     how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
         f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
         f"{', '.join(f'{stack.heights[i]:.0f}' for i in bad[:6])} mm, no point sees whole)")
     say(f"CVSF: {cvsf.n_contours} contours, {cvsf.ring_points} points a ring, {how}")
-    solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
     say(f"fit: lattice {'x'.join(map(str, solid.shape))} ({solid.n_control_points} control points), steps "
         f"{', '.join(fit.steps)}")
-    cert = solid.jacobian_certificate()
     if cert.status == "folded":
         where = np.round(cert.where, 3).tolist()
         height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
@@ -330,6 +586,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
             f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}")
     rep_params = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape), "degree": list(solid.degree),
                   "multi_loop": multi_loop, "radial": cvsf.radial, "origin_end": end, "origin_decided": how_origin}
+    if choice is not None:
+        rep_params["lattice"] = _lattice_record(choice, tol, solid, tries)
     if report:
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
     say(f"reconstructed in {time.perf_counter() - t0:.1f} s")

@@ -289,7 +289,10 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     if args.fibre_shape and min(args.fibre_shape) < 4:
         raise _Usage("PARAMETER_INVALID", f"--fibre-shape {' '.join(map(str, args.fibre_shape))}: need at least 4 "
                                           "control points per direction (cubic)")
-    for opt, val in (("--min-tract-length", args.min_tract_length), ("--max-turn", args.max_turn)):
+    if args.tolerance is not None and args.shape:
+        raise _Usage("PARAMETER_INVALID", "--tolerance and --shape: give one (a tolerance chooses the lattice)")
+    for opt, val in (("--min-tract-length", args.min_tract_length), ("--max-turn", args.max_turn),
+                     ("--tolerance", 1.0 if args.tolerance is None else args.tolerance)):
         if not np.isfinite(val) or val <= 0:
             raise _Usage("PARAMETER_INVALID", f"{opt} {val:g}: need a positive number")
     progress = _progress()
@@ -307,7 +310,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         frame["handedness"] = "right"
     rec = reconstruct_mesh(args.mesh, spacing=args.spacing, axis=args.axis,
                            shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
-                           multi_loop=args.multi_loop, origin=args.origin, frame=frame, progress=progress)
+                           tolerance=args.tolerance, multi_loop=args.multi_loop, origin=args.origin, frame=frame,
+                           progress=progress)
     name = args.name or Path(args.mesh).name.split(".")[0]
     muscle = reconstruction_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
                                    license=args.license, attribution=args.attribution, frame=frame)
@@ -597,7 +601,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spacing", type=float, required=True, metavar="MM", help="contour spacing in mm")
     p.add_argument("--axis", choices=("x", "y", "z"), default="z", help="slice axis (default z)")
     p.add_argument("--shape", type=int, nargs=3, metavar=("NU", "NV", "NW"),
-                   help="lattice shape (default 4 24 contours+1)")
+                   help="a fixed lattice with uniform knots (default: chosen by --tolerance)")
+    p.add_argument("--tolerance", type=float, metavar="MM",
+                   help="p95 two-sided surface distance to meet, mean a third of it (default 0.3): chooses the "
+                        "points a ring and inserts contour planes (w knots) where the error is; the fit report "
+                        "says what was chosen")
     p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
                    help="degrees (default 2 3 3)")
     p.add_argument("--multi-loop", choices=("largest", "refuse"), default="largest",
