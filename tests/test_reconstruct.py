@@ -372,10 +372,29 @@ class TestLatticeByTolerance:
         # the mesh's volume by revolution of the profile (trapezoidal frusta), independent of the report
         frusta = np.pi / 3 * np.diff(z) * (r[:-1] ** 2 + r[:-1] * r[1:] + r[1:] ** 2) * 0.7
         assert rec.solid.volume() == pytest.approx(frusta.sum(), rel=0.01)
+        assert lat["met"] and lat["met_in_planes"] and lat["stopped"] == "the targets are met"
+        assert lat["rounds"][-1]["at_contours"]["p95_mm"] <= 0.4 * 0.3
+        for bad in (-1.0, 0.0, 0.001, float("nan"), "abc"):
+            with pytest.raises(ms.ParameterError) as info:
+                reconstruct_mesh(mesh, spacing=10.0, tolerance=bad)
+            assert info.value.code == "PARAMETER_INVALID"
         with pytest.raises(ms.ParameterError):
             reconstruct_mesh(mesh, spacing=10.0, tolerance=0.3, shape=(4, 24, 10))
-        with pytest.raises(ms.ParameterError):
-            reconstruct_mesh(mesh, spacing=10.0, tolerance=-1.0)
+        fixed = reconstruct_mesh(mesh, spacing=10.0, shape=(4, 16, 10), report=True, n_surface=2000)
+        assert fixed.report["parameters"]["lattice"] == {"fixed": [4, 16, 10], "w_knots": "uniform"}
+
+    def test_the_search_stops_at_the_size_limit_and_says_so(self, monkeypatch):
+        import myosolid._reconstruct as rc
+        z = np.linspace(0.0, 80.0, 321)
+        r = 8.0 * np.sqrt(np.clip(1.0 - ((z - 40.0) / 40.0) ** 2, 0.002, None)) + 3.0 * np.exp(
+            -0.5 * ((z - 45.0) / 1.5) ** 2)
+        mesh = _revolved(z, r, ellipse=0.7)
+        monkeypatch.setattr(rc, "MAX_CONTROL_POINTS", 5 * 20 * 12)
+        rec = reconstruct_mesh(mesh, spacing=10.0, tolerance=0.05, n_surface=2000)
+        lat = rec.report["parameters"]["lattice"]
+        assert not lat["met_in_planes"] and not lat["met"]
+        assert lat["stopped"].startswith("not met: more planes would pass 1200 control points")
+        assert 5 * rec.solid.shape[1] * rec.solid.shape[2] <= 1200
 
 
 class TestRealData:
@@ -408,6 +427,39 @@ class TestRealData:
         assert rep["volume"]["solid_mm3"] == pytest.approx(rec.solid.volume(), rel=1e-12)
         assert rep["volume"]["mesh_mm3"] == pytest.approx(mesh_mm3, rel=1e-9)
         assert rep["volume"]["relative_error"] == pytest.approx(rec.solid.volume() / mesh_mm3 - 1.0, abs=1e-9)
+
+    def test_readme_table_is_what_reconstruction_gives(self, reconstructions):
+        """The README's reconstruction table against fresh reconstructions: lattice, planes, distances and volume
+        from the report; the loft's figures and the equal-accuracy claim re-measured here with trimesh's
+        distance routine (a second method), the solid at the claimed ring count on the same planes."""
+        from myosolid._reconstruct import LatticeChoice, _fit_chosen
+
+        text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+        table = text.split("| muscle | lattice | planes (inserted)", 1)[1].split("\n\n", 1)[0]
+        rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in table.splitlines()[2:] if ln.startswith("|")]
+        assert [r[0] for r in rows] == ["VHF soleus", "VHM soleus", "VHM medial gastrocnemius",
+                                        "VHM tibialis anterior"]
+        for name, lattice, planes, dist, vol, _time, loft, equal in rows:
+            rec = reconstructions(name)
+            rep = rec.report
+            assert lattice == "x".join(map(str, rec.solid.shape))
+            assert planes == f"{len(rec.stack.heights)} ({len(rep['parameters']['lattice']['inserted_planes_mm'])})"
+            d = rep["surface_distance"]["both"]
+            assert dist == f"{d['mean_mm']:.3f} / {d['p95_mm']:.3f}"
+            assert vol == f"{100 * rep['volume']['relative_error']:+.2f} %"
+            lm, lp = (float(x) for x in loft.split(" / "))
+            mesh_loft = loft_mesh(rec.stack.contours, rec.stack.heights, rec.stack.axis, n=32)
+            m_loft, p_loft = _two_sided(mesh_loft, rec.mesh)
+            assert m_loft == pytest.approx(lm, rel=0.06) and p_loft == pytest.approx(lp, rel=0.06)
+            shell, points = (int(x) for x in equal.split(" vs "))
+            assert points == 32 * len(rec.stack.heights) and shell < points
+            n_v, rest = divmod(shell, len(rec.stack.heights))
+            assert rest == 0
+            choice = LatticeChoice(n_v, [float(h) for h in rec.stack.heights], list(rec.stack.contours), [], [], True)
+            solid = _fit_chosen(rec.mesh, rec.stack, choice, rec.solid.degree, lambda m: None)[0]
+            m_eq, p_eq = _two_sided(solid.boundary_mesh((4, 8 * n_v, 8 * solid.shape[2])), rec.mesh)
+            # at least as close as the loft by this second measure too (3 % for its sampling noise)
+            assert m_eq <= 1.03 * m_loft and p_eq <= 1.03 * p_loft
 
     def test_crescent_sections_take_the_harmonic_map(self, reconstructions):
         rec = reconstructions("VHM soleus")

@@ -217,6 +217,8 @@ RING_START, RING_STEP, RING_MAX = 16, 4, 64
 RING_SHARE = 0.4            # share of the tolerance the error at the contour planes may take
 MIN_PLANE_GAP_MM = 1.25      # planes are inserted only into gaps at least twice this
 SATURATION = 0.05            # a refinement that improves the p95 by less than this share is not pursued
+MIN_TOLERANCE_MM = 0.01      # finer than any mesh's own faceting: refused before work
+MAX_CONTROL_POINTS = 60000   # the search stops refining here (a lattice this size is 12 MB of JSON)
 
 
 def contour_knots(w_params: FloatArray, degree: int = 3) -> BSplineBasis:
@@ -294,6 +296,11 @@ class LatticeChoice:
     inserted: list
     rounds: list
     met: bool
+    stopped: str = ""
+
+
+def _size(n_v: int, planes: int, n_u: int = 5) -> int:
+    return n_u * n_v * planes
 
 
 def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None, degree=DEFAULT_DEGREE,
@@ -302,11 +309,13 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
 
     ``tolerance`` is the p95 of the two-sided distance to the mesh, measured in the contour planes and
     midway between them (the mean target is a third of it). Each round fits the lateral surface alone
-    (the solid's u = 1 face depends only on its u = 1 samples): where the error at the contour planes
-    (between ring samples) is over three quarters of the budget, the ring gets ``RING_STEP`` more points;
-    otherwise each gap whose mid-plane error exceeds the tolerance gets a contour plane in its middle (a
-    knot inserted there, the mesh cut exactly). It stops when both targets are met, or nothing is left
-    to refine (``met`` False, said in the report).
+    (the solid's u = 1 face depends only on its u = 1 samples): while the error at the contour planes
+    (between ring samples) is over ``RING_SHARE`` of the tolerance (p95, and of the mean target), the
+    ring gets ``RING_STEP`` more points; then each gap whose mid-plane p95 exceeds the tolerance gets a
+    contour plane in its middle (a knot inserted there, the mesh cut exactly). A step that improves the
+    p95 by less than ``SATURATION`` is not pursued (planes that did not pay are taken out again). It
+    stops when the targets are met, nothing is left to refine, or the next step would pass
+    ``MAX_CONTROL_POINTS``; ``met`` is False then and ``stopped`` says why.
 
     ``sections(h)`` gives the mesh's loop at height h (default: the largest loop of the plane).
     """
@@ -330,6 +339,7 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
     met = False
     ring_p95 = np.inf
     ring_saturated = planes_saturated = False
+    stopped = "not met: the search ran out of rounds"
     undo = None
     last_p95 = np.inf
     for _ in range(40):
@@ -355,27 +365,38 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
             undo, planes_saturated, cvsf = None, True, None
             continue
         undo = None
-        rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95})
-        say(f"lattice: {n_v} points a ring, {len(heights)} planes: in-plane distance mean {mean:.3f} mm, "
-            f"p95 {p95:.3f} mm")
         new_ring_p95 = float(np.percentile(ring_d, 95))
+        rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95,
+                       "at_contours": {"mean_mm": float(ring_d.mean()), "p95_mm": new_ring_p95}})
+        say(f"lattice: {n_v} points a ring, {len(heights)} planes: in-plane distance mean {mean:.3f} mm, "
+            f"p95 {p95:.3f} mm (at the contour planes {ring_d.mean():.3f} / {new_ring_p95:.3f} mm)")
         if new_ring_p95 > (1.0 - SATURATION) * ring_p95 and n_v > RING_START:
             ring_saturated = True   # more ring points no longer pay (the contours' own detail, the CVSF)
         ring_p95 = new_ring_p95
         ring_over = ring_p95 > RING_SHARE * tolerance or ring_d.mean() > RING_SHARE * tolerance / 3
-        if ring_over and n_v < RING_MAX and not ring_saturated:
+        ring_room = n_v < RING_MAX and not ring_saturated and _size(n_v + RING_STEP, len(heights)) <= MAX_CONTROL_POINTS
+        if ring_over and ring_room:
             n_v += RING_STEP
             continue
         if p95 <= tolerance and mean <= tolerance / 3:
-            met = not ring_over
+            met = True
+            stopped = "the targets are met" + (
+                "" if not ring_over else f" (the contour planes alone over {100 * RING_SHARE:g} % of the tolerance: "
+                                         "more ring points did not pay)")
             break
         gaps = np.diff(heights)
         bad = [i for i, d in enumerate(between) if d.size and np.percentile(d, 95) > tolerance
                and abs(gaps[i]) >= 2 * MIN_PLANE_GAP_MM]
+        if bad and _size(n_v, len(heights) + len(bad)) > MAX_CONTROL_POINTS:
+            stopped = f"not met: more planes would pass {MAX_CONTROL_POINTS} control points"
+            break
         if not bad or planes_saturated:
-            if n_v < RING_MAX and not ring_saturated:
+            if ring_room:
                 n_v += RING_STEP
                 continue
+            stopped = ("not met: more ring points and planes no longer pay (the mesh's own detail between and "
+                       "within the contours)" if ring_saturated or planes_saturated else
+                       f"not met: at {RING_MAX} points a ring with no gap left to split")
             break
         undo = (list(heights), list(contours), list(inserted))
         last_p95 = p95
@@ -384,7 +405,8 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
             contours.insert(i + 1, sections(mids[i]))
             inserted.append(float(mids[i]))
         cvsf = None
-    return LatticeChoice(n_v, heights, contours, sorted(inserted), rounds, met)
+    say(f"lattice: {n_v} points a ring, {len(heights)} planes; {stopped}")
+    return LatticeChoice(n_v, heights, contours, sorted(inserted), rounds, met, stopped)
 
 
 def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say):
@@ -431,10 +453,12 @@ def _lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, trie
             "ring_points": choice.ring_points, "ring_spacing": f"curvature {CURVATURE_SPACING:g}",
             "planes": len(choice.heights), "inserted_planes_mm": sorted(choice.inserted),
             "w_knots": "averaged from the contour parameters (one basis function per contour)",
-            "met_in_planes": choice.met, "rounds": choice.rounds, "fold_repairs": tries,
-            "shell_control_points": int(solid.shape[1] * solid.shape[2]),
-            "why": "the fewest ring points whose error at the contour planes is within three quarters of the "
-                   "tolerance, then contour planes inserted midway where a gap's error exceeds it"}
+            "met_in_planes": choice.met, "stopped": choice.stopped, "rounds": choice.rounds,
+            "fold_repairs": tries, "shell_control_points": int(solid.shape[1] * solid.shape[2]),
+            "why": f"the fewest ring points whose error at the contour planes is within {100 * RING_SHARE:g} % of "
+                   "the tolerance (p95, and of the mean target), then contour planes inserted midway into each "
+                   "gap whose in-plane p95 exceeds it; steps improving the p95 by less than "
+                   f"{100 * SATURATION:g} % are not pursued"}
 
 
 @dataclass
@@ -542,9 +566,13 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
     choice = None
     if shape is None:
-        tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
-        if not np.isfinite(tol) or tol <= 0:
-            raise ParameterError(f"tolerance: got {tolerance}; need a positive distance in mm")
+        try:
+            tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
+        except (TypeError, ValueError):
+            tol = np.nan
+        if not np.isfinite(tol) or tol < MIN_TOLERANCE_MM:
+            raise ParameterError(f"tolerance: got {tolerance!r}; need a distance of at least {MIN_TOLERANCE_MM} mm "
+                                 "(finer is below any mesh's own faceting)")
         choice = choose_lattice(mesh, stack, tol, degree=degree, say=say)
         stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
         solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say)
@@ -575,7 +603,7 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         raise ReconstructionError(
             f"the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm: the contours "
             "there cannot be spanned without folding (e.g. a split or twisted section); try --multi-loop refuse to "
-            "see split levels, or a finer lattice", code="RECONSTRUCT_FOLDED")
+            "see split levels, or another lattice (--tolerance, --shape)", code="RECONSTRUCT_FOLDED")
     rep = {}
     if report:
         rep = fit_report(solid, mesh, stack=stack, samples=samples, fit=fit, n_surface=n_surface, seed=seed,
@@ -583,11 +611,21 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         d = rep["surface_distance"]["both"]
         say(f"report: surface distance mean {d['mean_mm']:.3f} mm, p95 {d['p95_mm']:.3f} mm, max {d['max_mm']:.2f} mm;"
             f" volume {100 * rep['volume']['relative_error']:+.2f} %; mid-plane area error (median) "
-            f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}")
+            f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}"
+            + (" (the certificate neither proved det J > 0 nor found a fold within its subdivision budget)"
+               if rep["jacobian"]["status"] == "undecided" else ""))
     rep_params = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape), "degree": list(solid.degree),
                   "multi_loop": multi_loop, "radial": cvsf.radial, "origin_end": end, "origin_decided": how_origin}
     if choice is not None:
         rep_params["lattice"] = _lattice_record(choice, tol, solid, tries)
+        if report:
+            d = rep["surface_distance"]["both"]
+            met = bool(d["p95_mm"] <= tol and d["mean_mm"] <= tol / 3)
+            rep_params["lattice"]["met"] = met
+            say(f"tolerance {tol:g} mm (mean {tol / 3:.3g} mm): {'met' if met else 'NOT met'} by the surface distance "
+                f"({d['mean_mm']:.3f} / {d['p95_mm']:.3f} mm)")
+    else:
+        rep_params["lattice"] = {"fixed": list(solid.shape), "w_knots": "uniform"}
     if report:
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
     say(f"reconstructed in {time.perf_counter() - t0:.1f} s")
