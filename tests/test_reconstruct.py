@@ -1,5 +1,6 @@
 """Reconstruction: slicing, CVSFs from contours and from bundles, and the real Visible Human meshes."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import myosolid as ms
-from myosolid._contours import loops_at, read_mesh, slice_mesh
+from myosolid._contours import ContourStack, loops_at, read_mesh, slice_mesh
 from myosolid._cvsf import BundleCVSF, ContourCVSF, read_bundles
 from myosolid._fit import fit_solid
 from myosolid._reconstruct import closest_points, reconstruct_mesh
@@ -311,7 +312,8 @@ class TestLatticeByTolerance:
         a = np.stack([10.0 * np.cos(t), 10.0 * np.sin(t), np.zeros_like(t)], -1)
         b = np.stack([10.5 * np.cos(t), 10.5 * np.sin(t), np.zeros_like(t)], -1)
         d = plane_distances(a, b, 2)
-        assert d.min() == pytest.approx(0.5, abs=2e-4) and d.max() == pytest.approx(0.5, abs=2e-4)
+        # both loops are cut into 0.25 mm chords: a chord's sagitta 0.25^2 / (8 r) < 8e-4 mm is the only error
+        assert d.min() == pytest.approx(0.5, abs=8e-4) and d.max() == pytest.approx(0.5, abs=8e-4)
         assert d.size == pytest.approx((2 * np.pi * 10 + 2 * np.pi * 10.5) / 0.25, rel=0.01)
 
     def test_arc_map_is_arc_length_at_zero_and_follows_bends(self):
@@ -327,25 +329,6 @@ class TestLatticeByTolerance:
         bend = step[np.argmin(np.abs(s - 0.5))]
         flat = step[np.argmin(np.abs(s - 0.25))]
         assert bend < 0.5 * flat
-
-    def test_harmonic_maps_kept_give_the_same_cvsf(self):
-        rng = np.random.default_rng(4)
-        crescent = []
-        for z in np.linspace(0.0, 40.0, 5):
-            t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
-            r = 10 + 5 * np.cos(t) + 0.1 * rng.standard_normal(200)
-            x, y = r * np.cos(t), r * np.sin(t) * (0.5 + 0.45 * np.cos(t))
-            crescent.append(np.stack([x - 6 * np.cos(t) ** 2, y, np.full_like(t, z)], -1))
-        cache: dict = {}
-        a = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache)
-        assert len(cache) == 5
-        b = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache)
-        c = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16)
-        p = np.random.default_rng(0).random((200, 3))
-        assert np.array_equal(a(p), b(p)) and np.array_equal(a(p), c(p)) and len(cache) == 5
-        # the rim is the lateral surface exactly, whatever resolution the interior map has
-        p[:, 0] = 1.0
-        assert np.abs(a(p) - a.lateral.evaluate(p[:, 1:])).max() < 1e-9
 
     def test_polygon_parity_agrees_with_matplotlib(self):
         from matplotlib.path import Path as MplPath
@@ -382,6 +365,72 @@ class TestLatticeByTolerance:
             reconstruct_mesh(mesh, spacing=10.0, tolerance=0.3, shape=(4, 24, 10))
         fixed = reconstruct_mesh(mesh, spacing=10.0, shape=(4, 16, 10), report=True, n_surface=2000)
         assert fixed.report["parameters"]["lattice"] == {"fixed": [4, 16, 10], "w_knots": "uniform"}
+
+    def _bump(self):
+        z = np.linspace(0.0, 80.0, 321)
+        r = 8.0 * np.sqrt(np.clip(1.0 - ((z - 40.0) / 40.0) ** 2, 0.002, None)) + 3.0 * np.exp(
+            -0.5 * ((z - 45.0) / 1.5) ** 2)
+        return _revolved(z, r, ellipse=0.7)
+
+    def test_inserted_planes_follow_the_multi_loop_policy(self):
+        # a small separate body between the 40 and 50 mm planes: only the plane inserted at 45 mm cuts it
+        blob = trimesh.creation.icosphere(subdivisions=3, radius=2.0)
+        blob.apply_translation([20.0, 0.0, 45.0])
+        mesh = trimesh.util.concatenate([self._bump(), blob])
+        with pytest.raises(ms.ReconstructionError) as info:
+            reconstruct_mesh(mesh, spacing=10.0, multi_loop="refuse", report=False)
+        assert info.value.code == "CONTOUR_MULTI_LOOP" and "inserted by the lattice search" in str(info.value)
+        rec = reconstruct_mesh(mesh, spacing=10.0, report=False)
+        ev = [e for e in rec.stack.events if e.get("inserted")]
+        assert ev and all(40.0 < e["height_mm"] < 50.0 and e["loops"] == 2 for e in ev)
+        assert all(e["dropped_area_mm2"] == pytest.approx(np.pi * 4.0, rel=0.1) for e in ev if e["height_mm"] == 45.0)
+
+    def test_a_fold_inserts_a_plane_in_the_gap_that_holds_it(self, monkeypatch):
+        from myosolid._reconstruct import LatticeChoice, _fit_chosen
+        from myosolid._solid import BSplineSolid
+        mesh = self._bump()
+        stack = slice_mesh(mesh, 10.0)
+        heights = [float(h) for h in stack.heights]          # 0.5, 10, ..., 70, 79.5
+        heights.insert(2, 15.0)                               # uneven gaps: a fold at 11 mm is in 10-15
+        contours = list(stack.contours)
+        contours.insert(2, max(loops_at(np.asarray(mesh.vertices), np.asarray(mesh.edges_unique),
+                                        np.asarray(mesh.faces_unique_edges), 2, 15.0), key=len))
+        real = BSplineSolid.jacobian_certificate
+        calls = []
+
+        def fake(self, *a, **k):
+            cert = real(self, *a, **k)
+            if not calls:
+                calls.append(1)
+                w = (11.0 - heights[0]) / (heights[-1] - heights[0])
+                cert = dataclasses.replace(cert, status="folded", where=(1.0, 0.3, w))
+            return cert
+        monkeypatch.setattr(BSplineSolid, "jacobian_certificate", fake)
+        choice = LatticeChoice(20, list(heights), contours, [], [], True)
+        solid, _, _, _, cert, tries = _fit_chosen(mesh, ContourStack(contours, np.array(heights), 2, []), choice,
+                                                  (2, 3, 3), lambda m: None)
+        assert len(tries) == 1 and tries[0]["folded_at_mm"] == pytest.approx(11.0, abs=0.01)
+        assert choice.inserted == [12.5] and cert.status == "positive"
+
+    def test_kept_harmonic_maps_survive_an_added_contour(self):
+        rng = np.random.default_rng(4)
+        crescent = []
+        for z in np.linspace(0.0, 50.0, 6):
+            t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+            r = 10 + 5 * np.cos(t) + 0.1 * rng.standard_normal(200)
+            x, y = r * np.cos(t), r * np.sin(t) * (0.5 + 0.45 * np.cos(t))
+            crescent.append(np.stack([x - 6 * np.cos(t) ** 2, y, np.full_like(t, z)], -1))
+        five = crescent[:2] + crescent[3:]
+        cache: dict = {}
+        a = ContourCVSF(five, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache)
+        assert len(cache) == 5
+        b = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, harmonic_cache=cache,
+                        arc_of_v=a.arc_of_v)
+        assert len(cache) == 6                     # one new map: the other rings did not change
+        c = ContourCVSF(crescent, ring_points=32, radial="harmonic", interior_points=16, arc_of_v=a.arc_of_v)
+        p = np.random.default_rng(0).random((300, 3))
+        assert np.array_equal(b(p), c(p))
+        assert not np.array_equal(a(p), b(p))
 
     def test_the_search_stops_at_the_size_limit_and_says_so(self, monkeypatch):
         import myosolid._reconstruct as rc

@@ -292,6 +292,9 @@ class ContourCVSF:
     dict) keeps the maps by ring, for a caller that rebuilds the CVSF with a few
     contours added (passing the first build's ``arc_of_v`` too, so that the other
     rings stay as they were).
+    *w*: each contour's height along the first-to-last centroid direction, or
+    ``w_params`` where given (a slice stack passes its plane heights, so that the
+    iso-w surfaces are exactly its planes however the centroids wander).
     *Ring spacing*: ``curvature_spacing`` 0 places the ring points by arc length
     (the method); between 0 and 1 it moves them towards the contours' bends, by
     one map ``arc_of_v`` shared by the whole stack (see :func:`_arc_map`).
@@ -308,7 +311,7 @@ class ContourCVSF:
     def __init__(self, contours, *, ring_points: int = 96, degree: int = 2, axis: str = "kernel",
                  kernel_keep: float = 0.5, radial: str = "auto", radial_points: int = 9,
                  interior_points: int = 24, curvature_spacing: float = 0.0,
-                 harmonic_cache: dict | None = None, arc_of_v=None) -> None:
+                 harmonic_cache: dict | None = None, arc_of_v=None, w_params=None) -> None:
         if axis not in ("kernel", "centroid"):
             raise ParameterError(f"axis: got {axis!r}; need 'kernel' or 'centroid'")
         if radial not in ("auto", "linear", "harmonic"):
@@ -317,6 +320,8 @@ class ContourCVSF:
             raise ReconstructionError(f"got {len(contours)} contours; need at least 3", code="CONTOUR_TOO_FEW")
         if ring_points < 3 * degree + 3:
             raise ParameterError(f"ring_points: got {ring_points}; need at least {3 * degree + 3}")
+        if not (np.isfinite(curvature_spacing) and 0.0 <= curvature_spacing <= 1.0):
+            raise ParameterError(f"curvature_spacing: got {curvature_spacing}; need a share from 0 to 1")
         loops = []
         for i, c in enumerate(contours):
             c = np.asarray(c, dtype=np.float64)
@@ -371,7 +376,13 @@ class ContourCVSF:
         self.centroids = cents
         # w of each contour: its height along the stack direction (for parallel slices, exactly the
         # slice height), so iso-w sections of the solid stay planar and dz/dw > 0 everywhere.
-        height = (cents - cents[0]) @ direction
+        if w_params is not None:   # given (parallel slices: their heights), so iso-w surfaces are the planes
+            height = np.asarray(w_params, dtype=np.float64)
+            if height.shape != (len(loops),) or not np.all(np.isfinite(height)) or height[0] != 0.0 \
+                    or height[-1] != 1.0:
+                raise ParameterError(f"w_params: need {len(loops)} finite values from 0 to 1, one per contour")
+        else:
+            height = (cents - cents[0]) @ direction
         if np.any(np.diff(height) <= 0):
             raise ReconstructionError("contours are not ordered along the stack direction", code="CONTOUR_ORDER")
         self.w_params = height / height[-1]

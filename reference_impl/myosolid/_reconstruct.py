@@ -187,6 +187,8 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
             rows.append((float(h), la, lb, lb / la - 1.0))
     errs = np.abs([r[3] for r in rows])
     out["mid_plane_areas"] = {
+        "method": "areas of the mesh's and the solid's sections midway between the contours used; no area is "
+                  "fitted (a lattice chosen by tolerance measured its distance error in these planes)",
         "planes": len(rows), "median_relative_error": float(np.median(errs)), "max_relative_error": float(errs.max()),
         "worst_height_mm": rows[int(np.argmax(errs))][0],
         "table": [{"height_mm": h, "mesh_mm2": a, "solid_mm2": b, "relative_error": r} for h, a, b, r in rows]}
@@ -231,7 +233,8 @@ def contour_knots(w_params: FloatArray, degree: int = 3) -> BSplineBasis:
 
 
 def _to_polyline(q: FloatArray, poly: FloatArray) -> FloatArray:
-    """Distance from points q (N, 2) to the closed polyline poly (M, 2): exact over the 8 nearest segments."""
+    """Distance from points q (N, 2) to the closed polyline poly (M, 2), whose segments are short (see
+    :func:`plane_distances`): exact over the 8 segments with the nearest midpoints."""
     a, b = poly, np.roll(poly, -1, axis=0)
     mid = 0.5 * (a + b)
     k = min(8, len(mid))
@@ -244,18 +247,28 @@ def _to_polyline(q: FloatArray, poly: FloatArray) -> FloatArray:
 
 
 def _even(poly: FloatArray, step: float) -> FloatArray:
+    """Points every ``step`` along a closed polyline (from its first point)."""
     closed = np.vstack([poly, poly[:1]])
     seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     t = np.arange(0.0, s[-1], step)
-    return np.stack([np.interp(t, s, closed[:, d]) for d in range(closed.shape[1])], -1)
+    i = np.clip(np.searchsorted(s, t, side="right") - 1, 0, len(seg) - 1)
+    f = (t - s[i]) / np.where(seg[i] > 0, seg[i], 1.0)
+    return closed[i] + f[:, None] * (closed[i + 1] - closed[i])
 
 
 def plane_distances(section: FloatArray, ring: FloatArray, axis: int, *, step: float = 0.25) -> FloatArray:
-    """Two-sided in-plane distances between two closed loops in one plane (points every ``step`` mm on each)."""
+    """Two-sided in-plane distances between two closed loops in one plane: points every ``step`` mm on each,
+    to the other cut into segments of at most ``step`` (so the nearest midpoints find the nearest segment)."""
     keep = [d for d in range(3) if d != axis]
-    a, b = section[:, keep], ring[:, keep]
-    return np.concatenate([_to_polyline(_even(a, step), b), _to_polyline(_even(b, step), a)])
+    a, b = _even(section[:, keep], step), _even(ring[:, keep], step)
+    return np.concatenate([_to_polyline(a, b), _to_polyline(b, a)])
+
+
+def _plane_w(heights) -> FloatArray:
+    """w of each contour plane: its height along the slice axis, scaled to [0, 1] from the first plane."""
+    h = np.asarray(heights, dtype=np.float64)
+    return (h - h[0]) / (h[-1] - h[0])
 
 
 @dataclass
@@ -263,27 +276,23 @@ class _Lateral:
     """The solid's lateral surface (u = 1) for a ring resolution and contour set, without the interior."""
 
     surface: BSplineSurface
-    w_table: FloatArray
-    z_table: FloatArray
+    h0: float
+    h1: float
 
     def ring_at(self, h: float, n: int = 512) -> FloatArray:
-        w = float(np.interp(h, self.z_table, self.w_table))
+        # w is linear in height (the CVSF's w is the planes' height; the spline space holds linear functions)
+        w = (float(h) - self.h0) / (self.h1 - self.h0)
         return self.surface.evaluate_grid(np.arange(n) / n, np.array([w]))[:, 0]
 
 
-def _lateral(cvsf: ContourCVSF, n_v: int, axis: int, degree=DEFAULT_DEGREE) -> _Lateral:
+def _lateral(cvsf: ContourCVSF, n_v: int, heights, degree=DEFAULT_DEGREE) -> _Lateral:
     bv = BSplineBasis(degree[1], uniform_knots(n_v, degree[1], periodic=True), periodic=True, axis="v")
     bw = contour_knots(cvsf.w_params, degree[2])
     vm, wm = bv.maxima(), bw.maxima()
     pts = cvsf.lateral.evaluate_grid(vm, wm)
     cp = np.linalg.solve(bv.dense(vm), pts.reshape(n_v, -1)).reshape(n_v, bw.n, 3)
     cp = np.linalg.solve(bw.dense(wm), cp.transpose(1, 0, 2).reshape(bw.n, -1)).reshape(bw.n, n_v, 3)
-    surf = BSplineSurface((bv, bw), cp.transpose(1, 0, 2))
-    wt = np.linspace(0.0, 1.0, 4001)
-    zt = surf.evaluate_grid(np.zeros(1), wt)[0, :, axis]
-    if zt[-1] < zt[0]:
-        wt, zt = wt[::-1], zt[::-1]
-    return _Lateral(surf, wt, np.maximum.accumulate(zt))
+    return _Lateral(BSplineSurface((bv, bw), cp.transpose(1, 0, 2)), float(heights[0]), float(heights[-1]))
 
 
 @dataclass
@@ -303,8 +312,44 @@ def _size(n_v: int, planes: int, n_u: int = 5) -> int:
     return n_u * n_v * planes
 
 
-def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None, degree=DEFAULT_DEGREE,
-                   say=None) -> LatticeChoice:
+class _Sections:
+    """The mesh's loop at a plane, by the stack's multi-loop policy (events recorded), cut once per height."""
+
+    def __init__(self, mesh, stack: ContourStack, multi_loop: str) -> None:
+        self.v = np.asarray(mesh.vertices)
+        self.e, self.fe = np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+        self.axis, self.policy, self.events = stack.axis, multi_loop, stack.events
+        self.cut: dict = {}
+
+    def __call__(self, h: float):
+        if h not in self.cut:
+            loops = loops_at(self.v, self.e, self.fe, self.axis, float(h))
+            self.cut[h] = None
+            if loops:
+                areas = [abs(loop_area(lp, self.axis)) for lp in loops]
+                best = int(np.argmax(areas))
+                self.cut[h] = (loops, areas, best)
+        got = self.cut[h]
+        return None if got is None else got[0][got[2]]
+
+    def take(self, h: float):
+        """The loop at h as a contour of the stack: the policy applies (a refusal raises, as slicing does)."""
+        loop = self(h)
+        loops, areas, best = self.cut[h]
+        if len(loops) > 1:
+            if self.policy == "refuse":
+                raise ReconstructionError(
+                    f"the plane {'xyz'[self.axis]} = {h:.2f} mm (inserted by the lattice search) cuts the mesh in "
+                    f"{len(loops)} loops; the contour method needs one loop per level (use --multi-loop largest to "
+                    "keep the largest)", code="CONTOUR_MULTI_LOOP")
+            self.events.append({"height_mm": float(h), "loops": len(loops), "kept_area_mm2": float(areas[best]),
+                                "dropped_area_mm2": float(sum(areas) - areas[best]), "policy": "largest",
+                                "inserted": True})
+        return loop
+
+
+def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: str = "largest",
+                   degree=DEFAULT_DEGREE, say=None, _sections: _Sections | None = None) -> LatticeChoice:
     """Ring resolution and contour planes (w knots) meeting ``tolerance`` with the fewest control points.
 
     ``tolerance`` is the p95 of the two-sided distance to the mesh, measured in the contour planes and
@@ -312,71 +357,79 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
     (the solid's u = 1 face depends only on its u = 1 samples): while the error at the contour planes
     (between ring samples) is over ``RING_SHARE`` of the tolerance (p95, and of the mean target), the
     ring gets ``RING_STEP`` more points; then each gap whose mid-plane p95 exceeds the tolerance gets a
-    contour plane in its middle (a knot inserted there, the mesh cut exactly). A step that improves the
-    p95 by less than ``SATURATION`` is not pursued (planes that did not pay are taken out again). It
-    stops when the targets are met, nothing is left to refine, or the next step would pass
-    ``MAX_CONTROL_POINTS``; ``met`` is False then and ``stopped`` says why.
-
-    ``sections(h)`` gives the mesh's loop at height h (default: the largest loop of the plane).
+    contour plane in its middle (a knot inserted there, the mesh cut exactly, by the ``multi_loop``
+    policy). A ring step that improves the contour planes' p95 by less than ``SATURATION`` ends the ring
+    steps; planes that improve the p95 by less are taken out again and no more are inserted. It stops
+    when the targets are met, nothing is left to refine, or the next step would pass
+    ``MAX_CONTROL_POINTS``; ``met`` is False then and ``stopped`` says why. A stack of fewer contours
+    than the w degree + 1 first gets planes in its widest gaps (one basis function per contour).
     """
     say = say or (lambda m: None)
     a = stack.axis
-    if sections is None:
-        v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
-
-        cut: dict = {}
-
-        def sections(h):
-            if h not in cut:
-                loops = loops_at(v, e, fe, a, float(h))
-                cut[h] = max(loops, key=lambda lp: abs(loop_area(lp, a))) if loops else None
-            return cut[h]
+    sections = _sections or _Sections(mesh, stack, multi_loop)
     heights, contours = [float(h) for h in stack.heights], list(stack.contours)
-    n_v = RING_START
     inserted: list[float] = []
+    while len(heights) < degree[2] + 1:
+        i = int(np.argmax(np.abs(np.diff(heights))))
+        mid = 0.5 * (heights[i] + heights[i + 1])
+        if sections(mid) is None:
+            raise ReconstructionError(f"no loop at {'xyz'[a]} = {mid:.2f} mm to complete the stack",
+                                      code="CONTOUR_TOO_FEW")
+        heights.insert(i + 1, mid)
+        contours.insert(i + 1, sections.take(mid))
+        inserted.append(mid)
+    n_v = RING_START
     rounds: list[dict] = []
-    cvsf = None
-    met = False
-    ring_p95 = np.inf
-    ring_saturated = planes_saturated = False
+    met = ring_saturated = planes_saturated = False
     stopped = "not met: the search ran out of rounds"
-    undo = None
-    last_p95 = np.inf
-    for _ in range(40):
-        if cvsf is None:
+    state = None            # the measured round: (ring_d, between, mean, p95)
+    undo = None             # the set before the last insertion, with its measured round
+    last_ring = None        # (n_v, planes, contour-plane p95) of the last measured round
+    for _ in range(60):
+        if state is None:
             cvsf = ContourCVSF(contours, ring_points=LATERAL_POINTS, radial="linear",
-                               curvature_spacing=CURVATURE_SPACING)
-        lat = _lateral(cvsf, n_v, a, degree)
-        at_contours = [plane_distances(c, lat.ring_at(h), a) for h, c in zip(heights, contours, strict=True)]
-        mids = 0.5 * (np.asarray(heights[1:]) + np.asarray(heights[:-1]))
-        between = []
-        for h in mids:
-            sec = sections(h)
-            between.append(plane_distances(sec, lat.ring_at(h), a) if sec is not None else np.zeros(0))
-        ring_d = np.concatenate(at_contours)
-        all_d = np.concatenate([ring_d, *between])
-        mean, p95 = float(all_d.mean()), float(np.percentile(all_d, 95))
-        if undo is not None and p95 > (1.0 - SATURATION) * last_p95:
-            # the planes just inserted did not pay: take them out again and insert no more
+                               curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(heights))
+            lat = _lateral(cvsf, n_v, heights, degree)
+            ring_d = np.concatenate([plane_distances(c, lat.ring_at(h), a)
+                                     for h, c in zip(heights, contours, strict=True)])
+            mids = 0.5 * (np.asarray(heights[1:]) + np.asarray(heights[:-1]))
+            between = [plane_distances(sec, lat.ring_at(h), a) if (sec := sections(h)) is not None else np.zeros(0)
+                       for h in mids]
+            all_d = np.concatenate([ring_d, *between])
+            state = (ring_d, between, float(all_d.mean()), float(np.percentile(all_d, 95)))
+            ring_d, between, mean, p95 = state
+            ring_p95 = float(np.percentile(ring_d, 95))
             rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95,
-                           "step": "planes removed again: they improved the p95 by less than "
-                                   f"{100 * SATURATION:g} %"})
-            heights, contours, inserted = undo
-            undo, planes_saturated, cvsf = None, True, None
-            continue
-        undo = None
-        new_ring_p95 = float(np.percentile(ring_d, 95))
-        rounds.append({"ring_points": n_v, "planes": len(heights), "mean_mm": mean, "p95_mm": p95,
-                       "at_contours": {"mean_mm": float(ring_d.mean()), "p95_mm": new_ring_p95}})
-        say(f"lattice: {n_v} points a ring, {len(heights)} planes: in-plane distance mean {mean:.3f} mm, "
-            f"p95 {p95:.3f} mm (at the contour planes {ring_d.mean():.3f} / {new_ring_p95:.3f} mm)")
-        if new_ring_p95 > (1.0 - SATURATION) * ring_p95 and n_v > RING_START:
-            ring_saturated = True   # more ring points no longer pay (the contours' own detail, the CVSF)
-        ring_p95 = new_ring_p95
+                           "at_contours": {"mean_mm": float(ring_d.mean()), "p95_mm": ring_p95}})
+            say(f"lattice: {n_v} points a ring, {len(heights)} planes: in-plane distance mean {mean:.3f} mm, "
+                f"p95 {p95:.3f} mm (at the contour planes {ring_d.mean():.3f} / {ring_p95:.3f} mm)")
+            if undo is not None:
+                if p95 > (1.0 - SATURATION) * undo[3][3]:
+                    # the planes just inserted did not pay: take them out again and insert no more
+                    heights, contours, inserted, state = undo
+                    rounds[-1]["step"] = f"planes taken out again: they improved the p95 by less than " \
+                                         f"{100 * SATURATION:g} %"
+                    say(f"lattice: those planes improved the p95 by less than {100 * SATURATION:g} %: taken out")
+                    planes_saturated = True
+                undo = None
+            elif last_ring is not None and last_ring[1] == len(heights) and last_ring[0] == n_v - RING_STEP \
+                    and ring_p95 > (1.0 - SATURATION) * last_ring[2]:
+                ring_saturated = True   # more ring points no longer pay (the contours' own detail, the CVSF)
+            last_ring = (n_v, len(heights), float(np.percentile(state[0], 95)))
+        ring_d, between, mean, p95 = state
+        ring_p95 = float(np.percentile(ring_d, 95))
         ring_over = ring_p95 > RING_SHARE * tolerance or ring_d.mean() > RING_SHARE * tolerance / 3
-        ring_room = n_v < RING_MAX and not ring_saturated and _size(n_v + RING_STEP, len(heights)) <= MAX_CONTROL_POINTS
+        ring_room = (n_v < RING_MAX and not ring_saturated
+                     and _size(n_v + RING_STEP, len(heights)) <= MAX_CONTROL_POINTS)
         if ring_over and ring_room:
-            n_v += RING_STEP
+            # interpolation error falls like n^-4: jump most of the way, in whole steps, then step
+            ratio = max(ring_p95 / (RING_SHARE * tolerance), ring_d.mean() / (RING_SHARE * tolerance / 3))
+            want = RING_STEP * int(np.ceil(n_v * ratio ** 0.25 / RING_STEP))
+            jump = int(np.clip(want - RING_STEP, n_v + RING_STEP, RING_MAX))
+            while jump > n_v + RING_STEP and _size(jump, len(heights)) > MAX_CONTROL_POINTS:
+                jump -= RING_STEP
+            n_v = jump
+            state = None
             continue
         if p95 <= tolerance and mean <= tolerance / 3:
             met = True
@@ -384,41 +437,62 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, sections=None
                 "" if not ring_over else f" (the contour planes alone over {100 * RING_SHARE:g} % of the tolerance: "
                                          "more ring points did not pay)")
             break
-        gaps = np.diff(heights)
+        gaps = np.abs(np.diff(heights))
+        mids = 0.5 * (np.asarray(heights[1:]) + np.asarray(heights[:-1]))
         bad = [i for i, d in enumerate(between) if d.size and np.percentile(d, 95) > tolerance
-               and abs(gaps[i]) >= 2 * MIN_PLANE_GAP_MM]
-        if bad and _size(n_v, len(heights) + len(bad)) > MAX_CONTROL_POINTS:
+               and gaps[i] >= 2 * MIN_PLANE_GAP_MM]
+        if bad and not planes_saturated and _size(n_v, len(heights) + len(bad)) > MAX_CONTROL_POINTS:
             stopped = f"not met: more planes would pass {MAX_CONTROL_POINTS} control points"
             break
         if not bad or planes_saturated:
             if ring_room:
                 n_v += RING_STEP
+                state = None
                 continue
             stopped = ("not met: more ring points and planes no longer pay (the mesh's own detail between and "
                        "within the contours)" if ring_saturated or planes_saturated else
                        f"not met: at {RING_MAX} points a ring with no gap left to split")
             break
-        undo = (list(heights), list(contours), list(inserted))
-        last_p95 = p95
+        undo = (list(heights), list(contours), list(inserted), state)
         for i in sorted(bad, reverse=True):
             heights.insert(i + 1, float(mids[i]))
-            contours.insert(i + 1, sections(mids[i]))
+            contours.insert(i + 1, sections.take(float(mids[i])))
             inserted.append(float(mids[i]))
-        cvsf = None
+        state = None
     say(f"lattice: {n_v} points a ring, {len(heights)} planes; {stopped}")
     return LatticeChoice(n_v, heights, contours, sorted(inserted), rounds, met, stopped)
 
 
-def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say):
-    """The solid on a chosen lattice; a fold inserts a contour plane in its gap (up to 6 times)."""
+def _tolerance(tolerance, shape) -> float:
+    """The tolerance asked for (or the default when no shape fixes the lattice), checked."""
+    if shape is not None:
+        if tolerance is not None:
+            raise ParameterError("tolerance and shape: give one (a tolerance chooses the lattice)")
+        if isinstance(shape, str) and shape != "uniform":
+            raise ParameterError(f"shape: got {shape!r}; need (n_u, n_v, n_w) or 'uniform'")
+        return np.nan
+    try:
+        tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
+    except (TypeError, ValueError):
+        tol = np.nan
+    if not np.isfinite(tol) or tol < MIN_TOLERANCE_MM:
+        raise ParameterError(f"tolerance: got {tolerance!r}; need a distance of at least {MIN_TOLERANCE_MM} mm "
+                             "(finer is below any mesh's own faceting)")
+    return tol
+
+
+def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *, multi_loop: str = "largest",
+                repairs: int = 6):
+    """The solid on a chosen lattice; a fold inserts a contour plane in the gap holding it (up to ``repairs``)."""
     tries: list[dict] = []
     maps: dict = {}
-    v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+    sections = _Sections(mesh, stack, multi_loop)
     a = stack.axis
     arc = None
-    for _ in range(7):
+    while True:
         cvsf = ContourCVSF(choice.contours, ring_points=LATERAL_POINTS, curvature_spacing=CURVATURE_SPACING,
-                           interior_points=choice.ring_points, harmonic_cache=maps, arc_of_v=arc)
+                           interior_points=choice.ring_points, harmonic_cache=maps, arc_of_v=arc,
+                           w_params=_plane_w(choice.heights))
         arc = cvsf.arc_of_v
         n_u = 4 if cvsf.radial == "linear" else 5
         bases = (BSplineBasis(degree[0], uniform_knots(n_u, degree[0]), axis="u"),
@@ -429,23 +503,21 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say):
         samples = cvsf.on_grid(*fit.sample_grid).reshape(-1, 3)
         solid = fit.solid(samples, method="partitioned")
         cert = solid.jacobian_certificate()
-        if cert.status != "folded":
+        if cert.status != "folded" or len(tries) >= repairs:
             return solid, fit, samples, cvsf, cert, tries
         h = float(solid.evaluate(np.array([cert.where]))[0, a])
         hs = np.asarray(choice.heights)
-        j = int(np.clip(np.argmin(np.abs(0.5 * (hs[1:] + hs[:-1]) - h)), 0, len(hs) - 2)) + 1  # the gap holding h
+        lo, hi = np.minimum(hs[:-1], hs[1:]), np.maximum(hs[:-1], hs[1:])
+        holding = np.flatnonzero((lo <= h) & (h <= hi))
+        j = int(holding[0] if holding.size else np.argmin(np.minimum(np.abs(lo - h), np.abs(hi - h)))) + 1
         tries.append({"folded_at_mm": h, "where": [float(x) for x in cert.where]})
-        if abs(hs[j] - hs[j - 1]) < 2 * MIN_PLANE_GAP_MM:
-            break
         mid = 0.5 * (hs[j] + hs[j - 1])
-        loops = loops_at(v, e, fe, a, mid)
-        if not loops:
-            break
+        if abs(hs[j] - hs[j - 1]) < 2 * MIN_PLANE_GAP_MM or sections(mid) is None:
+            return solid, fit, samples, cvsf, cert, tries
         choice.heights.insert(j, float(mid))
-        choice.contours.insert(j, max(loops, key=lambda lp: abs(loop_area(lp, a))))
+        choice.contours.insert(j, sections.take(float(mid)))
         choice.inserted.append(float(mid))
         say(f"fit: det J folds at {'xyz'[a]} = {h:.1f} mm; a contour plane inserted at {mid:.1f} mm")
-    return solid, fit, samples, cvsf, cert, tries
 
 
 def _lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, tries) -> dict:
@@ -550,6 +622,7 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     """
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
+    tol = _tolerance(tolerance, shape)   # before any work
     source_bytes = None
     if isinstance(mesh_or_path, (str, Path)):
         mesh = read_mesh(mesh_or_path)
@@ -566,27 +639,16 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
     choice = None
     if shape is None:
-        try:
-            tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
-        except (TypeError, ValueError):
-            tol = np.nan
-        if not np.isfinite(tol) or tol < MIN_TOLERANCE_MM:
-            raise ParameterError(f"tolerance: got {tolerance!r}; need a distance of at least {MIN_TOLERANCE_MM} mm "
-                                 "(finer is below any mesh's own faceting)")
-        choice = choose_lattice(mesh, stack, tol, degree=degree, say=say)
+        choice = choose_lattice(mesh, stack, tol, multi_loop=multi_loop, degree=degree, say=say)
         stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
-        solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say)
+        solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say, multi_loop=multi_loop)
         stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
     else:
-        if tolerance is not None:
-            raise ParameterError("tolerance and shape: give one (a tolerance chooses the lattice)")
         if isinstance(shape, str):
-            if shape != "uniform":
-                raise ParameterError(f"shape: got {shape!r}; need (n_u, n_v, n_w) or 'uniform'")
             cvsf = ContourCVSF(stack.contours, ring_points=DEFAULT_SHAPE_V)
             shape = default_shape(cvsf)
         else:
-            cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]))
+            cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]), interior_points=int(shape[1]))
         solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
         cert = solid.jacobian_certificate()
         tries = []
