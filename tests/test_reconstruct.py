@@ -315,6 +315,9 @@ class TestLatticeByTolerance:
         # both loops are cut into 0.25 mm chords: a chord's sagitta 0.25^2 / (8 r) < 8e-4 mm is the only error
         assert d.min() == pytest.approx(0.5, abs=8e-4) and d.max() == pytest.approx(0.5, abs=8e-4)
         assert d.size == pytest.approx((2 * np.pi * 10 + 2 * np.pi * 10.5) / 0.25, rel=0.01)
+        # a loop a million times larger (a mesh in the wrong units) is sampled at most 20,000 times
+        big = plane_distances(a * 1e6, b * 1e6, 2)
+        assert 2 * 19000 <= big.size <= 2 * 20001 and big.min() == pytest.approx(0.5e6, rel=1e-3)
 
     def test_arc_map_is_arc_length_at_zero_and_follows_bends(self):
         from myosolid._cvsf import _arc_map
@@ -391,7 +394,7 @@ class TestLatticeByTolerance:
         mesh = self._bump()
         stack = slice_mesh(mesh, 10.0)
         heights = [float(h) for h in stack.heights]          # 0.5, 10, ..., 70, 79.5
-        heights.insert(2, 15.0)                               # uneven gaps: a fold at 11 mm is in 10-15
+        heights.insert(2, 15.0)           # uneven gaps: a fold at 9 mm is in 0.5-10, though nearer the 10-15 middle
         contours = list(stack.contours)
         contours.insert(2, max(loops_at(np.asarray(mesh.vertices), np.asarray(mesh.edges_unique),
                                         np.asarray(mesh.faces_unique_edges), 2, 15.0), key=len))
@@ -402,15 +405,16 @@ class TestLatticeByTolerance:
             cert = real(self, *a, **k)
             if not calls:
                 calls.append(1)
-                w = (11.0 - heights[0]) / (heights[-1] - heights[0])
+                w = (9.0 - heights[0]) / (heights[-1] - heights[0])
                 cert = dataclasses.replace(cert, status="folded", where=(1.0, 0.3, w))
             return cert
         monkeypatch.setattr(BSplineSolid, "jacobian_certificate", fake)
         choice = LatticeChoice(20, list(heights), contours, [], [], True)
         solid, _, _, _, cert, tries = _fit_chosen(mesh, ContourStack(contours, np.array(heights), 2, []), choice,
                                                   (2, 3, 3), lambda m: None)
-        assert len(tries) == 1 and tries[0]["folded_at_mm"] == pytest.approx(11.0, abs=0.01)
-        assert choice.inserted == [12.5] and cert.status == "positive"
+        assert heights[:3] == [0.5, 10.0, 15.0]
+        assert len(tries) == 1 and tries[0]["folded_at_mm"] == pytest.approx(9.0, abs=0.01)
+        assert choice.inserted == [5.25] and cert.status == "positive"
 
     def test_kept_harmonic_maps_survive_an_added_contour(self):
         rng = np.random.default_rng(4)

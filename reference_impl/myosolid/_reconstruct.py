@@ -221,6 +221,7 @@ MIN_PLANE_GAP_MM = 1.25      # planes are inserted only into gaps at least twice
 SATURATION = 0.05            # a refinement that improves the p95 by less than this share is not pursued
 MIN_TOLERANCE_MM = 0.01      # finer than any mesh's own faceting: refused before work
 MAX_CONTROL_POINTS = 60000   # the search stops refining here (a lattice this size is 12 MB of JSON)
+MAX_LOOP_POINTS = 20000      # in-plane distances use at most this many points a loop
 
 
 def contour_knots(w_params: FloatArray, degree: int = 3) -> BSplineBasis:
@@ -261,7 +262,11 @@ def plane_distances(section: FloatArray, ring: FloatArray, axis: int, *, step: f
     """Two-sided in-plane distances between two closed loops in one plane: points every ``step`` mm on each,
     to the other cut into segments of at most ``step`` (so the nearest midpoints find the nearest segment)."""
     keep = [d for d in range(3) if d != axis]
-    a, b = _even(section[:, keep], step), _even(ring[:, keep], step)
+    loops = [section[:, keep], ring[:, keep]]
+    # at most MAX_LOOP_POINTS a loop, whatever its size (a mesh in the wrong units stays bounded)
+    steps = [max(step, float(np.linalg.norm(np.roll(x, -1, axis=0) - x, axis=1).sum()) / MAX_LOOP_POINTS)
+             for x in loops]
+    a, b = (_even(x, st) for x, st in zip(loops, steps, strict=True))
     return np.concatenate([_to_polyline(a, b), _to_polyline(b, a)])
 
 
