@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 import myosolid as ms  # noqa: E402
 from myosolid._fit import Fit  # noqa: E402
-from myosolid._reconstruct import LatticeChoice, _fit_chosen, _sample_mesh, closest_points  # noqa: E402
+from myosolid._reconstruct import LatticeChoice, _fit_chosen, closest_points, sample_mesh  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.loft_oracle import loft_mesh  # noqa: E402
@@ -49,7 +49,7 @@ MESHES = {
 
 def two_sided(surface, mesh, n: int = 20000) -> tuple[float, float]:
     """Mean and p95 of the two-sided distance, points uniform by area on each side, exact closest points."""
-    a, b = _sample_mesh(surface, n, 0), _sample_mesh(mesh, n, 1)
+    a, b = sample_mesh(surface, n, 0), sample_mesh(mesh, n, 1)
     d = np.concatenate([closest_points(mesh, a)[1], closest_points(surface, b)[1]])
     return float(d.mean()), float(np.percentile(d, 95))
 

@@ -17,8 +17,8 @@ import myosolid as ms
 from myosolid._document import dumps, to_document
 
 HERE = Path(__file__).parent
-V = HERE / "1.0"
-SCHEMA = HERE.parent / "schema" / "1.0" / "document.schema.json"
+V = HERE / ms.FORMAT_VERSION
+SCHEMA = HERE.parent / "schema" / V.name / "document.schema.json"
 
 
 def _type_of(node: dict, defs: dict) -> str:
@@ -55,8 +55,8 @@ def _rows(node: dict, defs: dict) -> list[str]:
 def fields_md() -> str:
     schema = json.loads(SCHEMA.read_text())
     defs = schema["$defs"]
-    out = ["# Field reference, format 1.0", "",
-           "Generated from `schema/1.0/document.schema.json` by `spec/generate.py`; do not edit by hand.", "",
+    out = [f"# Field reference, format {V.name}", "",
+           f"Generated from `schema/{V.name}/document.schema.json` by `spec/generate.py`; do not edit by hand.", "",
            '## document <a id="document"></a>', "", schema["description"], "",
            "| member | required | type | description |", "| --- | --- | --- | --- |", *_rows(schema, defs)]
     for name, node in defs.items():
@@ -80,7 +80,7 @@ def codes_md() -> str:
 
     validation = [c for c in ms.CODES.values() if c.phase not in RAISED_PHASES]
     raised = [c for c in ms.CODES.values() if c.phase in RAISED_PHASES]
-    out = ["# Codes, format 1.0", "",
+    out = [f"# Codes, format {V.name}", "",
            "Generated from the registry (`reference_impl/myosolid/_codes.py`) by `spec/generate.py`; "
            "do not edit by hand. Codes are stable: never renamed, never reused.", "",
            "## Validation codes", "",

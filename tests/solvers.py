@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from myosolid._versions import FORMAT_VERSION
+
 ROOT = Path(__file__).resolve().parents[1]
 GLTF_DIR = ROOT / "validators" / "gltf"
 REQUIRED = os.environ.get("MYOSOLID_REQUIRE_SOLVERS") == "1"
@@ -66,7 +68,7 @@ def ajv_verdicts(files, *, strict_profile: bool = False) -> dict:
     node = shutil.which("node")
     if not node or not (AJV_DIR / "node_modules" / "ajv").is_dir():
         missing("ajv", "npm ci --prefix validators/ajv; .ci/run does it")
-    cmd = [node, str(AJV_DIR / "validate.js"), "--schemas", str(ROOT / "schema" / "1.0")]
+    cmd = [node, str(AJV_DIR / "validate.js"), "--schemas", str(ROOT / "schema" / FORMAT_VERSION)]
     out = subprocess.run(cmd + (["--strict-profile"] if strict_profile else []) + [str(f) for f in files],
                          capture_output=True, text=True, timeout=120)
     if out.returncode != 0:

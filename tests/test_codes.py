@@ -28,6 +28,7 @@ import trimesh
 
 import myosolid as ms
 from myosolid._codes import CODES, PHASES, RAISED_PHASES, VALIDATION_PHASES
+from myosolid._versions import FORMAT_VERSION
 from myosolid.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -141,7 +142,7 @@ class TestRegistry:
     def test_raised_codes_are_well_formed(self, scanned):
         found, _ = scanned
         assert all(UPPER_SNAKE.match(c) for c in found), sorted(c for c in found if not UPPER_SNAKE.match(c))
-        prose = (ROOT / "spec" / "1.0" / "format.md").read_text(encoding="utf-8")
+        prose = (ROOT / "spec" / FORMAT_VERSION / "format.md").read_text(encoding="utf-8")
         assert set(VALIDATION_PHASES).isdisjoint(RAISED_PHASES) and set(PHASES) == {*VALIDATION_PHASES,
                                                                                         *RAISED_PHASES}
         for c in CODES.values():
@@ -329,6 +330,14 @@ def _(tmp, mp):
 def _(tmp, mp):
     side = trimesh.creation.box((5, 5, 30)).apply_translation((30, 0, 20))
     ms.slice_mesh(trimesh.util.concatenate([trimesh.creation.box((20, 20, 100)), side]), 10.0, multi_loop="refuse")
+
+
+@trigger("CONTOUR_BRANCHING_UNSUPPORTED")
+def _(tmp, mp):
+    from myosolid._contours import slice_branches
+    legs = [trimesh.creation.box((6, 6, 100)).apply_transform(trimesh.transformations.rotation_matrix(a, (0, 1, 0)))
+            for a in (0.3, -0.3)]                     # an X: two loops at both ends
+    slice_branches(trimesh.boolean.union(legs), 10.0)
 
 
 @trigger("CONTOUR_DEGENERATE")
@@ -699,6 +708,12 @@ TRIGGERED_ELSEWHERE = {
     "USD_ASSET_OUTSIDE": "tests/test_usd.py::test_untrusted_files_are_refused",
     "USD_SCHEMA_CHECK": "tests/test_usd.py::test_broken_stages_give_codes",
     "USD_VALIDATOR_WARNING": "tests/test_usd.py::test_validator_warnings_keep_their_severity",
+    "LINK_TARGET_MISSING": "tests/test_branches.py::test_broken_links_give_codes",
+    "LINK_SELF": "tests/test_branches.py::test_broken_links_give_codes",
+    "LINK_SHAPE": "tests/test_branches.py::test_broken_links_give_codes",
+    "LINK_OUT_OF_DOMAIN": "tests/test_branches.py::test_broken_links_give_codes",
+    "LINK_GAP": "tests/test_branches.py::test_a_moved_part_breaks_its_link",
+    "LINKS_VERSION": "tests/test_branches.py::test_links_need_version_1_1",
 }
 # Validation codes whose conformance case is being written: {code: "TODO(name): where it will be"}. An entry whose
 # code has reached the corpus fails test_pending_entries_are_still_pending, so that it is deleted.

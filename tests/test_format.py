@@ -19,6 +19,7 @@ from oracles import random_muscle as _random_muscle
 
 import myosolid as ms
 from myosolid import _validate as V
+from myosolid._versions import FORMAT_VERSION
 from myosolid.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,7 +140,7 @@ class TestSpecAndSchema:
     def test_every_spec_link_resolves(self):
         """Links to a spec file's anchor (``format.md#x``, ``(#x)``) name an ``<a id>`` that exists there."""
         import re
-        spec = ROOT / "spec" / "1.0"
+        spec = ROOT / "spec" / FORMAT_VERSION
         ids = {f.name: set(re.findall(r'<a id="([^"]+)"></a>', f.read_text())) for f in spec.glob("*.md")}
         checked = 0
         for f in [*spec.glob("*.md"), CORPUS / "README.md", ROOT / "validators" / "README.md", ROOT / "README.md"]:
@@ -154,25 +155,25 @@ class TestSpecAndSchema:
         """The spec's revision line and its #changes, the corpus README, the changelog and the reader's
         ``SPEC_REVISION`` name one revision."""
         from myosolid._versions import SPEC_REVISION
-        prose = (ROOT / "spec" / "1.0" / "format.md").read_text()
+        prose = (ROOT / "spec" / FORMAT_VERSION / "format.md").read_text()
         assert f"\nRevision {SPEC_REVISION} (" in prose
         assert f"\n**{SPEC_REVISION}** (" in prose.split('<a id="changes"></a>')[1]
         assert f"(revision {SPEC_REVISION})" in (CORPUS / "README.md").read_text().splitlines()[0]
         assert f"format revision {SPEC_REVISION}" in (ROOT / "CHANGELOG.md").read_text()
 
     def test_every_code_has_an_anchor(self):
-        prose = (ROOT / "spec" / "1.0" / "format.md").read_text()
+        prose = (ROOT / "spec" / FORMAT_VERSION / "format.md").read_text()
         for c in ms.CODES.values():
             assert f'<a id="{c.anchor}"></a>' in prose, \
-                f"{c.code}: its rule's anchor <a id=\"{c.anchor}\"></a> is not in spec/1.0/format.md; " \
+                f"{c.code}: its rule's anchor <a id=\"{c.anchor}\"></a> is not in spec/{FORMAT_VERSION}/format.md; " \
                 "write the rule there"
 
     def test_schemas_are_valid_and_versioned(self):
         for name in ("document", "strict", "report", "catalogue"):
             schema = json.loads(V.schema_path(name).read_text())
             jsonschema.Draft202012Validator.check_schema(schema)
-            assert "/1.0/" in schema["$id"] and schema["$id"].startswith("https://")
-            assert V.schema_path(name).parent.name == "1.0"
+            assert f"/{FORMAT_VERSION}/" in schema["$id"] and schema["$id"].startswith("https://")
+            assert V.schema_path(name).parent.name == FORMAT_VERSION
 
     def test_schema_is_resolved_locally(self, monkeypatch):
         import urllib.request
@@ -184,7 +185,7 @@ class TestSpecAndSchema:
         assert V.validate_file(CORPUS / "valid" / "nested.myosolid.json", strict=True).valid
 
     def test_spec_example_validates(self):
-        assert V.validate_file(ROOT / "spec" / "1.0" / "examples" / "minimal.myosolid.json", strict=True).valid
+        assert V.validate_file(ROOT / "spec" / FORMAT_VERSION / "examples" / "minimal.myosolid.json", strict=True).valid
 
 
 def _case_docs():
@@ -201,7 +202,7 @@ class TestSchemaVerdicts:
 
     def _published(self, name):
         from referencing import Registry, Resource
-        schemas = {n: json.loads((ROOT / "schema" / "1.0" / f"{n}.schema.json").read_text())
+        schemas = {n: json.loads((ROOT / "schema" / FORMAT_VERSION / f"{n}.schema.json").read_text())
                    for n in ("document", "strict")}
         reg = Registry().with_resources((s["$id"], Resource.from_contents(s)) for s in schemas.values())
         # patterns with ECMA-262 semantics, as JSON Schema asks (Python's `$` also matches before a final newline)
@@ -245,7 +246,8 @@ class TestSchemaVerdicts:
 
     def test_ajv_accepts_the_catalogue(self):
         from solvers import ajv_verdicts
-        docs = sorted((ROOT / "muscles").glob("*/*.myosolid.json")) + [ROOT / "spec/1.0/examples/minimal.myosolid.json"]
+        docs = sorted((ROOT / "muscles").glob("*/*.myosolid.json")) + [
+            ROOT / "spec" / FORMAT_VERSION / "examples" / "minimal.myosolid.json"]
         got = ajv_verdicts(docs, strict_profile=True)
         assert all(v["valid"] for v in got.values()), got
 

@@ -3,7 +3,7 @@
 Codes are stable UPPER_SNAKE strings: never renamed, never reused. A retired code
 stays here with ``deprecated=True``. Each has a phase, a default severity, a
 message template (``str.format`` fields filled from the issue's ``args``) and the
-anchor of its rule in ``spec/1.0/format.md``. The spec's code table is generated
+anchor of its rule in ``spec/1.1/format.md``. The spec's code table is generated
 from this registry (``spec/generate.py``) and a test keeps it fresh.
 """
 
@@ -74,7 +74,7 @@ _ENTRIES = [
     Code("SCHEMA_LENGTH", "schema", "error", "got {got} items; need {need}", "fields"),
     Code("SCHEMA_UNIQUE", "schema", "error", "the items must be unique", "fields"),
     Code("SCHEMA_UNKNOWN_MEMBER", "schema", "warning",
-         "the member \"{member}\" is not part of format 1.0 and is ignored", "unknown-members"),
+         "the member \"{member}\" is not part of format 1.1 and is ignored", "unknown-members"),
     Code("SCHEMA_OTHER", "schema", "error", "{reason}", "fields"),
     # semantic: what the schema cannot say
     Code("ARRAY_DATA_LENGTH", "semantic", "error", "shape {shape} holds {need} values; data has {got}", "arrays"),
@@ -129,6 +129,18 @@ _ENTRIES = [
     Code("NESTING_MULTIPLE_PARENTS", "semantic", "error",
          "the solid \"{id}\" is nested in both \"{first}\" and \"{second}\"; a child has one parent", "nesting"),
     Code("NESTING_CYCLE", "semantic", "error", "nesting links form a cycle: {cycle}", "nesting"),
+    Code("LINK_TARGET_MISSING", "semantic", "error", "the link's solid {role} \"{id}\" names no solid", "links"),
+    Code("LINK_SELF", "semantic", "error", "the solid \"{id}\" is linked to itself", "links"),
+    Code("LINK_SHAPE", "semantic", "error",
+         "link parameters have shapes {a} and {b}; need two arrays of shape [P, 3] with the same P >= 1", "links"),
+    Code("LINK_OUT_OF_DOMAIN", "semantic", "error",
+         "{count} link parameters lie outside [0, 1]^3, the first {value}", "links"),
+    Code("LINK_GAP", "semantic", "error",
+         "the linked solids \"{a}\" and \"{b}\" are {gap:.3g} mm apart at common point {index}; they must coincide "
+         "(within {limit:g} mm)", "links"),
+    Code("LINKS_VERSION", "version", "warning",
+         "the document has links, which format 1.1 added, but says format_version {got} and min_reader_version "
+         "{min}: a 1.0 reader would ignore them; write 1.1 for both", "links"),
     Code("NESTING_SHAPE", "semantic", "error", "nesting parameters have shape {got}; need {need}", "nesting"),
     Code("NESTING_OUT_OF_DOMAIN", "semantic", "error",
          "{count} nested parameters lie outside the parent's domain [0, 1]^3 (first: {value})", "nesting"),
@@ -235,6 +247,9 @@ _ENTRIES = [
     Code("CONTOUR_MULTI_LOOP", "library", "error",
          "a slicing plane cuts the mesh in several loops and the policy is to refuse; keep the largest loop "
          "(--multi-loop largest) or reconstruct the pieces separately", "reconstruction"),
+    Code("CONTOUR_BRANCHING_UNSUPPORTED", "library", "error",
+         "the sections split in a way the branch policy does not model (at both ends, again inside a branch, "
+         "merging back, or a trunk under 3 levels); keep the largest loop (--multi-loop largest)", "reconstruction"),
     Code("CONTOUR_DEGENERATE", "library", "error",
          "a contour encloses no area, or the first and last contours share a centroid, so they make no stack; "
          "pass closed, non-degenerate loops stacked along an axis", "reconstruction"),

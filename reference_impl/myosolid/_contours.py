@@ -19,9 +19,12 @@ import numpy as np
 from ._errors import ParameterError, ReconstructionError
 from ._typing import FloatArray
 
-__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "MULTI_LOOP_POLICIES"]
+__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "MULTI_LOOP_POLICIES",
+           "BranchedStack", "slice_branches", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
+FRAGMENT_SHARE = 0.1      # branch policy: a loop under this share of its level's largest is a fragment
+MIN_BRANCH_LEVELS = 2     # branch policy: a branch needs loops at this many levels past the split
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
@@ -167,6 +170,25 @@ class ContourStack:
     events: list[dict] = field(default_factory=list)
 
 
+def _levels(mesh, spacing: float, axis: str, end_offset: float):
+    """Vertices, edges, face edges and the slice heights (see :func:`slice_mesh`), checked."""
+    if axis not in _AXES:
+        raise ParameterError(f"axis: got {axis!r}; need one of x, y, z")
+    spacing = float(spacing)
+    if not np.isfinite(spacing) or spacing <= 0:
+        raise ParameterError(f"spacing: got {spacing}; need a positive number of mm")
+    a = _AXES[axis]
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    lo, hi = float(v[:, a].min()), float(v[:, a].max())
+    if hi - lo < 3 * spacing:
+        raise ReconstructionError(f"the mesh is {hi - lo:.1f} mm long along {axis}; need at least 3 spacings "
+                                  f"({3 * spacing} mm) for a stack of contours", code="CONTOUR_TOO_FEW")
+    inner = np.arange(np.ceil((lo + end_offset) / spacing) * spacing, hi - end_offset, spacing)
+    inner = inner[(inner > lo + end_offset + 0.25 * spacing) & (inner < hi - end_offset - 0.25 * spacing)]
+    heights = np.concatenate([[lo + end_offset], inner, [hi - end_offset]])
+    return v, np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges), heights
+
+
 def slice_mesh(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5,
                multi_loop: str = "largest") -> ContourStack:
     """Slice a closed mesh into axial contours.
@@ -189,24 +211,10 @@ def slice_mesh(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5
     -------
     ContourStack
     """
-    if axis not in _AXES:
-        raise ParameterError(f"axis: got {axis!r}; need one of x, y, z")
     if multi_loop not in MULTI_LOOP_POLICIES:
         raise ParameterError(f"multi_loop: got {multi_loop!r}; need one of {', '.join(MULTI_LOOP_POLICIES)}")
-    spacing = float(spacing)
-    if not np.isfinite(spacing) or spacing <= 0:
-        raise ParameterError(f"spacing: got {spacing}; need a positive number of mm")
     a = _AXES[axis]
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    lo, hi = float(v[:, a].min()), float(v[:, a].max())
-    if hi - lo < 3 * spacing:
-        raise ReconstructionError(f"the mesh is {hi - lo:.1f} mm long along {axis}; need at least 3 spacings "
-                                  f"({3 * spacing} mm) for a stack of contours", code="CONTOUR_TOO_FEW")
-    inner = np.arange(np.ceil((lo + end_offset) / spacing) * spacing, hi - end_offset, spacing)
-    inner = inner[(inner > lo + end_offset + 0.25 * spacing) & (inner < hi - end_offset - 0.25 * spacing)]
-    heights = np.concatenate([[lo + end_offset], inner, [hi - end_offset]])
-    edges = np.asarray(mesh.edges_unique)
-    face_edges = np.asarray(mesh.faces_unique_edges)
+    v, edges, face_edges, heights = _levels(mesh, spacing, axis, end_offset)
     contours, events, keep_h = [], [], []
     for h in heights:
         loops = loops_at(v, edges, face_edges, a, float(h))
@@ -228,3 +236,117 @@ def slice_mesh(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5
         raise ReconstructionError(f"only {len(contours)} planes cut the mesh; need at least 3",
                                   code="CONTOUR_TOO_FEW")
     return ContourStack(contours, np.array(keep_h), a, events)
+
+
+@dataclass
+class BranchedStack:
+    """A stack that splits: one loop a level on the trunk's side, one chain of loops per branch past it.
+
+    Attributes
+    ----------
+    trunk : ContourStack
+        The single-loop levels, in increasing height; its level nearest the branches is the split level.
+    branches : list of ContourStack
+        Each branch's loops from the first level past the split on, in increasing distance from it.
+    split_height : float
+        The trunk's level nearest the branches (mm).
+    trunk_end : {"low", "high"}
+        The end of the axis the trunk holds.
+    events : list of dict
+        Fragments dropped and branches too short to keep, level by level.
+    """
+
+    trunk: ContourStack
+    branches: list[ContourStack]
+    split_height: float
+    trunk_end: str
+    events: list[dict] = field(default_factory=list)
+
+
+def _centroid(loop: FloatArray, axis: int) -> FloatArray:
+    return np.delete(np.asarray(loop).mean(axis=0), axis)
+
+
+def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5) -> BranchedStack:
+    """Slice a closed mesh that may split into branches (heads): the ``branch`` multi-loop policy.
+
+    Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Past the
+    last level with one loop, each loop of the next level starts a branch, followed level by level by the
+    nearest centroid (one loop per branch; a branch may end, none may start or merge). A branch with loops
+    at fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than two branches left
+    the stack does not split (``branches`` is empty and ``trunk`` holds every level, the kept branch's
+    loops included).
+
+    Raises
+    ------
+    ReconstructionError
+        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split at both ends, split again inside a
+        branch or merge back (a handle); ``CONTOUR_TOO_FEW`` as :func:`slice_mesh`.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    a = _AXES.get(axis, -1)
+    v, edges, face_edges, heights = _levels(mesh, spacing, axis, end_offset)
+    events: list[dict] = []
+    levels: list[tuple[float, list[FloatArray]]] = []
+    for h in heights:
+        loops = loops_at(v, edges, face_edges, a, float(h))
+        if not loops:
+            continue
+        areas = np.array([abs(loop_area(lp, a)) for lp in loops])
+        keep = areas >= FRAGMENT_SHARE * areas.max()
+        if not keep.all():
+            events.append({"height_mm": float(h), "loops": len(loops), "dropped_area_mm2": float(areas[~keep].sum()),
+                           "kept_loops": int(keep.sum()), "policy": "fragment"})
+        order = np.argsort(-areas[keep], kind="stable")
+        levels.append((float(h), [loops[i] for i in np.flatnonzero(keep)[order]]))
+    counts = [len(lv[1]) for lv in levels]
+    if len(levels) < 3:
+        raise ReconstructionError(f"only {len(levels)} planes cut the mesh; need at least 3", code="CONTOUR_TOO_FEW")
+    if counts[0] > 1 and counts[-1] > 1:
+        raise ReconstructionError(
+            f"the mesh splits at both ends ({axis} = {levels[0][0]:.1f} and {levels[-1][0]:.1f} mm have "
+            f"{counts[0]} and {counts[-1]} loops): one trunk with branches at one end is supported; use "
+            "--multi-loop largest to keep the largest loop", code="CONTOUR_BRANCHING_UNSUPPORTED")
+    trunk_end = "low" if counts[0] == 1 else "high"
+    seq = levels if trunk_end == "low" else levels[::-1]
+    first = next((i for i, c in enumerate(counts if trunk_end == "low" else counts[::-1]) if c > 1), None)
+
+    def single(lv):
+        hs = np.array([h for h, _ in lv])
+        o = np.argsort(hs)
+        return ContourStack([lv[i][1][0] for i in o], hs[o], a, events)
+
+    if first is None:
+        return BranchedStack(single(levels), [], float("nan"), trunk_end, events)
+    if first < 3:
+        raise ReconstructionError(
+            f"the mesh splits {first} level(s) from its {trunk_end} end ({axis} = {seq[first][0]:.1f} mm): the trunk "
+            "needs at least 3 levels of one loop; use --multi-loop largest", code="CONTOUR_BRANCHING_UNSUPPORTED")
+    chains: list[list[tuple[float, FloatArray]]] = [[(seq[first][0], lp)] for lp in seq[first][1]]
+    alive = list(range(len(chains)))
+    for h, loops in seq[first + 1:]:
+        if len(loops) > len(alive):
+            raise ReconstructionError(
+                f"at {axis} = {h:.1f} mm the branches have {len(loops)} loops where the level before had "
+                f"{len(alive)}: a branch that splits again or a handle; use --multi-loop largest",
+                code="CONTOUR_BRANCHING_UNSUPPORTED")
+        prev = np.array([_centroid(chains[c][-1][1], a) for c in alive])
+        here = np.array([_centroid(lp, a) for lp in loops])
+        rows, cols = linear_sum_assignment(np.linalg.norm(prev[:, None] - here[None], axis=-1))
+        nxt = []
+        for r, c in zip(rows, cols, strict=True):
+            chains[alive[r]].append((h, loops[c]))
+            nxt.append(alive[r])
+        alive = sorted(nxt)
+    kept = [ch for ch in chains if len(ch) >= MIN_BRANCH_LEVELS]
+    for ch in chains:
+        if len(ch) < MIN_BRANCH_LEVELS:
+            events.append({"height_mm": ch[0][0], "levels": len(ch), "policy": "branch too short",
+                           "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for _, lp in ch))})
+    trunk = [(h, lps[:1]) for h, lps in seq[:first]]
+    if len(kept) < 2:
+        rest = [(h, [lp]) for h, lp in (kept[0] if kept else [])]
+        return BranchedStack(single(trunk + rest), [], float("nan"), trunk_end, events)
+    branches = [ContourStack([lp for _, lp in ch], np.array([h for h, _ in ch]), a, events) for ch in kept]
+    return BranchedStack(single(trunk), branches, float(seq[first - 1][0]), trunk_end, events)

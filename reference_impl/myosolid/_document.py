@@ -25,10 +25,10 @@ from ._solid import BSplineSolid
 from ._typing import FloatArray
 from ._validate import validate_document, validate_file
 from ._version import __version__
-from ._versions import FORMAT_VERSION
+from ._versions import BASE_VERSION, FORMAT_VERSION, LINKS_VERSION
 
 __all__ = [
-    "SolidRecord", "NestingLink", "Muscle", "DocumentError",
+    "SolidRecord", "NestingLink", "CommonPointsLink", "Muscle", "DocumentError",
     "load", "save", "to_document", "from_document", "build_muscle", "document_error", "dumps", "canonical_order",
 ]
 
@@ -88,6 +88,20 @@ class NestingLink:
 
 
 @dataclass
+class CommonPointsLink:
+    """Two solids that share points (format 1.1 ``links``): ``a(a_parameters[i]) == b(b_parameters[i])``.
+
+    A branched muscle's trunk and each branch share the points of the branch's cap at the split; when
+    one part deforms, the other's shared samples follow (``_nesting.CommonPoints``).
+    """
+
+    a: str
+    b: str
+    a_parameters: FloatArray
+    b_parameters: FloatArray
+
+
+@dataclass
 class Muscle:
     """A loaded muscle document.
 
@@ -96,6 +110,8 @@ class Muscle:
     solids : dict of str to SolidRecord
         In document order.
     nesting : list of NestingLink
+    links : list of CommonPointsLink
+        Solids joined at common points (format 1.1).
     muscle : dict
         ``name``, and optionally ``side``, ``species``, ``fma_id``, ``subject``.
     frame : dict
@@ -108,6 +124,7 @@ class Muscle:
     frame: dict[str, Any] = field(default_factory=lambda: {"description": "unspecified"})
     provenance: dict[str, Any] | None = None
     nesting: list[NestingLink] = field(default_factory=list)
+    links: list[CommonPointsLink] = field(default_factory=list)
     units: str = "mm"
     generator: str = f"myosolid {__version__}"
     format_version: str = FORMAT_VERSION
@@ -139,11 +156,12 @@ def _unarray(obj: dict) -> np.ndarray:
 
 # ------------------------------------------------------------- to/from dicts
 def to_document(muscle: Muscle) -> dict:
-    """The muscle as a plain JSON-ready dict (format 1.0)."""
+    """The muscle as a plain JSON-ready dict: format 1.0, or 1.1 (which 1.1 readers need) with links."""
+    version = LINKS_VERSION if muscle.links else BASE_VERSION
     doc: dict[str, Any] = {
         "format": "myosolid",
-        "format_version": FORMAT_VERSION,
-        "min_reader_version": "1.0",
+        "format_version": version,
+        "min_reader_version": version,
         "generator": muscle.generator,
         "units": muscle.units,
         "frame": copy.deepcopy(muscle.frame),
@@ -178,6 +196,9 @@ def to_document(muscle: Muscle) -> dict:
     if muscle.nesting:
         doc["nesting"] = [{"child": n.child, "parent": n.parent, "stores": n.stores,
                            "parameters": _array(n.parameters)} for n in muscle.nesting]
+    if muscle.links:
+        doc["links"] = [{"a": k.a, "b": k.b, "a_parameters": _array(k.a_parameters),
+                         "b_parameters": _array(k.b_parameters)} for k in muscle.links]
     if muscle.extensions_used:
         doc["extensions_used"] = list(muscle.extensions_used)
     if muscle.extensions_required:
@@ -225,8 +246,10 @@ def build_muscle(doc: dict) -> Muscle:
             extras=entry.get("extras"))
     nesting = [NestingLink(n["child"], n["parent"], n["stores"], _unarray(n["parameters"]))
                for n in doc.get("nesting", [])]
+    links = [CommonPointsLink(k["a"], k["b"], _unarray(k["a_parameters"]), _unarray(k["b_parameters"]))
+             for k in doc.get("links", [])]
     return Muscle(solids=solids, muscle=doc["muscle"], frame=doc["frame"], provenance=doc.get("provenance"),
-                  nesting=nesting, units=doc["units"], generator=doc["generator"],
+                  nesting=nesting, links=links, units=doc["units"], generator=doc["generator"],
                   format_version=doc["format_version"], extensions_used=list(doc.get("extensions_used", [])),
                   extensions_required=list(doc.get("extensions_required", [])), extras=doc.get("extras"))
 
@@ -234,7 +257,7 @@ def build_muscle(doc: dict) -> Muscle:
 # ------------------------------------------------------------ canonical JSON
 _KEY_ORDER = {
     "": ["format", "format_version", "min_reader_version", "generator", "units", "frame", "muscle", "provenance",
-         "solids", "nesting", "extensions_used", "extensions_required", "extras"],
+         "solids", "nesting", "links", "extensions_used", "extensions_required", "extras"],
     "frame": ["description", "axes", "handedness"],
     "axes": ["x", "y", "z"],
     "muscle": ["name", "side", "species", "fma_id", "subject"],
@@ -247,6 +270,7 @@ _KEY_ORDER = {
     "samples": ["parameters", "points"],
     "fibres": ["direction", "group"],
     "nesting": ["child", "parent", "stores", "parameters"],
+    "link": ["a", "b", "a_parameters", "b_parameters"],
 }
 
 
@@ -290,7 +314,7 @@ def _child_kind(kind: str, key: str) -> str:
         return key
     if kind == "solid" and key == "control_points":
         return "array"
-    if kind in ("samples",) or (kind == "nesting" and key == "parameters"):
+    if kind in ("samples",) or (kind == "nesting" and key == "parameters") or kind == "link":
         return "array"
     return "free"
 
@@ -312,6 +336,8 @@ def _write(x, kind: str, indent: int, out: list[str], row: int = 0) -> None:
                 _write_list(v, "solid", indent + 1, out)
             elif kind == "" and k == "nesting":
                 _write_list(v, "nesting", indent + 1, out)
+            elif kind == "" and k == "links":
+                _write_list(v, "link", indent + 1, out)
             elif kind == "provenance" and k == "sources":
                 _write_list(v, "source", indent + 1, out)
             else:

@@ -23,7 +23,7 @@ from ._document import Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._fit import Fit, fit_solid
 from ._frames import frame_direction
-from ._solid import BSplineSolid, sample_residual
+from ._solid import BSplineSolid, JacobianCertificate, sample_residual
 from ._surfaces import BSplineSurface
 from ._tessellate import BoundaryTessellation
 from ._typing import FloatArray
@@ -31,7 +31,8 @@ from ._version import __version__
 
 __all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
            "DEFAULT_DEGREE", "DEFAULT_TOLERANCE_MM", "choose_lattice", "LatticeChoice", "contour_knots",
-           "plane_distances"]
+           "plane_distances", "fit_stack", "StackFit", "origin_end", "lattice_record", "sample_solid_surface",
+           "sample_mesh"]
 
 DEFAULT_SHAPE_V = 24
 DEFAULT_DEGREE = (2, 3, 3)
@@ -117,13 +118,13 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     return best_p, best_d
 
 
-def _sample_mesh(mesh, n: int, seed: int) -> np.ndarray:
+def sample_mesh(mesh, n: int, seed: int) -> np.ndarray:
     import trimesh
     pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
     return np.asarray(pts)
 
 
-def _sample_solid_surface(tess: BoundaryTessellation, solid: BSplineSolid, n: int, seed: int):
+def sample_solid_surface(tess: BoundaryTessellation, solid: BSplineSolid, n: int, seed: int):
     """Points uniformly by area on the solid's exact boundary (triangles by area, then exact evaluation)."""
     rng = np.random.default_rng(seed)
     v, f = tess.positions, tess.faces
@@ -156,8 +157,8 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
                                                                                   samples)
     nv = solid.shape[1]
     tess = BoundaryTessellation(solid, (4, 8 * nv, 8 * (solid.shape[2] - solid.degree[2])))
-    sp, suvw = _sample_solid_surface(tess, solid, n_surface, seed)
-    mp = _sample_mesh(mesh, n_surface, seed + 1)
+    sp, suvw = sample_solid_surface(tess, solid, n_surface, seed)
+    mp = sample_mesh(mesh, n_surface, seed + 1)
     _, d_solid_to_mesh = closest_points(mesh, sp)
     bmesh = tess.mesh()
     _, d_mesh_to_solid = closest_points(bmesh, mp)
@@ -318,12 +319,17 @@ def _size(n_v: int, planes: int, n_u: int = 5) -> int:
 
 
 class _Sections:
-    """The mesh's loop at a plane, by the stack's multi-loop policy (events recorded), cut once per height."""
+    """The mesh's loop at a plane, by the stack's multi-loop policy (events recorded), cut once per height.
 
-    def __init__(self, mesh, stack: ContourStack, multi_loop: str) -> None:
+    ``pick(h, loops, areas)`` chooses the loop (an index, or None for no loop there); the default is the
+    largest. A branch of a branched muscle picks its own loop (``_branches``).
+    """
+
+    def __init__(self, mesh, stack: ContourStack, multi_loop: str, pick=None) -> None:
         self.v = np.asarray(mesh.vertices)
         self.e, self.fe = np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
         self.axis, self.policy, self.events = stack.axis, multi_loop, stack.events
+        self.pick = pick
         self.cut: dict = {}
 
     def __call__(self, h: float):
@@ -332,8 +338,9 @@ class _Sections:
             self.cut[h] = None
             if loops:
                 areas = [abs(loop_area(lp, self.axis)) for lp in loops]
-                best = int(np.argmax(areas))
-                self.cut[h] = (loops, areas, best)
+                best = int(np.argmax(areas)) if self.pick is None else self.pick(float(h), loops, areas)
+                if best is not None:
+                    self.cut[h] = (loops, areas, best)
         got = self.cut[h]
         return None if got is None else got[0][got[2]]
 
@@ -341,7 +348,7 @@ class _Sections:
         """The loop at h as a contour of the stack: the policy applies (a refusal raises, as slicing does)."""
         loop = self(h)
         loops, areas, best = self.cut[h]
-        if len(loops) > 1:
+        if len(loops) > 1 and self.pick is None:
             if self.policy == "refuse":
                 raise ReconstructionError(
                     f"the plane {'xyz'[self.axis]} = {h:.2f} mm (inserted by the lattice search) cuts the mesh in "
@@ -354,7 +361,7 @@ class _Sections:
 
 
 def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: str = "largest",
-                   degree=DEFAULT_DEGREE, say=None, _sections: _Sections | None = None) -> LatticeChoice:
+                   degree=DEFAULT_DEGREE, say=None, pick=None, _sections: _Sections | None = None) -> LatticeChoice:
     """Ring resolution and contour planes (w knots) meeting ``tolerance`` with the fewest control points.
 
     ``tolerance`` is the p95 of the two-sided distance to the mesh, measured in the contour planes and
@@ -368,10 +375,11 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: s
     when the targets are met, nothing is left to refine, or the next step would pass
     ``MAX_CONTROL_POINTS``; ``met`` is False then and ``stopped`` says why. A stack of fewer contours
     than the w degree + 1 first gets planes in its widest gaps (one basis function per contour).
+    ``pick(h, loops, areas)`` chooses the mesh's loop at an inserted or measured plane (default: the largest).
     """
     say = say or (lambda m: None)
     a = stack.axis
-    sections = _sections or _Sections(mesh, stack, multi_loop)
+    sections = _sections or _Sections(mesh, stack, multi_loop, pick)
     heights, contours = [float(h) for h in stack.heights], list(stack.contours)
     inserted: list[float] = []
     while len(heights) < degree[2] + 1:
@@ -487,11 +495,11 @@ def _tolerance(tolerance, shape) -> float:
 
 
 def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *, multi_loop: str = "largest",
-                repairs: int = 6):
+                repairs: int = 6, pick=None):
     """The solid on a chosen lattice; a fold inserts a contour plane in the gap holding it (up to ``repairs``)."""
     tries: list[dict] = []
     maps: dict = {}
-    sections = _Sections(mesh, stack, multi_loop)
+    sections = _Sections(mesh, stack, multi_loop, pick)
     a = stack.axis
     arc = None
     while True:
@@ -525,7 +533,7 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
         say(f"fit: det J folds at {'xyz'[a]} = {h:.1f} mm; a contour plane inserted at {mid:.1f} mm")
 
 
-def _lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, tries) -> dict:
+def lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, tries) -> dict:
     return {"tolerance_mm": tol, "target": {"p95_mm": tol, "mean_mm": tol / 3},
             "ring_points": choice.ring_points, "ring_spacing": f"curvature {CURVATURE_SPACING:g}",
             "planes": len(choice.heights), "inserted_planes_mm": sorted(choice.inserted),
@@ -589,6 +597,63 @@ def origin_end(origin: str, frame: dict | None, axis: str) -> tuple[str, str, st
     return end, f"{want} origin from the frame (+{axis} {sense}): the {end} end of {axis}", want
 
 
+@dataclass
+class StackFit:
+    """One solid fitted through a contour stack (:func:`fit_stack`)."""
+
+    solid: BSplineSolid
+    fit: Fit
+    samples: np.ndarray
+    cvsf: ContourCVSF
+    stack: ContourStack      # with the planes the lattice search inserted
+    cert: JacobianCertificate
+    choice: LatticeChoice | None
+    tries: list
+
+
+def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None = None, degree=DEFAULT_DEGREE,
+              multi_loop: str = "largest", pick=None, say=None, label: str = "") -> StackFit:
+    """Fit one solid through a contour stack of ``mesh``: lattice by ``tolerance``, or the fixed ``shape``.
+
+    ``pick`` chooses the mesh's loop at planes the search inserts (see :func:`choose_lattice`); ``label``
+    names the part in messages. Raises ``RECONSTRUCT_FOLDED`` when the certificate finds a fold.
+    """
+    say = say or (lambda m: None)
+    axis = "xyz"[stack.axis]
+    tol = _tolerance(tolerance, shape)
+    choice = None
+    if shape is None:
+        choice = choose_lattice(mesh, stack, tol, multi_loop=multi_loop, degree=degree, say=say, pick=pick)
+        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
+        solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say, multi_loop=multi_loop,
+                                                             pick=pick)
+        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
+    else:
+        if isinstance(shape, str):
+            cvsf = ContourCVSF(stack.contours, ring_points=DEFAULT_SHAPE_V)
+            shape = default_shape(cvsf)
+        else:
+            cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]), interior_points=int(shape[1]))
+        solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
+        cert = solid.jacobian_certificate()
+        tries = []
+    bad = np.flatnonzero(cvsf.star_margins < 0)
+    how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
+        f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
+        f"{', '.join(f'{stack.heights[i]:.0f}' for i in bad[:6])} mm, no point sees whole)")
+    say(f"CVSF: {cvsf.n_contours} contours, {cvsf.ring_points} points a ring, {how}")
+    say(f"fit: lattice {'x'.join(map(str, solid.shape))} ({solid.n_control_points} control points), steps "
+        f"{', '.join(fit.steps)}")
+    if cert.status == "folded":
+        where = np.round(cert.where, 3).tolist()
+        height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
+        raise ReconstructionError(
+            f"{label}the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm: the "
+            "contours there cannot be spanned without folding (e.g. a split or twisted section); try --multi-loop "
+            "refuse to see split levels, or another lattice (--tolerance, --shape)", code="RECONSTRUCT_FOLDED")
+    return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries)
+
+
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
                      tolerance: float | None = None, multi_loop: str = "largest", report: bool = True,
                      n_surface: int = 20000, seed: int = 0,
@@ -642,35 +707,9 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     say(f"orientation: {how_origin} (w = 0)")
     say(f"contours: {len(stack.contours)} planes every {spacing:g} mm along {axis}"
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
-    choice = None
-    if shape is None:
-        choice = choose_lattice(mesh, stack, tol, multi_loop=multi_loop, degree=degree, say=say)
-        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
-        solid, fit, samples, cvsf, cert, tries = _fit_chosen(mesh, stack, choice, degree, say, multi_loop=multi_loop)
-        stack = ContourStack(choice.contours, np.array(choice.heights), stack.axis, stack.events)
-    else:
-        if isinstance(shape, str):
-            cvsf = ContourCVSF(stack.contours, ring_points=DEFAULT_SHAPE_V)
-            shape = default_shape(cvsf)
-        else:
-            cvsf = ContourCVSF(stack.contours, ring_points=int(shape[1]), interior_points=int(shape[1]))
-        solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
-        cert = solid.jacobian_certificate()
-        tries = []
-    bad = np.flatnonzero(cvsf.star_margins < 0)
-    how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
-        f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
-        f"{', '.join(f'{stack.heights[i]:.0f}' for i in bad[:6])} mm, no point sees whole)")
-    say(f"CVSF: {cvsf.n_contours} contours, {cvsf.ring_points} points a ring, {how}")
-    say(f"fit: lattice {'x'.join(map(str, solid.shape))} ({solid.n_control_points} control points), steps "
-        f"{', '.join(fit.steps)}")
-    if cert.status == "folded":
-        where = np.round(cert.where, 3).tolist()
-        height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
-        raise ReconstructionError(
-            f"the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm: the contours "
-            "there cannot be spanned without folding (e.g. a split or twisted section); try --multi-loop refuse to "
-            "see split levels, or another lattice (--tolerance, --shape)", code="RECONSTRUCT_FOLDED")
+    sf = fit_stack(mesh, stack, shape=shape, tolerance=tolerance, degree=degree, multi_loop=multi_loop, say=say)
+    solid, fit, samples, cvsf, stack, cert, choice, tries = (sf.solid, sf.fit, sf.samples, sf.cvsf, sf.stack, sf.cert,
+                                                             sf.choice, sf.tries)
     rep = {}
     if report:
         rep = fit_report(solid, mesh, stack=stack, samples=samples, fit=fit, n_surface=n_surface, seed=seed,
@@ -681,10 +720,11 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
             f"{100 * rep['mid_plane_areas']['median_relative_error']:.2f} %; det J {rep['jacobian']['status']}"
             + (" (the certificate neither proved det J > 0 nor found a fold within its subdivision budget)"
                if rep["jacobian"]["status"] == "undecided" else ""))
-    rep_params = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape), "degree": list(solid.degree),
+    rep_params: dict = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape),
+                        "degree": list(solid.degree),
                   "multi_loop": multi_loop, "radial": cvsf.radial, "origin_end": end, "origin_decided": how_origin}
     if choice is not None:
-        rep_params["lattice"] = _lattice_record(choice, tol, solid, tries)
+        rep_params["lattice"] = lattice_record(choice, tol, solid, tries)
         if report:
             d = rep["surface_distance"]["both"]
             met = bool(d["p95_mm"] <= tol and d["mean_mm"] <= tol / 3)

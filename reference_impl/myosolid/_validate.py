@@ -58,13 +58,14 @@ SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
     "MIT", "BSD-3-Clause", "Apache-2.0", "ODbL-1.0", "PDDL-1.0", "LicenseRef-proprietary",
 }
-SPEC = "spec/1.0/format.md"
-SPEC_URL = "https://myosolid.org/spec/1.0/format.md"   # where the spec is published (the schemas' $id base)
+SPEC = f"spec/{FORMAT_VERSION}/format.md"
+SPEC_URL = f"https://myosolid.org/spec/{FORMAT_VERSION}/format.md"   # where the spec is published
 
 
 def schema_path(name: str = "document") -> Path:
-    """Path of a bundled schema file of format 1.0 (``document``, ``strict``, ``report`` or ``catalogue``)."""
-    return Path(__file__).parent / "schemas" / "1.0" / f"{name}.schema.json"
+    """Path of a bundled schema file of the current format (``document``, ``strict``, ``report`` or
+    ``catalogue``); older documents are migrated before the schema sees them."""
+    return Path(__file__).parent / "schemas" / FORMAT_VERSION / f"{name}.schema.json"
 
 
 @cache
@@ -297,7 +298,7 @@ def _check_tree(doc, col: Collector) -> bool:
                 continue
             inner = [(v, f"{ptr}/{i}") for i, v in enumerate(node) if isinstance(v, (dict, list, str))]
             limit = LIMITS["list_containers"] if inner else LIMITS["list_items"]
-            if ptr in ("/solids", "/nesting"):
+            if ptr in ("/solids", "/nesting", "/links"):
                 limit = LIMITS["solids"]
             if len(node) > limit:
                 col.add("LIST_TOO_LONG", ptr, size=len(node), limit=limit)
@@ -403,6 +404,8 @@ def _check_version(doc: dict, col: Collector) -> bool:
             col.add("MIN_READER_VERSION_UNMET", "/min_reader_version", needed=doc["min_reader_version"],
                     supported=FORMAT_VERSION)
             return False
+    if "links" in doc and (v < (1, 1) or (parse_version(doc.get("min_reader_version")) or (0, 0)) < (1, 1)):
+        col.add("LINKS_VERSION", "/links", got=doc["format_version"], min=doc.get("min_reader_version"))
     used = doc.get("extensions_used", [])
     required = doc.get("extensions_required", [])
     ok = True
@@ -459,6 +462,9 @@ def _stub_arrays(doc: dict, col: Collector) -> dict:
     if isinstance(doc.get("nesting"), list):
         out["nesting"] = [dict(n, parameters=check(n["parameters"], f"/nesting/{i}/parameters"))
                           if isinstance(n, dict) and "parameters" in n else n for i, n in enumerate(doc["nesting"])]
+    if isinstance(doc.get("links"), list):
+        out["links"] = [dict(k, **{key: check(k[key], f"/links/{i}/{key}") for key in ("a_parameters", "b_parameters")
+                                   if key in k}) if isinstance(k, dict) else k for i, k in enumerate(doc["links"])]
     return out
 
 
@@ -493,6 +499,9 @@ def _integers(doc: dict) -> dict:
     if isinstance(doc.get("nesting"), list):
         out["nesting"] = [dict(n, parameters=arr(n.get("parameters"))) if isinstance(n, dict) else n
                           for n in doc["nesting"]]
+    if isinstance(doc.get("links"), list):
+        out["links"] = [dict(k, a_parameters=arr(k.get("a_parameters")), b_parameters=arr(k.get("b_parameters")))
+                        if isinstance(k, dict) else k for k in doc["links"]]
     return out
 
 
@@ -708,6 +717,48 @@ def _check_jacobian(ptr: str, solid, col: Collector, certify: str) -> None:
                 nodes=nodes, budget=budget)
 
 
+LINK_GAP_LIMIT_MM = 1e-6   # common points must coincide this closely (#links); writers reach rounding
+
+
+def _check_links(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
+    for i, k in enumerate(doc.get("links") or []):
+        ptr = f"/links/{i}"
+        ok = True
+        for role in ("a", "b"):
+            if k[role] not in shapes:
+                col.add("LINK_TARGET_MISSING", f"{ptr}/{role}", role=role, id=k[role])
+                ok = False
+        if not ok:
+            continue
+        if k["a"] == k["b"]:
+            col.add("LINK_SELF", f"{ptr}/b", id=k["b"])
+            continue
+        pa = _array_ok(k["a_parameters"], f"{ptr}/a_parameters", col)
+        pb = _array_ok(k["b_parameters"], f"{ptr}/b_parameters", col)
+        if pa is None or pb is None:
+            continue
+        if pa.ndim != 2 or pa.shape[1] != 3 or pa.shape != pb.shape or not len(pa):
+            col.add("LINK_SHAPE", f"{ptr}/b_parameters/shape", a=list(pa.shape), b=list(pb.shape))
+            continue
+        flat = np.vstack([pa, pb])
+        bad = np.flatnonzero(np.any(~((flat >= 0.0) & (flat <= 1.0)), axis=1))
+        if bad.size:
+            side, row = ("a", int(bad[0])) if bad[0] < len(pa) else ("b", int(bad[0]) - len(pa))
+            col.add("LINK_OUT_OF_DOMAIN", f"{ptr}/{side}_parameters/data/{3 * row}", count=int(bad.size),
+                    value=flat[bad[0]].tolist())
+            continue
+        if k["a"] in solids and k["b"] in solids:
+            try:
+                gap = np.linalg.norm(solids[k["a"]].evaluate(pa) - solids[k["b"]].evaluate(pb), axis=1)
+            except Exception as exc:  # never raise on a document
+                col.add("INTERNAL_CHECK_ERROR", ptr, reason=f"{type(exc).__name__}: {exc}")
+                continue
+            worst = int(np.argmax(gap))
+            if not gap[worst] <= LINK_GAP_LIMIT_MM:
+                col.add("LINK_GAP", f"{ptr}/b_parameters/data/{3 * worst}", a=k["a"], b=k["b"],
+                        gap=float(gap[worst]), index=worst, limit=LINK_GAP_LIMIT_MM)
+
+
 def _check_nesting(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
     links = doc.get("nesting") or []
     parent_of: dict[str, tuple[str, int]] = {}
@@ -799,6 +850,8 @@ def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
             solids[sid] = solid
     if not col.has("/nesting") and not _schema_blocks(col, nesting=True):
         _check_nesting(doc, shapes, solids, col)
+    if not col.has("/links") and not _schema_blocks(col, nesting=True):
+        _check_links(doc, shapes, solids, col)
     if not any(i.severity == "error" for i in col.items.values()):
         for check in _DOCUMENT_CHECKS:
             try:

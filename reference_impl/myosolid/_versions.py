@@ -10,15 +10,27 @@ import copy
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["FORMAT_VERSION", "SUPPORTED_EXTENSIONS", "MIGRATIONS", "migrate", "parse_version"]
+__all__ = ["FORMAT_VERSION", "BASE_VERSION", "LINKS_VERSION", "SUPPORTED_EXTENSIONS", "MIGRATIONS", "migrate",
+           "parse_version"]
 
-FORMAT_VERSION = "1.0"
-SPEC_REVISION = "1.0.2"   # the revision of spec/1.0 this reader follows (a patch: documents still say 1.0)
+FORMAT_VERSION = "1.1"    # the newest version this reader reads (spec/1.1)
+SPEC_REVISION = "1.1.0"   # the revision of spec/1.1 this reader follows (a patch would not change documents)
+BASE_VERSION = "1.0"      # writers write 1.0 where a document uses nothing newer, so 1.0 readers stay clean
+LINKS_VERSION = "1.1"     # the version that added ``links`` (solids joined at common points)
 SUPPORTED_EXTENSIONS: frozenset[str] = frozenset()
 
+
+
+def _to_1_1(doc: dict[str, Any]) -> dict[str, Any]:
+    """1.0 -> 1.1: 1.1 only adds the optional ``links`` member, so a 1.0 document is a 1.1 document as it
+    is; the version is raised (``min_reader_version`` stays: a 1.0 reader still reads it)."""
+    doc["format_version"] = "1.1"
+    return doc
+
+
 # Upgrades from older versions: {"MAJOR.MINOR": function(doc) -> doc of the next version}. Each works
-# on a copy. Format 1.0 is the first released version, so none is registered yet.
-MIGRATIONS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+# on a copy (``migrate`` passes one).
+MIGRATIONS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {"1.0": _to_1_1}
 
 
 def parse_version(s: object) -> tuple[int, int] | None:

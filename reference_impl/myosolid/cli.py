@@ -273,7 +273,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     from ._atomic import atomic_write_text
     from ._document import save
-    from ._reconstruct import reconstruct_mesh, reconstruction_muscle
+    from ._reconstruct import reconstruction_muscle
 
     fibres = args.tracts or args.bundles
     if args.tract_groups and not fibres:
@@ -308,11 +308,26 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     if args.frame_axes:
         frame["axes"] = args.frame_axes
         frame["handedness"] = "right"
-    rec = reconstruct_mesh(args.mesh, spacing=args.spacing, axis=args.axis,
-                           shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
-                           tolerance=args.tolerance, multi_loop=args.multi_loop, origin=args.origin, frame=frame,
-                           progress=progress)
+    from ._branches import BranchedReconstruction, branched_muscle, reconstruct_muscle
+
+    rec = reconstruct_muscle(args.mesh, spacing=args.spacing, axis=args.axis,
+                             shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
+                             tolerance=args.tolerance, multi_loop=args.multi_loop, origin=args.origin, frame=frame,
+                             progress=progress)
     name = args.name or Path(args.mesh).name.split(".")[0]
+    if isinstance(rec, BranchedReconstruction):
+        if fibres:
+            raise _Usage("PARAMETER_INVALID", "--tracts/--bundles: fibre-aligned solids are nested in one whole "
+                                              "muscle; this mesh branches (use --multi-loop largest for one solid)")
+        muscle = branched_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
+                                 license=args.license, attribution=args.attribution, frame=frame)
+        out = save(muscle, args.output)
+        progress(f"wrote {out} ({out.stat().st_size / 1e3:.0f} kB): {len(rec.parts)} solids joined by "
+                 f"{len(rec.links)} links (format 1.1)")
+        if args.report:
+            atomic_write_text(args.report, json.dumps(rec.report, indent=2) + "\n")
+            progress(f"wrote {args.report}")
+        return 0
     muscle = reconstruction_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
                                    license=args.license, attribution=args.attribution, frame=frame)
     if fibres:
@@ -608,8 +623,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "says what was chosen")
     p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
                    help="degrees (default 2 3 3)")
-    p.add_argument("--multi-loop", choices=("largest", "refuse"), default="largest",
-                   help="a plane cutting several loops keeps the largest (reported) or refuses")
+    p.add_argument("--multi-loop", choices=("branch", "largest", "refuse"), default="branch",
+                   help="a plane cutting several loops: branch (default) fits a trunk and one solid per branch "
+                        "where the sections split, joined at common points (format 1.1 links), fragments "
+                        "dropped; largest keeps the largest loop (reported); refuse refuses")
     p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write")
     p.add_argument("--report", help="also write the fit report (JSON) here")
     p.add_argument("--name", help="muscle name (default: the mesh file's stem)")

@@ -1,0 +1,347 @@
+"""Branched muscles: a trunk solid and one solid per branch (head), joined at common points.
+
+A muscle whose sections split (two heads merging into one belly) is sliced by the ``branch`` policy
+(:func:`~myosolid._contours.slice_branches`): the single-loop levels make the trunk, each chain of loops
+past the last of them a branch. Each part is fitted as its own solid (the lattice chosen by tolerance,
+``_reconstruct.fit_stack``), so each has its own fibre direction (w, from origin to insertion).
+
+The join: the trunk's cap at the split level is its last single loop. Each of its points goes to the
+branch whose first loop is nearest; each branch's run of points, closed by the chord between the run's
+ends (shared by neighbouring branches), is that branch's first contour, in the split plane. After the
+branch is fitted, its samples on that cap are inverted into the trunk's cap face, moved to the trunk's
+points there exactly, and the branch is refitted: the parts then coincide at those common points (to
+rounding), and the links store the parameter pairs (format 1.1 ``links``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._contours import FRAGMENT_SHARE, BranchedStack, ContourStack, read_mesh, slice_branches
+from ._document import CommonPointsLink, Muscle, SolidRecord
+from ._errors import ParameterError, ReconstructionError
+from ._nesting import invert
+from ._reconstruct import (
+    DEFAULT_DEGREE,
+    DEFAULT_TOLERANCE_MM,
+    StackFit,
+    closest_points,
+    fit_stack,
+    lattice_record,
+    origin_end,
+    reconstruct_mesh,
+    sample_mesh,
+    sample_solid_surface,
+    sha256_of,
+)
+from ._solid import BSplineSolid, sample_residual
+from ._tessellate import BoundaryTessellation
+from ._typing import FloatArray
+from ._version import __version__
+
+__all__ = ["BranchedReconstruction", "reconstruct_branched", "reconstruct_muscle", "split_contour",
+           "join_at_cap", "branched_muscle", "LINK_GAP_MM"]
+
+LINK_GAP_MM = 1e-9          # what the writer guarantees at the common points (the validator allows 1e-6)
+
+
+@dataclass
+class Part:
+    id: str
+    name: str
+    fitted: StackFit
+    cap_w: float            # the w of its face at the split plane
+
+
+@dataclass
+class BranchedReconstruction:
+    """What :func:`reconstruct_branched` made: the trunk and branch solids, their links and the report."""
+
+    parts: list[Part]
+    links: list[CommonPointsLink]
+    branched: BranchedStack
+    report: dict
+    mesh: object
+    origin: str | None = None
+    samples: dict = field(default_factory=dict)
+
+    def records(self) -> dict[str, SolidRecord]:
+        out = {}
+        for p in self.parts:
+            f = p.fitted
+            out[p.id] = SolidRecord(p.id, f.solid, name=p.name, fibre_group=None,
+                                    sample_parameters=f.fit.sample_parameters, sample_points=self.samples[p.id],
+                                    fit_report=self.report["parts"][p.id])
+        return out
+
+
+def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, points: int = 512) -> list[FloatArray]:
+    """Divide a closed loop among child loops of the next level: one closed piece per child.
+
+    Each point of the loop (resampled evenly, ``points`` of them) goes to the nearest child; each
+    child's run of points is closed by the chord between its ends, the ends being midway between the
+    neighbouring runs, so neighbouring pieces share their chord's end points.
+
+    Raises ``CONTOUR_BRANCHING_UNSUPPORTED`` where a child's points do not form one run.
+    """
+    p = np.asarray(loop, dtype=np.float64)
+    seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.arange(points) / points * s[-1]
+    closed = np.vstack([p, p[:1]])
+    dense = np.stack([np.interp(t, s, closed[:, d]) for d in range(3)], -1)
+    keep = [d for d in range(3) if d != axis]
+    dist = np.stack([cKDTree(np.asarray(c)[:, keep]).query(dense[:, keep])[0] for c in children], -1)
+    label = np.argmin(dist, axis=1)
+    change = np.flatnonzero(label != np.roll(label, 1))       # index i starts a run (label[i-1] != label[i])
+    if len(change) != len(children) or len(set(label[change])) != len(children):
+        raise ReconstructionError(
+            f"the split level's contour cannot be divided among its {len(children)} branches (each branch's "
+            "nearest points do not form one run); use --multi-loop largest", code="CONTOUR_BRANCHING_UNSUPPORTED")
+    ends = {}
+    for j, i in enumerate(change):
+        nxt = change[(j + 1) % len(change)]
+        start = 0.5 * (dense[i - 1] + dense[i])
+        stop = 0.5 * (dense[nxt - 1] + dense[nxt])
+        run = dense[i:nxt] if nxt > i else np.vstack([dense[i:], dense[:nxt]])
+        ends[int(label[i])] = (start, run, stop)
+    step = s[-1] / points
+    pieces = []
+    for c in range(len(children)):
+        start, run, stop = ends[c]
+        n = max(2, int(np.ceil(np.linalg.norm(start - stop) / step)))
+        chord = stop[None] + (start - stop)[None] * (np.arange(1, n) / n)[:, None]
+        pieces.append(np.vstack([start[None], run, stop[None], chord]))
+    return pieces
+
+
+def _cap_params(solid: BSplineSolid, points: FloatArray, cap_w: float, iters: int = 30) -> FloatArray:
+    """(u, v, cap_w) of points on a solid's cap face: inversion, then Gauss-Newton within the face."""
+    params, _ = invert(solid, points)
+    params[:, 2] = cap_w
+    for _ in range(iters):
+        x, jac = solid.position_and_jacobian(params)
+        r = x - points
+        j2 = jac[:, :, :2]
+        jtj = np.einsum("nki,nkj->nij", j2, j2) + 1e-12 * np.eye(2)
+        jtr = np.einsum("nki,nk->ni", j2, r)
+        delta = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        params[:, 0] = np.clip(params[:, 0] - delta[:, 0], 0.0, 1.0)
+        params[:, 1] = (params[:, 1] - delta[:, 1]) % 1.0
+        if np.abs(delta).max() < 1e-14:
+            break
+    return params
+
+
+def join_at_cap(trunk: BSplineSolid, trunk_cap_w: float, branch: StackFit, branch_cap_w: float):
+    """Move a branch's samples on its cap to the trunk's cap face and refit: the common points and the solid.
+
+    Returns ``(branch solid, samples, trunk parameters, branch parameters)``.
+    """
+    par = branch.fit.sample_parameters
+    rows = np.flatnonzero(par[:, 2] == branch_cap_w)
+    pts = branch.samples[rows]
+    tp = _cap_params(trunk, pts, trunk_cap_w)
+    samples = branch.samples.copy()
+    samples[rows] = trunk.evaluate(tp)
+    solid = branch.fit.solid(samples, method="partitioned")
+    return solid, samples, tp, par[rows].copy()
+
+
+def _free_faces(solid: BSplineSolid, cap_w: float, res):
+    """The solid's boundary tessellation without its joined cap face (triangles, for distances)."""
+    tess = BoundaryTessellation(solid, res)
+    w = tess.params[tess.faces][:, :, 2]
+    u = tess.params[tess.faces][:, :, 0]
+    on_cap = np.all(w == cap_w, axis=1) & ~np.all(u == 1.0, axis=1)
+    return SimpleNamespace(positions=tess.positions, faces=tess.faces[~on_cap], params=tess.params)
+
+
+def _union_report(parts: list[Part], mesh, axis: int, n_surface: int, seed: int) -> dict:
+    """Two-sided distance between the parts' outer surface (joined caps left out) and the mesh; volumes."""
+    free = []
+    for p in parts:
+        s = p.fitted.solid
+        free.append((s, _free_faces(s, p.cap_w, (4, 8 * s.shape[1], 8 * (s.shape[2] - s.degree[2])))))
+    areas = []
+    for _, f in free:
+        tri = f.positions[f.faces]
+        areas.append(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    share = np.array(areas) / sum(areas)
+    counts = np.maximum(1, np.round(share * n_surface).astype(int))
+    sp = np.vstack([sample_solid_surface(f, s, int(n), seed + i)[0] for i, ((s, f), n) in enumerate(
+        zip(free, counts, strict=True))])
+    tris = np.vstack([f.positions[f.faces] for _, f in free])
+    union = SimpleNamespace(triangles=tris)
+    mp = sample_mesh(mesh, n_surface, seed + 101)
+    _, d1 = closest_points(mesh, sp)
+    _, d2 = closest_points(union, mp)
+    both = np.concatenate([d1, d2])
+
+    def stats(d):
+        return {"mean_mm": float(d.mean()), "p95_mm": float(np.percentile(d, 95)), "max_mm": float(d.max())}
+
+    vol = float(sum(p.fitted.solid.volume() for p in parts))
+    return {"surface_distance": {
+                "method": f"about {n_surface} points uniform by area on the parts' outer faces (the joined caps "
+                          f"left out) and {n_surface} on the mesh; exact closest points on the other",
+                "solid_to_mesh": stats(d1), "mesh_to_solid": stats(d2), "both": stats(both),
+                "max_at_height_mm": float(np.vstack([sp, mp])[int(np.argmax(both)), axis])},
+            "volume": {"solid_mm3": vol, "mesh_mm3": float(mesh.volume),
+                       "relative_error": vol / float(mesh.volume) - 1}}
+
+
+def _picker(chain: ContourStack, split_h: float, axis: int):
+    """The loop of a branch at an inserted plane: none between the split and its first loop, else the
+    loop nearest the branch's centroid line (fragments never)."""
+    hs = np.asarray(chain.heights, dtype=np.float64)
+    cen = np.array([np.delete(np.asarray(c).mean(axis=0), axis) for c in chain.contours])
+    order = np.argsort(hs)
+    first = hs[0]
+
+    def pick(h, loops, areas):
+        if (h - split_h) * (h - first) < 0 or h == split_h:
+            return None
+        want = np.array([np.interp(h, hs[order], cen[order, d]) for d in range(2)])
+        ok = [i for i, a in enumerate(areas) if a >= FRAGMENT_SHARE * max(areas)]
+        d = [np.linalg.norm(np.delete(np.asarray(loops[i]).mean(axis=0), axis) - want) for i in ok]
+        return ok[int(np.argmin(d))]
+
+    return pick
+
+
+def _ordered(contours, heights, axis, events, end: str) -> ContourStack:
+    hs = np.asarray(heights, dtype=np.float64)
+    o = np.argsort(hs) if end == "low" else np.argsort(-hs)
+    return ContourStack([contours[i] for i in o], hs[o], axis, events)
+
+
+def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis: str = "z",
+                         tolerance: float | None = None, degree=DEFAULT_DEGREE, n_surface: int = 20000, seed: int = 0,
+                         origin: str = "auto", frame: dict | None = None, progress=None) -> BranchedReconstruction:
+    """Fit a trunk and its branches (from :func:`slice_branches`) and join them at common points."""
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
+    a = branched.trunk.axis
+    end, how_origin, anatomical = origin_end(origin, frame, axis)
+    split_h = branched.split_height
+    say(f"branches: {len(branched.branches)} past {axis} = {split_h:.1f} mm (the trunk holds the "
+        f"{branched.trunk_end} end); orientation: {how_origin} (w = 0)")
+    trunk_stack = _ordered(branched.trunk.contours, branched.trunk.heights, a, branched.events, end)
+    trunk_fit = fit_stack(mesh, trunk_stack, tolerance=tolerance, degree=degree, label="trunk: ",
+                          say=lambda m: say(f"trunk: {m}"))
+    tstack = trunk_fit.stack
+    trunk_cap_w = 1.0 if tstack.heights[-1] == split_h else 0.0
+    split_loop = tstack.contours[-1] if trunk_cap_w == 1.0 else tstack.contours[0]
+    pieces = split_contour(split_loop, [b.contours[0] for b in branched.branches], a)
+    parts = [Part("trunk", "trunk", trunk_fit, trunk_cap_w)]
+    links: list[CommonPointsLink] = []
+    samples = {"trunk": trunk_fit.samples}
+    gaps = {}
+    for i, (chain, piece) in enumerate(zip(branched.branches, pieces, strict=True), start=1):
+        bid = f"branch-{i}"
+        st = _ordered([piece, *chain.contours], [split_h, *chain.heights], a, branched.events, end)
+        bf = fit_stack(mesh, st, tolerance=tolerance, degree=degree, pick=_picker(chain, split_h, a),
+                       label=f"{bid}: ", say=lambda m, bid=bid: say(f"{bid}: {m}"))
+        cap_w = 0.0 if bf.stack.heights[0] == split_h else 1.0
+        solid, smp, tp, bp = join_at_cap(trunk_fit.solid, trunk_cap_w, bf, cap_w)
+        cert = solid.jacobian_certificate()
+        if cert.status == "folded":
+            raise ReconstructionError(f"{bid}: joined to the trunk, the solid folds (det J <= 0) near (u, v, w) = "
+                                      f"{np.round(cert.where, 3).tolist()}; try --multi-loop largest",
+                                      code="RECONSTRUCT_FOLDED")
+        bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
+        gap = float(np.linalg.norm(trunk_fit.solid.evaluate(tp) - solid.evaluate(bp), axis=1).max())
+        gaps[bid] = gap
+        say(f"{bid}: joined to the trunk at {len(tp)} common points, largest gap {gap:.1e} mm")
+        parts.append(Part(bid, f"branch {i} (by area at the split, largest first)", bf, cap_w))
+        links.append(CommonPointsLink("trunk", bid, tp, bp))
+        samples[bid] = smp
+    union = _union_report(parts, mesh, a, n_surface, seed)
+    d = union["surface_distance"]["both"]
+    say(f"report: surface distance mean {d['mean_mm']:.3f} mm, p95 {d['p95_mm']:.3f} mm, max {d['max_mm']:.2f} mm; "
+        f"volume {100 * union['volume']['relative_error']:+.2f} %")
+    per = {}
+    for p in parts:
+        f = p.fitted
+        res, rel = sample_residual(f.solid, f.fit.sample_parameters, samples[p.id])
+        per[p.id] = {"generator": f"myosolid {__version__}",
+                     "parameters": {"spacing_mm": float(spacing), "axis": axis, "shape": list(f.solid.shape),
+                                    "degree": list(f.solid.degree), "multi_loop": "branch", "radial": f.cvsf.radial,
+                                    "origin_end": end, "origin_decided": how_origin,
+                                    "lattice": lattice_record(f.choice, tol, f.solid, f.tries)
+                                    if f.choice is not None else {}},
+                     "sample_residual_mm": res, "sample_residual_relative": rel,
+                     "jacobian": {"status": f.cert.status, "lower_bound": f.cert.lower_bound,
+                                  "min_sampled": f.cert.min_sampled, "where": list(f.cert.where),
+                                  "subdivisions": f.cert.refinements},
+                     "contours": {"count": len(f.stack.contours), "heights_mm": [float(h) for h in f.stack.heights]}}
+    report = {"generator": f"myosolid {__version__}", "branches": len(parts) - 1, "split_height_mm": split_h,
+              "trunk_end": branched.trunk_end, "multi_loop_events": branched.events,
+              "link_gaps_mm": gaps, "parts": per, **union,
+              "size": {"control_points": int(sum(p.fitted.solid.n_control_points for p in parts)),
+                       "mesh_vertices": int(len(mesh.vertices)), "mesh_triangles": int(len(mesh.faces))}}
+    say(f"reconstructed {len(parts)} linked solids in {time.perf_counter() - t0:.1f} s")
+    return BranchedReconstruction(parts, links, branched, report, mesh, anatomical, samples)
+
+
+def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", multi_loop: str = "branch",
+                       progress=None, **kw):
+    """Reconstruct a muscle by the ``multi_loop`` policy: ``branch`` (default) fits linked solids where the
+    sections split and one solid elsewhere (fragments dropped); ``largest`` and ``refuse`` as
+    :func:`~myosolid._reconstruct.reconstruct_mesh`. Returns a ``Reconstruction`` or a
+    :class:`BranchedReconstruction`."""
+    say = progress or (lambda msg: None)
+    if multi_loop != "branch":
+        return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop=multi_loop, progress=progress,
+                                **kw)
+    mesh = read_mesh(mesh_or_path) if isinstance(mesh_or_path, (str, Path)) else mesh_or_path
+    branched = slice_branches(mesh, spacing, axis=axis)
+    if not branched.branches:
+        for e in branched.events:
+            say(f"contours: {axis} = {e['height_mm']:.1f} mm: {e['policy']} dropped "
+                f"({e['dropped_area_mm2']:.1f} mm^2)")
+        say("contours: the sections do not split into branches: one solid (the largest loop where a level has "
+            "several)")
+        return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop="largest", progress=progress,
+                                **kw)
+    if kw.pop("shape", None) is not None:
+        raise ParameterError("shape: a fixed lattice is one solid's, and this mesh branches; give a tolerance, or "
+                             "multi_loop='largest' for one solid")
+    kw.pop("report", None)
+    return reconstruct_branched(mesh, branched, spacing=spacing, axis=axis, progress=progress, **kw)
+
+
+def branched_muscle(rec: BranchedReconstruction, *, source_path, name: str, side: str | None = None,
+                    species: str | None = None, license: str | None = None, attribution: str | None = None,
+                    frame: str | dict | None = None, sha256: str | None = None) -> Muscle:
+    """The linked solids as a muscle document (format 1.1: ``links``)."""
+    src = {"name": Path(source_path).name, "kind": "real", "sha256": sha256 or sha256_of(source_path)}
+    if license:
+        src["license"] = license
+    prov = {"method": "contours", "sources": [src],
+            "notes": f"Reconstructed by myosolid {__version__} from axial contours: a trunk and "
+                     f"{len(rec.parts) - 1} branches joined at common points (links)."}
+    if license:
+        prov["license"] = license
+    if attribution:
+        prov["attribution"] = attribution
+    muscle = {"name": name}
+    if rec.origin:
+        muscle["origin"] = rec.origin
+    if side:
+        muscle["side"] = side
+    if species:
+        muscle["species"] = species
+    return Muscle(solids=rec.records(), muscle=muscle,
+                  frame=dict(frame) if isinstance(frame, dict) else
+                  {"description": frame or "the source mesh's frame (mm), unchanged"},
+                  provenance=prov, links=list(rec.links))
+

@@ -1,0 +1,175 @@
+"""Branched muscles: a trunk and its branches as linked solids (``_branches``), and the format 1.1 links.
+
+The test shape is a Y made with trimesh's booleans (manifold3d): a trunk capsule and two tilted branch
+capsules. Its volume and surface come from trimesh, independently of the reconstruction.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import myosolid as ms
+from myosolid._branches import LINK_GAP_MM, BranchedReconstruction, branched_muscle, reconstruct_muscle, split_contour
+from myosolid._contours import loop_area, slice_branches
+from myosolid._document import dumps, to_document
+from myosolid._versions import migrate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _capsule(a, b, r):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    cap = trimesh.creation.capsule(height=float(np.linalg.norm(d)), radius=r, count=[48, 48])
+    cap.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], d / np.linalg.norm(d)))
+    cap.apply_translation(0.5 * (a + b))
+    return cap
+
+
+@pytest.fixture(scope="module")
+def y_mesh(tmp_path_factory):
+    y = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 75), 13.0), _capsule((-5, 0, 70), (-20, 0, 140), 7.5),
+                               _capsule((5, 0, 70), (19, 0, 132), 6.5)])
+    assert y.is_watertight and y.is_volume
+    path = tmp_path_factory.mktemp("y") / "y.stl"
+    y.export(path)
+    return y, path
+
+
+@pytest.fixture(scope="module")
+def y_rec(y_mesh):
+    rec = reconstruct_muscle(y_mesh[1], spacing=10.0, n_surface=4000)
+    assert isinstance(rec, BranchedReconstruction)
+    return rec
+
+
+def test_the_stack_splits_into_two_branches(y_mesh):
+    b = slice_branches(y_mesh[0], 10.0)
+    assert b.trunk_end == "low" and len(b.branches) == 2
+    assert all(len(br.contours) >= 5 for br in b.branches)
+    assert np.all(np.diff(b.trunk.heights) > 0) and b.trunk.heights[-1] == b.split_height
+    # the first loops of the branches lie left and right of the trunk's axis
+    xs = sorted(float(br.contours[0][:, 0].mean()) for br in b.branches)
+    assert xs[0] < -5 and xs[1] > 5
+
+
+def test_split_pieces_partition_the_loop():
+    """A peanut (two overlapping circles) divided between two circles: the pieces' areas (shoelace) add up to
+    the loop's area, and the two chords are one segment."""
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    left, right = np.array([-8.0, 0]), np.array([8.0, 0])
+    pts = []
+    for th in t:            # the outline of the union of two circles of radius 10
+        d = np.array([np.cos(th), np.sin(th)])
+        r = max(max(np.roots([1, -2 * d @ c, c @ c - 100]).real) for c in (left, right))
+        pts.append(r * d)
+    loop = np.c_[np.array(pts), np.zeros(len(pts))]
+    children = [np.c_[c + 9 * np.c_[np.cos(t), np.sin(t)], np.full(len(t), 10.0)] for c in (left, right)]
+    pieces = split_contour(loop, children, axis=2, points=2000)
+    total = sum(abs(loop_area(p, 2)) for p in pieces)
+    assert total == pytest.approx(abs(loop_area(loop, 2)), rel=2e-3)
+    assert tuple(pieces[0][0]) in {tuple(x) for x in pieces[1]}     # the shared chord end points
+
+
+def test_parts_coincide_at_the_common_points(y_rec):
+    assert [p.id for p in y_rec.parts] == ["trunk", "branch-1", "branch-2"]
+    solids = {p.id: p.fitted.solid for p in y_rec.parts}
+    for link in y_rec.links:
+        gap = np.linalg.norm(solids[link.a].evaluate(link.a_parameters) - solids[link.b].evaluate(link.b_parameters),
+                             axis=1)
+        assert gap.max() <= LINK_GAP_MM
+        # the common points are the branch's whole cap: its samples at one w end, on the trunk's cap face
+        assert np.all(np.isin(link.b_parameters[:, 2], (0.0, 1.0)))
+        assert np.all(link.a_parameters[:, 2] == link.a_parameters[0, 2])
+    for p in y_rec.parts:
+        assert p.fitted.cert.status == "positive"
+
+
+def test_the_union_matches_the_mesh(y_mesh, y_rec):
+    """Volume against trimesh's exact mesh volume; surface distance both ways (the crotch between the split
+    level and the first branch loops is the worst part)."""
+    y = y_mesh[0]
+    vol = sum(p.fitted.solid.signed_volume(method="jacobian") for p in y_rec.parts)
+    assert abs(vol / y.volume - 1) < 0.02
+    d = y_rec.report["surface_distance"]["both"]
+    assert d["mean_mm"] < 0.3 and d["p95_mm"] < 1.5
+
+
+def test_the_document_is_1_1_and_round_trips(y_mesh, y_rec, tmp_path):
+    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    path = ms.save(m, tmp_path / "y.myosolid.json")
+    doc = json.loads(path.read_text())
+    assert doc["format_version"] == "1.1" and doc["min_reader_version"] == "1.1" and len(doc["links"]) == 2
+    rep = ms.validate_file(path)
+    assert rep.valid and not rep.issues, [(i.code, i.pointer) for i in rep.issues]
+    back = ms.load(path)
+    assert [(k.a, k.b) for k in back.links] == [("trunk", "branch-1"), ("trunk", "branch-2")]
+    assert dumps(to_document(back)) == path.read_text()
+
+
+def _doc(y_mesh, y_rec):
+    return json.loads(dumps(to_document(branched_muscle(y_rec, source_path=y_mesh[1], name="y"))))
+
+
+def test_a_moved_part_breaks_its_link(y_mesh, y_rec):
+    """LINK_GAP: a control point of branch-1 moved by 0.01 mm at its joined cap."""
+    doc = _doc(y_mesh, y_rec)
+    s = doc["solids"][1]
+    cap_w = doc["links"][0]["b_parameters"]["data"][2]
+    nu, nv, nw, _ = s["control_points"]["shape"]
+    k = 0 if cap_w == 0.0 else nw - 1
+    s["control_points"]["data"][3 * ((nu - 1) * nv * nw + k) + 0] += 0.01
+    rep = ms.validate_document(doc)
+    gaps = [i for i in rep.issues if i.code == "LINK_GAP"]
+    assert gaps and gaps[0].pointer.startswith("/links/0/b_parameters/data/")
+
+
+def test_broken_links_give_codes(y_mesh, y_rec):
+    base = _doc(y_mesh, y_rec)
+    cases = {"LINK_TARGET_MISSING": lambda k: k.update(b="nowhere"),
+             "LINK_SELF": lambda k: k.update(b="trunk"),
+             "LINK_SHAPE": lambda k: k["b_parameters"].update(shape=[1, 3], data=k["b_parameters"]["data"][:3]),
+             "LINK_OUT_OF_DOMAIN": lambda k: k["a_parameters"]["data"].__setitem__(0, 1.5)}
+    for code, edit in cases.items():
+        doc = copy.deepcopy(base)
+        edit(doc["links"][0])
+        rep = ms.validate_document(doc)
+        assert [i.code for i in rep.issues if i.severity == "error"] == [code], code
+        assert all(i.pointer.startswith("/links/0/") for i in rep.issues if i.code == code)
+
+
+def test_links_need_version_1_1(y_mesh, y_rec):
+    doc = _doc(y_mesh, y_rec)
+    doc["format_version"] = doc["min_reader_version"] = "1.0"
+    rep = ms.validate_document(doc)
+    assert [i.code for i in rep.issues] == ["LINKS_VERSION"]
+
+
+def test_migration_1_0_to_1_1_changes_only_the_version():
+    doc = json.loads((ROOT / "spec" / "1.0" / "examples" / "minimal.myosolid.json").read_text())
+    up = migrate(doc)
+    assert up is not doc and doc["format_version"] == "1.0"
+    assert up["format_version"] == "1.1" and {k: v for k, v in up.items() if k != "format_version"} == \
+        {k: v for k, v in doc.items() if k != "format_version"}
+    # a document without links is still written as 1.0 (a 1.0 reader reads it without a warning)
+    assert dumps(to_document(ms.from_document(doc))) == dumps(doc)
+
+
+def test_a_mesh_without_branches_gives_one_solid(tmp_path):
+    """The branch policy on a mesh that does not split (a capsule with a small side piece that one plane
+    cuts, a fragment) is one solid, as ``largest`` makes it."""
+    body = _capsule((0, 0, 0), (0, 0, 80), 10.0)
+    side = _capsule((14, 0, 50), (14, 0, 55), 2.0)          # a fragment: loops at one plane only
+    mesh = trimesh.util.concatenate([body, side])
+    b = slice_branches(mesh, 10.0)
+    assert not b.branches and len(b.trunk.contours) == 11
+    assert [e["policy"] for e in b.events] == ["fragment"]
+    rec = reconstruct_muscle(mesh, spacing=10.0, shape="uniform", report=False)
+    assert not isinstance(rec, BranchedReconstruction)
+    assert rec.stack.events[0]["policy"] == "largest"
