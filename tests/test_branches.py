@@ -173,3 +173,65 @@ def test_a_mesh_without_branches_gives_one_solid(tmp_path):
     rec = reconstruct_muscle(mesh, spacing=10.0, shape="uniform", report=False)
     assert not isinstance(rec, BranchedReconstruction)
     assert rec.stack.events[0]["policy"] == "largest"
+
+
+def test_the_trunk_carries_its_branches(y_mesh, y_rec):
+    """Nesting carries the document's links: after the trunk moves (an affine map, which B-splines follow
+    exactly), each branch's common points are the affine images of the rest ones, and the parts coincide."""
+    from myosolid._nesting import Nesting
+
+    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    a = np.array([[1.05, 0.02, 0.0], [0.0, 0.97, 0.01], [0.03, 0.0, 1.1]])
+    t = np.array([1.0, -2.0, 0.5])
+    trunk = m.solids["trunk"].solid
+    moved = trunk.with_control_points(trunk.control_points @ a.T + t)
+    out = Nesting(m).update({"trunk": moved})
+    assert set(out) == {"trunk", "branch-1", "branch-2"}
+    for k in m.links:
+        rest = m.solids[k.b].solid.evaluate(k.b_parameters)
+        now = out[k.b].evaluate(k.b_parameters)
+        assert np.abs(now - (rest @ a.T + t)).max() < 1e-9
+        assert np.abs(now - moved.evaluate(k.a_parameters)).max() < 1e-9
+
+
+def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
+    """The Abaqus export ties each branch's cap to the trunk's (*TIE): CalculiX solves a pull on the branch
+    tips with only the trunk's origin fixed (untied, the branches would be free bodies and the system
+    singular), and across each tie the displacement is continuous."""
+    import re
+    import subprocess
+
+    import solvers
+
+    from myosolid import _export as E
+    from myosolid._volmesh import muscle_mesh
+
+    exe = solvers.ccx()
+    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    vm, _ = muscle_mesh(m)
+    assert set(np.unique(np.concatenate(list(vm.cell_data["body"].values())))) == {0}    # one body
+    z = vm.points[:, 2]
+    assert z[vm.point_sets["origin"]].max() < 1.0 and z[vm.point_sets["insertion"]].min() > 100.0
+    E.export_volume(m, tmp_path / "muscle.inp")
+    text = (tmp_path / "muscle.inp").read_text()
+    assert text.count("*TIE") == 2
+    n = len(vm.point_sets["insertion"])
+    deck = ["*INCLUDE, INPUT=muscle.inp", "*BOUNDARY", "ORIGIN, 1, 3, 0.", "*STEP", "*STATIC", "*CLOAD"]
+    deck += [f"INSERTION, 3, {10.0 / n:.9g}", "*NODE PRINT, NSET=NALL", "U", "*END STEP", ""]
+    (tmp_path / "job.inp").write_text("\n".join(deck))
+    run = subprocess.run([exe, "-i", "job"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and "Job finished" in run.stdout and "*ERROR" not in run.stdout, run.stdout[-2000:]
+    rows = [ln.split() for ln in (tmp_path / "job.dat").read_text().splitlines()
+            if re.match(r"^\s+\d+\s+[-\d.E+]+\s+[-\d.E+]+\s+[-\d.E+]+\s*$", ln)]
+    u = np.zeros((len(vm.points), 3))
+    for r in rows:
+        u[int(r[0]) - 1] = [float(x) for x in r[1:4]]
+    assert u[vm.point_sets["insertion"], 2].mean() > 0 and np.all(np.isfinite(u))
+    scale = np.abs(u).max()
+    for i in (1, 2):
+        a, b = vm.point_sets[f"link{i}_a"], vm.point_sets[f"link{i}_b"]
+        from scipy.spatial import cKDTree
+        d, j = cKDTree(vm.points[a]).query(vm.points[b], k=3)
+        near = (u[a][j] * (1 / np.maximum(d, 1e-9))[..., None]).sum(1) / (1 / np.maximum(d, 1e-9)).sum(1)[:, None]
+        inside = d[:, 0] < 2.0
+        assert np.abs(u[b][inside] - near[inside]).max() < 0.1 * scale

@@ -51,12 +51,13 @@ Units are millimetres throughout; parameters (u, v, w) are in [0, 1]^3.
 from . import _anatomy  # noqa: F401  (registers the anatomical checks with the validator)
 from ._animation import Animation, Frame
 from ._basis import BSplineBasis, transfer_matrix, uniform_knots
+from ._branches import BranchedReconstruction, branched_muscle, reconstruct_muscle
 from ._codes import CODES
 from ._compartments import partition_measures, soleus_compartments
-from ._contours import ContourStack, read_mesh, slice_mesh
+from ._contours import BranchedStack, ContourStack, read_mesh, slice_branches, slice_mesh
 from ._cvsf import Bundle, BundleCVSF, ContourCVSF, TractCVSF, read_bundles
 from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
-from ._document import DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
+from ._document import CommonPointsLink, DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
 from ._export import EXPORT_FORMATS, ExportResult, export
 from ._fibre_solids import add_fibre_solids, fibre_solids, reconstruct_tracts, tract_architecture
@@ -98,8 +99,10 @@ __all__ = [
     "fibre_field", "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
     "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
     "fit_contour_sets", "fit_solid", "DEFAULT_TOLERANCE_MM", "choose_lattice", "read_bundles", "read_mesh",
-    "reconstruct_mesh", "slice_mesh",
-    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "Report", "SolidRecord",
+    "reconstruct_mesh", "slice_mesh", "BranchedReconstruction", "BranchedStack", "branched_muscle",
+    "reconstruct_muscle", "slice_branches",
+    "CODES", "DocumentError", "FORMAT_VERSION", "Issue", "Muscle", "NestingLink", "CommonPointsLink", "Report",
+    "SolidRecord",
     "from_document", "load",
     "save", "validate_bytes", "validate_document", "validate_file",
     "AXES", "TOPOLOGIES", "BSplineBasis", "BSplineCurve", "BSplineSolid", "BSplineSurface", "BasisTable",

@@ -326,6 +326,41 @@ def _inp_number(x: float) -> str:
     return f"{float(x):.12g}"
 
 
+# element faces in Abaqus's numbering (S1, S2, ...), as node positions in Abaqus's node order
+_INP_FACES: dict[str, list[tuple[int, ...]]] = {
+    "hexahedron": [(0, 1, 2, 3), (4, 5, 6, 7), (0, 4, 5, 1), (1, 5, 6, 2), (2, 6, 7, 3), (3, 7, 4, 0)],
+    "wedge": [(0, 1, 2), (3, 4, 5), (0, 3, 4, 1), (1, 4, 5, 2), (2, 5, 3, 0)],
+    "tetra": [(0, 1, 2), (0, 3, 1), (1, 3, 2), (2, 3, 0)]}
+
+
+def _abaqus_ties(vm: VolumeMesh, cells: dict) -> list[str]:
+    """One *TIE per link of linked parts: the b part's cap nodes (slave) tied to the a part's cap faces
+    (master), so that the parts deform as one body (the caps lie in one plane; the meshes do not conform)."""
+    out: list[str] = []
+    n = 1
+    while f"link{n}_a" in vm.point_sets:
+        master = np.zeros(len(vm.points), dtype=bool)
+        master[vm.point_sets[f"link{n}_a"]] = True
+        faces, eid = [], 0
+        for t, c in cells.items():
+            for row in c:
+                eid += 1
+                for k, f in enumerate(_INP_FACES[t], start=1):
+                    if master[row[list(f)]].all():
+                        faces.append(f"{eid}, S{k}")
+        slave = np.sort(vm.point_sets[f"link{n}_b"])
+        # the slave nodes lie in the master's plane; in it, within a fraction of the master's cell size
+        pts = vm.points[vm.point_sets[f"link{n}_a"]]
+        reach = float(np.ptp(pts, axis=0).max()) * 0.05
+        out += [f"** link {n}: the parts are one body, tied at the joined caps", f"*NSET, NSET=LINK{n}_B"]
+        out += [", ".join(str(int(i) + 1) for i in slave[j:j + 16]) for j in range(0, len(slave), 16)]
+        out += [f"*SURFACE, NAME=LINK{n}_B_NODES, TYPE=NODE", f"LINK{n}_B",
+                f"*SURFACE, NAME=LINK{n}_A_FACES, TYPE=ELEMENT", *faces,
+                f"*TIE, NAME=LINK{n}, POSITION TOLERANCE={_inp_number(reach)}", f"LINK{n}_B_NODES, LINK{n}_A_FACES"]
+        n += 1
+    return out
+
+
 def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> None:
     """Abaqus / CalculiX input: nodes, elements by type, element sets per fibre group, origin and insertion
     node sets, per-element fibre axes (a *DISTRIBUTION behind one *ORIENTATION), one material per group."""
@@ -358,6 +393,7 @@ def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> N
     for name in ("origin", "insertion"):
         out.append(f"*NSET, NSET={name.upper()}")
         out += id_lines(np.sort(vm.point_sets[name]) + 1)
+    out += _abaqus_ties(vm, cells)
     # per-element local axes: point a on axis 1 (the fibre), point b in the 1-2 plane (cross-fibre); Abaqus
     # reads the table's layout, CalculiX skips that card (with a warning) and reads the same data lines
     out += ["** *DISTRIBUTION TABLE is for Abaqus; CalculiX skips it with a warning and reads the same axes",

@@ -227,6 +227,10 @@ class Nesting:
         ``(a, b, points)``: after ``a`` moves, ``b``'s shared samples move with it and ``b`` is refitted
         (:func:`link_common_points`), in the same update.
 
+    The muscle's own ``links`` (format 1.1: a branched muscle's trunk ``a`` and branch ``b``) are carried
+    too: after ``a`` moves, ``b``'s samples at the link's ``b_parameters`` go to ``V_a(a_parameters)`` and
+    ``b`` is refitted, so the parts stay joined.
+
     ``update({id: solid})`` returns the new solid of every solid that changed, each solid updated once,
     parents before children; it equals :func:`update_nested` (a test checks it to 1e-9 mm).
     """
@@ -269,6 +273,17 @@ class Nesting:
             stacked = LayeredTables(lay.a0, lay.rest, lay.layer_axis, lay.axes, rows, t1, t2, lay.shape)
             self._next.setdefault(key[0], []).append(("layers", [(m[0], m[1]) for m in members], stacked, t1, t2,
                                                        inv[lay.layer_axis], lay))
+        for joined in getattr(muscle, "links", []):
+            fb = kept_fit(self.solids[joined.b])
+            where = {tuple(p): i for i, p in enumerate(fb.sample_parameters.tolist())}
+            found = [where.get(tuple(p)) for p in np.asarray(joined.b_parameters).tolist()]
+            if any(r is None for r in found):
+                raise ParameterError(f"link {joined.a} -> {joined.b}: its b_parameters are not all sample parameters "
+                                     f"of {joined.b!r} (at the maxima of its basis functions), so it cannot be "
+                                     "carried by a refit")
+            tables = (PointTable(self.solids[joined.a], np.asarray(joined.a_parameters)),
+                      PointTable(self.solids[joined.b], fb.sample_parameters))
+            self._next.setdefault(joined.a, []).append(("joined", joined.b, np.array(found, dtype=np.int64), tables))
         for a, b, points in common:
             for name in (a, b):
                 if name not in self.solids:
@@ -327,6 +342,14 @@ class Nesting:
                     else:
                         out[link.child] = _carried(link, table.evaluate(cp_p), child)
                     queue.append(link.child)
+                elif kind == "joined":
+                    b, rows, (ta, tb) = rest
+                    if b in out:
+                        continue
+                    samples_b = tb.evaluate(self.solids[b].control_points)
+                    samples_b[rows] = ta.evaluate(out[pid].control_points)
+                    out[b] = kept_fit(self.solids[b]).solid(samples_b)
+                    queue.append(b)
                 else:
                     b, points, (ta, tb) = rest
                     if b in out:

@@ -402,6 +402,22 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     region_solids: list = list(ids)
     parts, infos = [], []
     offset = 0
+    # linked parts (format 1.1 links: a branched muscle's trunk and branches) are one body; their joined caps
+    # are neither origin nor insertion, and each link keeps its two caps' nodes (``link<i>_a``, ``link<i>_b``)
+    links = [k for k in getattr(muscle, "links", []) if k.a in ids and k.b in ids] if not separate else []
+    joined: dict[str, list[float]] = {}
+    owner = {sid: sid for sid in ids}
+
+    def root(x):
+        while owner[x] != x:
+            x = owner[x]
+        return x
+
+    for k in links:
+        joined.setdefault(k.a, []).append(float(k.a_parameters[0, 2]))
+        joined.setdefault(k.b, []).append(float(k.b_parameters[0, 2]))
+        owner[root(k.b)] = root(k.a)
+    body_of = {sid: ids.index(root(sid)) for sid in ids}
     for b, sid in enumerate(ids):
         rec = muscle.solids[sid]
         g = rec.fibre_group or "whole"
@@ -413,7 +429,7 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
         for t in m.cells:
             m.cell_data["fibre_group"][t][:] = groups.index(g)
             m.cell_data["solid_id"][t][:] = b
-            m.cell_data["body"][t][:] = b
+            m.cell_data["body"][t][:] = body_of[sid]
         if not separate:
             _assign_regions(muscle, m, rec.solid, sid, groups, region_solids)
         parts.append((m, offset))
@@ -427,11 +443,16 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
         cell_data[name] = {t: np.concatenate([m.cell_data[name][t] for m, _ in parts if t in m.cells]) for t in types}
     point_data = {k: np.concatenate([m.point_data[k] for m, _ in parts]) for k in parts[0][0].point_data}
     sets = {}
-    for name in ("origin", "insertion"):
-        sets[name] = np.concatenate([m.point_sets[name] + off for m, off in parts])
+    for name, cap in (("origin", 0.0), ("insertion", 1.0)):
+        free = [(m, off, i) for (m, off), i in zip(parts, ids, strict=True) if cap not in joined.get(i, [])]
+        sets[name] = np.concatenate([m.point_sets[name] + off for m, off, _ in free])
         if len(ids) > 1:
-            for (m, off), i in zip(parts, ids, strict=True):
+            for m, off, i in free:
                 sets[f"{i}_{name}"] = m.point_sets[name] + off
+    for n, k in enumerate(links, start=1):
+        for side, sid, w in (("a", k.a, float(k.a_parameters[0, 2])), ("b", k.b, float(k.b_parameters[0, 2]))):
+            m, off = parts[ids.index(sid)]
+            sets[f"link{n}_{side}"] = m.point_sets["origin" if w == 0.0 else "insertion"] + off
     for name in ("fiber", "cross_fiber"):   # 0/0 where dV/dw (or dV/du off the fibre) vanishes: never written
         for t in types:
             bad = np.flatnonzero(~np.all(np.isfinite(cell_data[name][t]), axis=1))
