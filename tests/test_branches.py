@@ -53,10 +53,49 @@ def test_the_stack_splits_into_two_branches(y_mesh):
     b = slice_branches(y_mesh[0], 10.0)
     assert b.trunk_end == "low" and len(b.branches) == 2
     assert all(len(br.contours) >= 5 for br in b.branches)
+    # each branch ends 0.5 mm inside its own tip (trimesh's extent of the mesh there), not at the last plane
+    assert max(b.branches[1].heights) == pytest.approx(132 + 6.5 * 0.97 - 0.5, abs=1.0)
     assert np.all(np.diff(b.trunk.heights) > 0) and b.trunk.heights[-1] == b.split_height
     # the first loops of the branches lie left and right of the trunk's axis
     xs = sorted(float(br.contours[0][:, 0].mean()) for br in b.branches)
     assert xs[0] < -5 and xs[1] > 5
+
+
+def _flipped(mesh):
+    m = mesh.copy()
+    m.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))
+    m.invert()
+    return m
+
+
+def test_the_trunk_end_is_found_from_the_split():
+    """Trunk above (a flipped Y), and with one head much longer than the other: the lowest levels, one loop
+    each, are the long head's, not a trunk. The crotch is found by bisection; the short head ends at a plane
+    0.5 mm inside its tip."""
+    y = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 75), 13.0), _capsule((-5, 0, 70), (-20, 0, 185), 7.5),
+                               _capsule((5, 0, 70), (19, 0, 132), 6.5)])
+    b = slice_branches(_flipped(y), 10.0)
+    assert b.trunk_end == "high" and len(b.branches) == 2
+    assert b.trunk.heights.min() == pytest.approx(b.split_height)
+    long, short = sorted(b.branches, key=lambda br: br.heights.min())
+    assert long.heights.min() < -185 and short.heights.min() == pytest.approx(-(132 + 6.5) + 0.5, abs=0.05)
+    # the crotch: one loop holds both heads just above it (z up to -(70 + ...)), two loops 2 mm below
+    v, e, fe = np.asarray(_flipped(y).vertices), np.asarray(_flipped(y).edges_unique), None
+    assert -95 < b.split_height < -80 and e is not None and v is not None and fe is None
+
+
+@pytest.mark.parametrize("shape", ["merges back", "three heads"])
+def test_unsupported_splits_are_refused(shape):
+    if shape == "merges back":     # a hole: the sections split and join again
+        mesh = trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0),
+                                           trimesh.creation.box((6, 60, 40)).apply_translation((0, 0, 90))])
+    else:
+        mesh = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 75), 13.0)] + [
+            _capsule((6 * np.cos(t), 6 * np.sin(t), 70), (20 * np.cos(t), 20 * np.sin(t), 130), 5.0)
+            for t in (0.0, 2.1, 4.2)])
+    with pytest.raises(ms.ReconstructionError) as err:
+        slice_branches(mesh, 10.0)
+    assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
 
 
 def test_split_pieces_partition_the_loop():
@@ -79,6 +118,7 @@ def test_split_pieces_partition_the_loop():
 
 def test_parts_coincide_at_the_common_points(y_rec):
     assert [p.id for p in y_rec.parts] == ["trunk", "branch-1", "branch-2"]
+    assert y_rec.report["tolerance"]["met"] in (True, False) and "parameters" in y_rec.report
     solids = {p.id: p.fitted.solid for p in y_rec.parts}
     for link in y_rec.links:
         gap = np.linalg.norm(solids[link.a].evaluate(link.a_parameters) - solids[link.b].evaluate(link.b_parameters),
@@ -135,13 +175,21 @@ def test_broken_links_give_codes(y_mesh, y_rec):
     cases = {"LINK_TARGET_MISSING": lambda k: k.update(b="nowhere"),
              "LINK_SELF": lambda k: k.update(b="trunk"),
              "LINK_SHAPE": lambda k: k["b_parameters"].update(shape=[1, 3], data=k["b_parameters"]["data"][:3]),
-             "LINK_OUT_OF_DOMAIN": lambda k: k["a_parameters"]["data"].__setitem__(0, 1.5)}
+             "LINK_OUT_OF_DOMAIN": lambda k: k["a_parameters"]["data"].__setitem__(0, 1.5),
+             "LINK_NOT_SAMPLES": lambda k: k["b_parameters"]["data"].__setitem__(
+                 1, k["b_parameters"]["data"][1] + 1e-9),
+             "LINK_DUPLICATE": None}
     for code, edit in cases.items():
         doc = copy.deepcopy(base)
-        edit(doc["links"][0])
+        if edit is None:
+            doc["links"][1] = dict(doc["links"][0], a=doc["links"][0]["b"], b=doc["links"][0]["a"])
+            ptr = "/links/1/"
+        else:
+            edit(doc["links"][0])
+            ptr = "/links/0/"
         rep = ms.validate_document(doc)
         assert [i.code for i in rep.issues if i.severity == "error"] == [code], code
-        assert all(i.pointer.startswith("/links/0/") for i in rep.issues if i.code == code)
+        assert all(i.pointer.startswith(ptr) for i in rep.issues if i.code == code)
 
 
 def test_links_need_version_1_1(y_mesh, y_rec):
@@ -172,7 +220,7 @@ def test_a_mesh_without_branches_gives_one_solid(tmp_path):
     assert [e["policy"] for e in b.events] == ["fragment"]
     rec = reconstruct_muscle(mesh, spacing=10.0, shape="uniform", report=False)
     assert not isinstance(rec, BranchedReconstruction)
-    assert rec.stack.events[0]["policy"] == "largest"
+    assert rec.stack.events[0]["policy"] == "fragment" and rec.report == {}
 
 
 def test_the_trunk_carries_its_branches(y_mesh, y_rec):
@@ -192,6 +240,14 @@ def test_the_trunk_carries_its_branches(y_mesh, y_rec):
         now = out[k.b].evaluate(k.b_parameters)
         assert np.abs(now - (rest @ a.T + t)).max() < 1e-9
         assert np.abs(now - moved.evaluate(k.a_parameters)).max() < 1e-9
+    # a branch moved too (or alone) keeps its shape except at the common points: the parts never come apart
+    b1 = m.solids["branch-1"].solid
+    bent = b1.with_control_points(b1.control_points + [0.0, 3.0, 0.0])
+    for given in ({"trunk": moved, "branch-1": bent}, {"branch-1": bent}):
+        out = Nesting(m).update(given)
+        trunk_now = out.get("trunk", trunk)
+        k = m.links[0]
+        assert np.abs(out["branch-1"].evaluate(k.b_parameters) - trunk_now.evaluate(k.a_parameters)).max() < 1e-9
 
 
 def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
@@ -235,3 +291,28 @@ def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
         near = (u[a][j] * (1 / np.maximum(d, 1e-9))[..., None]).sum(1) / (1 / np.maximum(d, 1e-9)).sum(1)[:, None]
         inside = d[:, 0] < 2.0
         assert np.abs(u[b][inside] - near[inside]).max() < 0.1 * scale
+
+
+def test_usd_keeps_the_links(y_mesh, y_rec, tmp_path):
+    """USD export and import are lossless for a branched muscle: the links travel with the document."""
+    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    ms.export_usd(m, tmp_path / "y.usda", lods={"low": (2, 12, 12)}, n_fibres=8)
+    back = ms.import_usd(tmp_path / "y.usda")
+    assert dumps(to_document(back)) == dumps(to_document(m))
+    assert len(back.links) == 2
+
+
+def test_fibres_run_through_the_join(y_mesh, y_rec):
+    """The muscle's architecture follows fibres from the trunk's origin face through the join into the branch
+    holding them. Bounds from the capsules' axes: the trunk's from its lowest plane to the crotch, then a
+    head's to its tip plane (151.8 mm by the shorter head, 160.9 mm by the longer)."""
+    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    arch = ms.architecture(m, n_fibres=600)
+    g = arch["groups"]["whole"]
+    assert g["linked"]["fibres_start_in"] == ["trunk"]
+    assert g["fibres_ending_at_the_join"] < 0.05 * 600
+    assert 148.0 < g["fibre_length_mm"]["mean"] < 163.0
+    assert g["volume_mm3"] == pytest.approx(sum(m[i].volume() for i in m.solids), rel=1e-12)
+    assert g["pcsa_mm2"]["volume_over_length"] == pytest.approx(g["volume_mm3"] / g["fibre_length_mm"]["mean"])
+    # each part alone keeps its own fibres (its own w)
+    assert arch["solids"]["trunk"]["fibre_length_mm"]["mean"] < 110

@@ -713,6 +713,8 @@ TRIGGERED_ELSEWHERE = {
     "LINK_SHAPE": "tests/test_branches.py::test_broken_links_give_codes",
     "LINK_OUT_OF_DOMAIN": "tests/test_branches.py::test_broken_links_give_codes",
     "LINK_GAP": "tests/test_branches.py::test_a_moved_part_breaks_its_link",
+    "LINK_DUPLICATE": "tests/test_branches.py::test_broken_links_give_codes",
+    "LINK_NOT_SAMPLES": "tests/test_branches.py::test_broken_links_give_codes",
     "LINKS_VERSION": "tests/test_branches.py::test_links_need_version_1_1",
 }
 # Validation codes whose conformance case is being written: {code: "TODO(name): where it will be"}. An entry whose

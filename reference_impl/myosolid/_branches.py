@@ -31,14 +31,15 @@ from ._reconstruct import (
     DEFAULT_DEGREE,
     DEFAULT_TOLERANCE_MM,
     StackFit,
+    check_tolerance,
     closest_points,
+    contour_muscle,
     fit_stack,
     lattice_record,
     origin_end,
     reconstruct_mesh,
     sample_mesh,
     sample_solid_surface,
-    sha256_of,
 )
 from ._solid import BSplineSolid, sample_residual
 from ._tessellate import BoundaryTessellation
@@ -75,7 +76,7 @@ class BranchedReconstruction:
         out = {}
         for p in self.parts:
             f = p.fitted
-            out[p.id] = SolidRecord(p.id, f.solid, name=p.name, fibre_group=None,
+            out[p.id] = SolidRecord(p.id, f.solid, name=p.name, fibre_group="whole",
                                     sample_parameters=f.fit.sample_parameters, sample_points=self.samples[p.id],
                                     fit_report=self.report["parts"][p.id])
         return out
@@ -224,7 +225,8 @@ def _ordered(contours, heights, axis, events, end: str) -> ContourStack:
 
 def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis: str = "z",
                          tolerance: float | None = None, degree=DEFAULT_DEGREE, n_surface: int = 20000, seed: int = 0,
-                         origin: str = "auto", frame: dict | None = None, progress=None) -> BranchedReconstruction:
+                         origin: str = "auto", frame: dict | None = None, report: bool = True,
+                         progress=None) -> BranchedReconstruction:
     """Fit a trunk and its branches (from :func:`slice_branches`) and join them at common points."""
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -261,13 +263,25 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
         gap = float(np.linalg.norm(trunk_fit.solid.evaluate(tp) - solid.evaluate(bp), axis=1).max())
         gaps[bid] = gap
         say(f"{bid}: joined to the trunk at {len(tp)} common points, largest gap {gap:.1e} mm")
-        parts.append(Part(bid, f"branch {i} (by area at the split, largest first)", bf, cap_w))
+        if gap > LINK_GAP_MM:
+            raise ReconstructionError(f"{bid}: the join left a gap of {gap:.2g} mm at the common points (over "
+                                      f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
+                                      code="RECONSTRUCT_FOLDED")
+        parts.append(Part(bid, f"branch {i}", bf, cap_w))
         links.append(CommonPointsLink("trunk", bid, tp, bp))
         samples[bid] = smp
-    union = _union_report(parts, mesh, a, n_surface, seed)
-    d = union["surface_distance"]["both"]
-    say(f"report: surface distance mean {d['mean_mm']:.3f} mm, p95 {d['p95_mm']:.3f} mm, max {d['max_mm']:.2f} mm; "
-        f"volume {100 * union['volume']['relative_error']:+.2f} %")
+    union: dict = {}
+    if report:
+        say(f"report: measuring the {len(parts)} parts against the mesh ({n_surface} points on each surface)")
+        union = _union_report(parts, mesh, a, n_surface, seed)
+        d = union["surface_distance"]["both"]
+        met = bool(d["p95_mm"] <= tol and d["mean_mm"] <= tol / 3)
+        union["tolerance"] = {"tolerance_mm": tol, "target": {"p95_mm": tol, "mean_mm": tol / 3}, "met": met}
+        say(f"report: surface distance mean {d['mean_mm']:.3f} mm, p95 {d['p95_mm']:.3f} mm, max {d['max_mm']:.2f} "
+            f"mm; volume {100 * union['volume']['relative_error']:+.2f} %; det J "
+            f"{', '.join(f'{p.id} {p.fitted.cert.status}' for p in parts)}")
+        say(f"tolerance {tol:g} mm (mean {tol / 3:.3g} mm): {'met' if met else 'NOT met'} by the surface distance "
+            f"({d['mean_mm']:.3f} / {d['p95_mm']:.3f} mm)")
     per = {}
     for p in parts:
         f = p.fitted
@@ -283,13 +297,19 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                                   "min_sampled": f.cert.min_sampled, "where": list(f.cert.where),
                                   "subdivisions": f.cert.refinements},
                      "contours": {"count": len(f.stack.contours), "heights_mm": [float(h) for h in f.stack.heights]}}
-    report = {"generator": f"myosolid {__version__}", "branches": len(parts) - 1, "split_height_mm": split_h,
-              "trunk_end": branched.trunk_end, "multi_loop_events": branched.events,
-              "link_gaps_mm": gaps, "parts": per, **union,
-              "size": {"control_points": int(sum(p.fitted.solid.n_control_points for p in parts)),
-                       "mesh_vertices": int(len(mesh.vertices)), "mesh_triangles": int(len(mesh.faces))}}
+    if union:
+        per["trunk"]["linked_parts"] = {"surface_distance": union["surface_distance"], "volume": union["volume"],
+                                        "tolerance": union["tolerance"]}
+    rep = {"generator": f"myosolid {__version__}",
+           "parameters": {"spacing_mm": float(spacing), "axis": axis, "degree": list(degree), "multi_loop": "branch",
+                          "tolerance_mm": tol, "origin_end": end, "origin_decided": how_origin},
+           "branches": len(parts) - 1, "split_height_mm": split_h,
+           "trunk_end": branched.trunk_end, "multi_loop_events": branched.events,
+           "link_gaps_mm": gaps, "parts": per, **union,
+           "size": {"control_points": int(sum(p.fitted.solid.n_control_points for p in parts)),
+                    "mesh_vertices": int(len(mesh.vertices)), "mesh_triangles": int(len(mesh.faces))}}
     say(f"reconstructed {len(parts)} linked solids in {time.perf_counter() - t0:.1f} s")
-    return BranchedReconstruction(parts, links, branched, report, mesh, anatomical, samples)
+    return BranchedReconstruction(parts, links, branched, rep, mesh, anatomical, samples)
 
 
 def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", multi_loop: str = "branch",
@@ -299,49 +319,39 @@ def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", 
     :func:`~myosolid._reconstruct.reconstruct_mesh`. Returns a ``Reconstruction`` or a
     :class:`BranchedReconstruction`."""
     say = progress or (lambda msg: None)
+    if multi_loop == "branch" and kw.get("shape") is None:
+        check_tolerance(kw.get("tolerance"), None)   # before any work
     if multi_loop != "branch":
         return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop=multi_loop, progress=progress,
                                 **kw)
     mesh = read_mesh(mesh_or_path) if isinstance(mesh_or_path, (str, Path)) else mesh_or_path
+    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {mesh.volume / 1000:.1f} cm^3")
     branched = slice_branches(mesh, spacing, axis=axis)
     if not branched.branches:
         for e in branched.events:
             say(f"contours: {axis} = {e['height_mm']:.1f} mm: {e['policy']} dropped "
                 f"({e['dropped_area_mm2']:.1f} mm^2)")
-        say("contours: the sections do not split into branches: one solid (the largest loop where a level has "
-            "several)")
-        return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop="largest", progress=progress,
-                                **kw)
+        if branched.events:
+            say("contours: the sections do not split into branches: one solid (the largest loop where a level has "
+                "several)")
+        rec = reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop="largest", progress=progress,
+                               stack=branched.trunk, **kw)
+        if rec.report:
+            rec.report["parameters"]["multi_loop"] = "branch"
+        return rec
     if kw.pop("shape", None) is not None:
         raise ParameterError("shape: a fixed lattice is one solid's, and this mesh branches; give a tolerance, or "
-                             "multi_loop='largest' for one solid")
-    kw.pop("report", None)
+                             "the multi-loop policy largest for one solid")
     return reconstruct_branched(mesh, branched, spacing=spacing, axis=axis, progress=progress, **kw)
 
 
 def branched_muscle(rec: BranchedReconstruction, *, source_path, name: str, side: str | None = None,
                     species: str | None = None, license: str | None = None, attribution: str | None = None,
-                    frame: str | dict | None = None, sha256: str | None = None) -> Muscle:
+                    frame: str | dict | None = None) -> Muscle:
     """The linked solids as a muscle document (format 1.1: ``links``)."""
-    src = {"name": Path(source_path).name, "kind": "real", "sha256": sha256 or sha256_of(source_path)}
-    if license:
-        src["license"] = license
-    prov = {"method": "contours", "sources": [src],
-            "notes": f"Reconstructed by myosolid {__version__} from axial contours: a trunk and "
-                     f"{len(rec.parts) - 1} branches joined at common points (links)."}
-    if license:
-        prov["license"] = license
-    if attribution:
-        prov["attribution"] = attribution
-    muscle = {"name": name}
-    if rec.origin:
-        muscle["origin"] = rec.origin
-    if side:
-        muscle["side"] = side
-    if species:
-        muscle["species"] = species
-    return Muscle(solids=rec.records(), muscle=muscle,
-                  frame=dict(frame) if isinstance(frame, dict) else
-                  {"description": frame or "the source mesh's frame (mm), unchanged"},
-                  provenance=prov, links=list(rec.links))
-
+    notes = (f"Reconstructed by myosolid {__version__} from axial contours every "
+             f"{rec.report['parameters']['spacing_mm']:g} mm along {rec.report['parameters']['axis']}: a trunk and "
+             f"{len(rec.parts) - 1} branches joined at common points (links).")
+    return contour_muscle(rec.records(), source_path=source_path, name=name, notes=notes, origin=rec.origin,
+                          side=side, species=species, license=license, attribution=attribution, frame=frame,
+                          links=rec.links)

@@ -138,6 +138,12 @@ _ENTRIES = [
     Code("LINK_GAP", "semantic", "error",
          "the linked solids \"{a}\" and \"{b}\" are {gap:.3g} mm apart at common point {index}; they must coincide "
          "(within {limit:g} mm)", "links"),
+    Code("LINK_DUPLICATE", "semantic", "error",
+         "the solids \"{a}\" and \"{b}\" are linked twice (first by link {first}); one link joins two solids",
+         "links"),
+    Code("LINK_NOT_SAMPLES", "semantic", "error",
+         "{count} of the link's b_parameters are not sample parameters of \"{b}\" (its samples.parameters); "
+         "the common points must be samples of b so that b can follow a by its refit", "links"),
     Code("LINKS_VERSION", "version", "warning",
          "the document has links, which format 1.1 added, but says format_version {got} and min_reader_version "
          "{min}: a 1.0 reader would ignore them; write 1.1 for both", "links"),

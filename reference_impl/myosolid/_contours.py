@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,7 @@ __all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
 FRAGMENT_SHARE = 0.1      # branch policy: a loop under this share of its level's largest is a fragment
-MIN_BRANCH_LEVELS = 2     # branch policy: a branch needs loops at this many levels past the split
+MIN_BRANCH_LEVELS = 3     # branch policy: a branch needs loops at this many levels past the split (tip plane included)
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
@@ -267,24 +268,49 @@ def _centroid(loop: FloatArray, axis: int) -> FloatArray:
     return np.delete(np.asarray(loop).mean(axis=0), axis)
 
 
-def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5) -> BranchedStack:
-    """Slice a closed mesh that may split into branches (heads): the ``branch`` multi-loop policy.
+def _overlap(a: FloatArray, b: FloatArray, axis: int) -> bool:
+    """Whether two loops of neighbouring levels overlap in projection along the axis (a vertex of either
+    inside the other)."""
+    from matplotlib.path import Path as _Path
 
-    Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Past the
-    last level with one loop, each loop of the next level starts a branch, followed level by level by the
-    nearest centroid (one loop per branch; a branch may end, none may start or merge). A branch with loops
-    at fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than two branches left
-    the stack does not split (``branches`` is empty and ``trunk`` holds every level, the kept branch's
-    loops included).
+    pa, pb = np.delete(np.asarray(a), axis, axis=1), np.delete(np.asarray(b), axis, axis=1)
+    return bool(_Path(pa).contains_points(pb).any() or _Path(pb).contains_points(pa).any())
+
+
+def _tip(v, edges, face_edges, axis: int, last: tuple[float, FloatArray], beyond: float, steps: int = 10):
+    """The last height between a chain's last level and ``beyond`` (where it has no loop) at which a loop
+    overlaps the chain's last loop: bisection."""
+    lo, hi = last[0], beyond
+    ref = last[1]
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        loops = loops_at(v, edges, face_edges, axis, float(mid))
+        if any(_overlap(lp, ref, axis) for lp in loops):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5) -> BranchedStack:
+    """Slice a closed mesh that may split into two branches (heads): the ``branch`` multi-loop policy.
+
+    Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Loops of
+    neighbouring levels that overlap (in projection along the axis) belong to one chain. The stack may
+    split once: one loop overlapping two of the next level's (going up: the trunk is below) or two
+    overlapping one (the trunk is above). Going away from the trunk, a branch may end before the mesh
+    does (a plane is added ``end_offset`` inside its tip) but nothing may split again, merge back or
+    start. A branch with fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than
+    two branches left the stack does not split (``branches`` is empty and ``trunk`` holds every level,
+    the kept branch's loops included).
 
     Raises
     ------
     ReconstructionError
-        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split at both ends, split again inside a
-        branch or merge back (a handle); ``CONTOUR_TOO_FEW`` as :func:`slice_mesh`.
+        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split more than once, into more than two, merge
+        back, start past the split, or the trunk has fewer than 3 levels; ``CONTOUR_TOO_FEW`` as
+        :func:`slice_mesh`.
     """
-    from scipy.optimize import linear_sum_assignment
-
     a = _AXES.get(axis, -1)
     v, edges, face_edges, heights = _levels(mesh, spacing, axis, end_offset)
     events: list[dict] = []
@@ -300,53 +326,122 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                            "kept_loops": int(keep.sum()), "policy": "fragment"})
         order = np.argsort(-areas[keep], kind="stable")
         levels.append((float(h), [loops[i] for i in np.flatnonzero(keep)[order]]))
-    counts = [len(lv[1]) for lv in levels]
     if len(levels) < 3:
         raise ReconstructionError(f"only {len(levels)} planes cut the mesh; need at least 3", code="CONTOUR_TOO_FEW")
-    if counts[0] > 1 and counts[-1] > 1:
-        raise ReconstructionError(
-            f"the mesh splits at both ends ({axis} = {levels[0][0]:.1f} and {levels[-1][0]:.1f} mm have "
-            f"{counts[0]} and {counts[-1]} loops): one trunk with branches at one end is supported; use "
-            "--multi-loop largest to keep the largest loop", code="CONTOUR_BRANCHING_UNSUPPORTED")
-    trunk_end = "low" if counts[0] == 1 else "high"
-    seq = levels if trunk_end == "low" else levels[::-1]
-    first = next((i for i, c in enumerate(counts if trunk_end == "low" else counts[::-1]) if c > 1), None)
 
-    def single(lv):
-        hs = np.array([h for h, _ in lv])
-        o = np.argsort(hs)
-        return ContourStack([lv[i][1][0] for i in o], hs[o], a, events)
+    def unsupported(msg: str):
+        return ReconstructionError(f"{msg}; one trunk splitting once into two branches is supported; use "
+                                   "--multi-loop largest to keep the largest loop",
+                                   code="CONTOUR_BRANCHING_UNSUPPORTED")
 
-    if first is None:
-        return BranchedStack(single(levels), [], float("nan"), trunk_end, events)
-    if first < 3:
-        raise ReconstructionError(
-            f"the mesh splits {first} level(s) from its {trunk_end} end ({axis} = {seq[first][0]:.1f} mm): the trunk "
-            "needs at least 3 levels of one loop; use --multi-loop largest", code="CONTOUR_BRANCHING_UNSUPPORTED")
-    chains: list[list[tuple[float, FloatArray]]] = [[(seq[first][0], lp)] for lp in seq[first][1]]
-    alive = list(range(len(chains)))
-    for h, loops in seq[first + 1:]:
-        if len(loops) > len(alive):
-            raise ReconstructionError(
-                f"at {axis} = {h:.1f} mm the branches have {len(loops)} loops where the level before had "
-                f"{len(alive)}: a branch that splits again or a handle; use --multi-loop largest",
-                code="CONTOUR_BRANCHING_UNSUPPORTED")
-        prev = np.array([_centroid(chains[c][-1][1], a) for c in alive])
-        here = np.array([_centroid(lp, a) for lp in loops])
-        rows, cols = linear_sum_assignment(np.linalg.norm(prev[:, None] - here[None], axis=-1))
-        nxt = []
-        for r, c in zip(rows, cols, strict=True):
-            chains[alive[r]].append((h, loops[c]))
-            nxt.append(alive[r])
-        alive = sorted(nxt)
+    # the overlap graph between neighbouring levels, going up; the one split (or merge) event
+    links = []
+    event = None
+    for i in range(len(levels) - 1):
+        lo, hi = levels[i][1], levels[i + 1][1]
+        ov = np.array([[_overlap(x, y, a) for y in hi] for x in lo], dtype=bool)
+        links.append(ov)
+        splits = [r for r in range(len(lo)) if ov[r].sum() > 1]
+        merges = [c for c in range(len(hi)) if ov[:, c].sum() > 1]
+        for kind, rows in (("split", splits), ("merge", merges)):
+            for r in rows:
+                if event is not None:
+                    raise unsupported(f"the sections split or merge again at {axis} = {levels[i][0]:.1f}-"
+                                      f"{levels[i + 1][0]:.1f} mm")
+                event = (kind, i, r)
+    if event is None:
+        # no split: a level with several loops keeps its largest (the others are pieces seen at few levels)
+        largest = [(h, lps[:1]) for h, lps in levels]
+        for h, lps in levels:
+            if len(lps) > 1:
+                events.append({"height_mm": h, "loops": len(lps), "policy": "branch too short",
+                               "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for lp in lps[1:]))})
+        return BranchedStack(_single(largest, a, events), [], float("nan"), "low", events)
+    kind, i, r = event
+    if kind == "split":      # trunk below: walk up from level i
+        trunk_end, seq, ov_of = "low", levels, links
+        split, root = i, r
+    else:                    # trunk above: walk down from level i + 1
+        trunk_end, seq = "high", levels[::-1]
+        ov_of = [m.T for m in links[::-1]]
+        split, root = len(levels) - 1 - (i + 1), int(event[2])
+    if split < 2:
+        raise unsupported(f"the trunk has {split + 1} level(s) before the split at {axis} = {seq[split][0]:.1f} mm "
+                          "(need 3)")
+    if any(len(lps) != 1 for _, lps in seq[:split + 1]) or root != 0:
+        bad = next(h for h, lps in seq[:split + 1] if len(lps) != 1) if root == 0 else seq[split][0]
+        raise unsupported(f"the trunk has several loops at {axis} = {bad:.1f} mm")
+    children = list(np.flatnonzero(ov_of[split][root]))
+    if len(children) > 2:
+        raise unsupported(f"the trunk splits into {len(children)} branches at {axis} = {seq[split + 1][0]:.1f} mm")
+    # the crotch: the last height before the first branch level where one loop still holds both branches
+    # (bisection); the trunk ends end_offset short of it, so the branches start close to where they part
+    lo_h, hi_h = seq[split][0], seq[split + 1][0]
+    kids = [seq[split + 1][1][c] for c in children]
+    for _ in range(10):
+        mid = 0.5 * (lo_h + hi_h)
+        one = [lp for lp in loops_at(v, edges, face_edges, a, float(mid)) if all(_overlap(lp, k, a) for k in kids)]
+        if one:
+            lo_h = mid
+        else:
+            hi_h = mid
+    crotch = lo_h - end_offset if trunk_end == "low" else lo_h + end_offset
+    if abs(crotch - seq[split][0]) > 0.25 * spacing:
+        got = [lp for lp in loops_at(v, edges, face_edges, a, float(crotch))
+               if all(_overlap(lp, k, a) for k in kids)]
+        if got:
+            seq = [*seq[:split + 1], (float(crotch), [max(got, key=lambda lp: abs(loop_area(lp, a)))]),
+                   *seq[split + 1:]]
+            ov_of = [*ov_of[:split + 1], np.array([[_overlap(seq[split + 1][1][0], y, a) for y in seq[split + 2][1]]]),
+                     *ov_of[split + 1:]]
+            split += 1
+    trunk_levels = [(h, [lps[0]]) for h, lps in seq[:split + 1]]
+    chains: list[list[Any]] = [[(seq[split + 1][0], seq[split + 1][1][c])] for c in children]
+    alive: list[Any] = [int(c) for c in children]
+    for j in range(split + 1, len(seq) - 1):
+        ov = ov_of[j]
+        nxt: list[Any] = []
+        for n, c in enumerate(alive):
+            if c is None:
+                nxt.append(None)
+                continue
+            tgt = list(np.flatnonzero(ov[c]))
+            if not tgt:
+                nxt.append(None)
+                chains[n].append((_tip(v, edges, face_edges, a, chains[n][-1], seq[j + 1][0]), None))
+                continue
+            nxt.append(int(tgt[0]))
+            chains[n].append((seq[j + 1][0], seq[j + 1][1][int(tgt[0])]))
+        extra = set(range(len(seq[j + 1][1]))) - {c for c in nxt if c is not None}
+        if extra:
+            raise unsupported(f"a loop at {axis} = {seq[j + 1][0]:.1f} mm belongs to no branch (a branch that "
+                              "starts past the split, or merges back)")
+        alive = nxt
+    # a branch that ends early: a plane end_offset inside its tip, the loop there that overlaps its last one
+    for ch in chains:
+        if ch[-1][1] is None:
+            tip_h = ch.pop()[0]
+            h = tip_h - end_offset if trunk_end == "low" else tip_h + end_offset
+            last_h, last = ch[-1]
+            if abs(h - last_h) > 0.25 * spacing:
+                got = [lp for lp in loops_at(v, edges, face_edges, a, float(h)) if _overlap(lp, last, a)]
+                if got:
+                    ch.append((float(h), max(got, key=lambda lp: abs(loop_area(lp, a)))))
     kept = [ch for ch in chains if len(ch) >= MIN_BRANCH_LEVELS]
     for ch in chains:
         if len(ch) < MIN_BRANCH_LEVELS:
             events.append({"height_mm": ch[0][0], "levels": len(ch), "policy": "branch too short",
                            "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for _, lp in ch))})
-    trunk = [(h, lps[:1]) for h, lps in seq[:first]]
+    trunk: list[Any] = trunk_levels
     if len(kept) < 2:
         rest = [(h, [lp]) for h, lp in (kept[0] if kept else [])]
-        return BranchedStack(single(trunk + rest), [], float("nan"), trunk_end, events)
+        return BranchedStack(_single(trunk + rest, a, events), [], float("nan"), trunk_end, events)
+    kept.sort(key=lambda ch: -abs(loop_area(ch[0][1], a)))
     branches = [ContourStack([lp for _, lp in ch], np.array([h for h, _ in ch]), a, events) for ch in kept]
-    return BranchedStack(single(trunk), branches, float(seq[first - 1][0]), trunk_end, events)
+    return BranchedStack(_single(trunk, a, events), branches, float(seq[split][0]), trunk_end, events)
+
+
+def _single(levels, axis: int, events) -> ContourStack:
+    hs = np.array([h for h, _ in levels])
+    o = np.argsort(hs)
+    return ContourStack([levels[i][1][0] for i in o], hs[o], axis, events)

@@ -251,14 +251,23 @@ def _sidecar(muscle: Muscle, vm: VolumeMesh, summary: MeshSummary, kind: str, re
                           "body": "index in bodies", "grid_cell": "index of the (i, j, k) grid cell of the body, "
                           "k slowest"},
             "point_data": {"uvw": "parameters of the node in its body", "fiber": "unit dV/dw of the body at the node"},
-            "point_sets": {k: len(v) for k, v in vm.point_sets.items()}}
+            "point_sets": {k: len(v) for k, v in vm.point_sets.items()},
+            **({"link_node_sets": {k: [int(i) for i in v] for k, v in vm.point_sets.items() if k.startswith("link")},
+                "links": "linked parts are one body: in each link the b cap's nodes (link<i>_b, 0-based) lie on "
+                         "the a cap's faces (link<i>_a) and should be tied to them"}
+               if "link1_a" in vm.point_sets else {})}
 
 
 POOR_SCALED_JACOBIAN = 0.05
 
 
-def _summary_lines(summary: MeshSummary, vm: VolumeMesh) -> list[str]:
+def _summary_lines(summary: MeshSummary, vm: VolumeMesh, fmt: str = "") -> list[str]:
     lines = summary.lines()
+    if "link1_a" in vm.point_sets:
+        lines.append("linked parts (one body): tied at their joined caps (*TIE)" if fmt == "abaqus" else
+                     "warning: linked parts (one body) are written as separate meshes whose joined caps lie in one "
+                     "plane but are not tied in this format (the node sets link<i>_a and link<i>_b are in the "
+                     "sidecar); the Abaqus / CalculiX export (.inp) ties them")
     worst = min(b["min_scaled_jacobian"] for b in summary.bodies)
     if worst < POOR_SCALED_JACOBIAN:
         lines.append(f"warning: the worst element has a scaled Jacobian of {worst:.2g} (positive, but poorly shaped: "
@@ -449,7 +458,7 @@ def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: 
         _check_read_back(back.points, cells, fmt, summary, path)
     atomic_write_text(path.with_name(path.name + ".json"),
                       json.dumps(_sidecar(muscle, vm, summary, kind, resolution, fmt), indent=2) + "\n")
-    return ExportResult(path, _summary_lines(summary, vm), summary.as_dict())
+    return ExportResult(path, _summary_lines(summary, vm, fmt), summary.as_dict())
 
 
 # ----------------------------------------------------------------------- FEBio

@@ -333,7 +333,12 @@ def group_architecture(solids: list[BSplineSolid], n_fibres: int, seed: int, lin
         pen_parts.append(np.degrees(np.arccos(np.clip(np.abs(m["direction"] @ line), 0.0, 1.0))))
         ao.append(m["attach_origin"])
         ai.append(m["attach_insertion"])
-    lengths, pen = np.concatenate(length_parts), np.concatenate(pen_parts)
+    return _measures(solids, np.concatenate(length_parts), np.concatenate(pen_parts), ao, ai, line, a_origin,
+                     n_fibres, seed)
+
+
+def _measures(solids, lengths, pen, ao, ai, line, a_origin, n_fibres, seed) -> dict:
+    """The architecture measures of fibres of solids taken together (every group's and linked parts')."""
     volume = float(sum(s.volume() for s in solids))
     lf = float(lengths.mean())
     theta = float(np.radians(pen.mean()))
@@ -432,7 +437,12 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
     for sid, rec in muscle.solids.items():
         if rec.fibre_group:   # a solid without fibres (a muscle whose fibres are in fibre-aligned solids) has none
             out["solids"][sid] = {**per_solid[sid], "fibre_group": rec.fibre_group}
+    chains = _linked_chains(muscle)
     for group, ids in muscle.fibre_groups().items():
+        chain = next((c for c in chains if set(c[0]) == set(ids)), None)
+        if chain is not None:   # linked parts (a branched muscle): fibres run through the joins
+            out["groups"][group] = linked_architecture(muscle, chain, n_fibres, seed)
+            continue
         # nested solids (compartments) are pennate against the line of action of the muscle they sit in
         roots = {root_of(i, parent) for i in ids}
         line = None
@@ -441,6 +451,87 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
         out["groups"][group] = group_architecture([muscle.solids[i].solid for i in ids], n_fibres, seed, line)
         if line is not None:
             out["groups"][group]["line_of_action_of"] = next(iter(roots))
+    return out
+
+
+def _linked_chains(muscle) -> list[tuple[list[str], list[str], str]]:
+    """Linked parts joined cap to cap (a branched muscle): ``(all ids, first parts, second part)``, where the
+    fibres start in a first part (joined at its w = 1) and go on in the second (joined at its w = 0)."""
+    out = []
+    by_a: dict[str, list] = {}
+    for k in getattr(muscle, "links", []):
+        wa, wb = np.asarray(k.a_parameters)[:, 2], np.asarray(k.b_parameters)[:, 2]
+        if not (np.all(wa == wa[0]) and np.all(wb == wb[0]) and {wa[0], wb[0]} == {0.0, 1.0}):
+            continue
+        by_a.setdefault(k.a, []).append((k.b, float(wa[0])))
+    for a, kids in by_a.items():
+        caps = {w for _, w in kids}
+        if len(caps) != 1:
+            continue
+        ids = [a] + [b for b, _ in kids]
+        if caps == {1.0}:       # the trunk at the origin side: fibres start in it and go on in a branch
+            out.append((ids, [a], "branches"))
+        else:                   # the branches at the origin side: fibres start in each and go on in the trunk
+            out.append((ids, [b for b, _ in kids], a))
+    return out
+
+
+def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
+    """Architecture of linked parts, with fibres followed through the joins (see ``architecture``).
+
+    Fibres are seeded by area on the free origin faces (w = 0 of the parts the fibres start in), followed
+    along w to the joined cap, continued from the point reached along w of the part that holds it
+    (found by inversion), to its insertion face. A fibre that reaches the joined cap where no part goes
+    on (between the branches' caps) ends there; ``fibres_ending_at_the_join`` counts them.
+    """
+    ids, starts, second = chain
+    solids = {i: muscle.solids[i].solid for i in ids}
+    firsts = [solids[i] for i in starts]
+    areas = [face_centroid_area(s, 0.0)[1] for s in firsts]
+    counts = [max(1, int(round(n_fibres * a / sum(areas)))) for a in areas]
+    nexts = [i for i in ids if i not in starts] if second == "branches" else [second]
+    lengths, chords, ao, ai = [], [], [], []
+    stopped = 0
+    for n, (s, k) in enumerate(zip(firsts, counts, strict=True)):
+        uv = seed_fibres(s, k, seed=seed + n)
+        m1 = _fibre_measures(s, uv)
+        start = s.evaluate(np.column_stack([uv, np.zeros(len(uv))]))
+        mid = s.evaluate(np.column_stack([uv, np.ones(len(uv))]))
+        done = np.zeros(len(uv), dtype=bool)
+        for nid in nexts:
+            t = solids[nid]
+            todo = np.flatnonzero(~done)
+            if not todo.size:
+                break
+            par, ok = invert(t, mid[todo])
+            ok &= np.abs(par[:, 2]) < 1e-6
+            hit = todo[ok]
+            if not hit.size:
+                continue
+            uv2 = par[ok, :2]
+            m2 = _fibre_measures(t, uv2)
+            end = t.evaluate(np.column_stack([uv2, np.ones(len(uv2))]))
+            lengths.append(m1["length"][hit] + m2["length"])
+            chords.append(end - start[hit])
+            ao.append(m1["attach_origin"][hit])
+            ai.append(m2["attach_insertion"])
+            done[hit] = True
+        stopped += int((~done).sum())
+    length = np.concatenate(lengths)
+    chord = np.concatenate(chords)
+    chord /= np.linalg.norm(chord, axis=1, keepdims=True)
+    o_faces = [face_centroid_area(f, 0.0) for f in firsts]
+    lasts = [solids[i] for i in nexts]
+    i_faces = [face_centroid_area(f, 1.0) for f in lasts]
+    o = sum(c * a for c, a in o_faces) / sum(a for _, a in o_faces)
+    i = sum(c * a for c, a in i_faces) / sum(a for _, a in i_faces)
+    line = (i - o) / np.linalg.norm(i - o)
+    pen = np.degrees(np.arccos(np.clip(np.abs(chord @ line), 0.0, 1.0)))
+    out = _measures(list(solids.values()), length, pen, ao, ai, line, float(sum(areas)), n_fibres, seed)
+    out["fibres_ending_at_the_join"] = stopped
+    out["linked"] = {"parts": list(ids), "fibres_start_in": list(starts),
+                     "method": "fibres along w of the part they start in, continued through the join along w of "
+                               "the part holding the point reached (inversion)"}
     return out
 
 

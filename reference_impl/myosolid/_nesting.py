@@ -232,7 +232,9 @@ class Nesting:
     ``b`` is refitted, so the parts stay joined.
 
     ``update({id: solid})`` returns the new solid of every solid that changed, each solid updated once,
-    parents before children; it equals :func:`update_nested` (a test checks it to 1e-9 mm).
+    parents before children; without links it equals :func:`update_nested` (a test checks it to 1e-9 mm).
+    A linked ``b`` given in ``update`` keeps its given shape except at the common points, which go to
+    ``a``'s, so linked parts never come apart.
     """
 
     def __init__(self, muscle: Muscle, common=()) -> None:
@@ -310,6 +312,15 @@ class Nesting:
     def update(self, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
         out = dict(deformed)
         queue = list(deformed)
+        for a, items in self._next.items():     # a linked b moved alone: its common points stay a's
+            if a in deformed:
+                continue
+            for kind, *rest in items:
+                if kind == "joined" and rest[0] in deformed:
+                    b, rows, (ta, tb) = rest
+                    samples_b = tb.evaluate(deformed[b].control_points)
+                    samples_b[rows] = ta.evaluate(self.solids[a].control_points)
+                    out[b] = kept_fit(self.solids[b]).solid(samples_b)
         while queue:
             pid = queue.pop(0)
             for kind, *rest in self._next.get(pid, []):
@@ -344,9 +355,11 @@ class Nesting:
                     queue.append(link.child)
                 elif kind == "joined":
                     b, rows, (ta, tb) = rest
-                    if b in out:
+                    if b in out and b not in deformed:
                         continue
-                    samples_b = tb.evaluate(self.solids[b].control_points)
+                    # a branch given too keeps its own shape except at the common points, which are the trunk's
+                    base = deformed[b] if b in deformed else self.solids[b]
+                    samples_b = tb.evaluate(base.control_points)
                     samples_b[rows] = ta.evaluate(out[pid].control_points)
                     out[b] = kept_fit(self.solids[b]).solid(samples_b)
                     queue.append(b)

@@ -32,7 +32,7 @@ from ._version import __version__
 __all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
            "DEFAULT_DEGREE", "DEFAULT_TOLERANCE_MM", "choose_lattice", "LatticeChoice", "contour_knots",
            "plane_distances", "fit_stack", "StackFit", "origin_end", "lattice_record", "sample_solid_surface",
-           "sample_mesh"]
+           "sample_mesh", "check_tolerance", "contour_muscle"]
 
 DEFAULT_SHAPE_V = 24
 DEFAULT_DEGREE = (2, 3, 3)
@@ -476,7 +476,7 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: s
     return LatticeChoice(n_v, heights, contours, sorted(inserted), rounds, met, stopped)
 
 
-def _tolerance(tolerance, shape) -> float:
+def check_tolerance(tolerance, shape) -> float:
     """The tolerance asked for (or the default when no shape fixes the lattice), checked."""
     if shape is not None:
         if tolerance is not None:
@@ -620,7 +620,7 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
     """
     say = say or (lambda m: None)
     axis = "xyz"[stack.axis]
-    tol = _tolerance(tolerance, shape)
+    tol = check_tolerance(tolerance, shape)
     choice = None
     if shape is None:
         choice = choose_lattice(mesh, stack, tol, multi_loop=multi_loop, degree=degree, say=say, pick=pick)
@@ -657,7 +657,8 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
                      tolerance: float | None = None, multi_loop: str = "largest", report: bool = True,
                      n_surface: int = 20000, seed: int = 0,
-                     origin: str = "auto", frame: dict | None = None, progress=None) -> Reconstruction:
+                     origin: str = "auto", frame: dict | None = None, progress=None,
+                     stack: ContourStack | None = None) -> Reconstruction:
     """Reconstruct a muscle solid from a closed surface mesh by the contour method.
 
     Parameters
@@ -682,6 +683,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         The document frame (``axes`` says which way each axis points).
     progress : callable, optional
         Called with a short message at each stage.
+    stack : ContourStack, optional
+        The contours, in increasing height, when the caller sliced the mesh already (the branch policy).
 
     Raises
     ------
@@ -692,7 +695,7 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     """
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
-    tol = _tolerance(tolerance, shape)   # before any work
+    tol = check_tolerance(tolerance, shape)   # before any work
     source_bytes = None
     if isinstance(mesh_or_path, (str, Path)):
         mesh = read_mesh(mesh_or_path)
@@ -701,7 +704,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         mesh = mesh_or_path
     say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {mesh.volume / 1000:.1f} cm^3")
     end, how_origin, anatomical = origin_end(origin, frame, axis)
-    stack = slice_mesh(mesh, spacing, axis=axis, multi_loop=multi_loop)
+    if stack is None:
+        stack = slice_mesh(mesh, spacing, axis=axis, multi_loop=multi_loop)
     if end == "high":  # w runs from the origin: the contours from the high end down
         stack = ContourStack(stack.contours[::-1], stack.heights[::-1].copy(), stack.axis, stack.events)
     say(f"orientation: {how_origin} (w = 0)")
@@ -766,28 +770,37 @@ def sha256_of(path) -> str:
     return h.hexdigest()
 
 
-def reconstruction_muscle(rec: Reconstruction, *, source_path, name: str, side: str | None = None,
-                          species: str | None = None, license: str | None = None, attribution: str | None = None,
-                          frame: str | dict | None = None) -> Muscle:
-    """Wrap a reconstruction in a muscle document with provenance (``frame``: words, or a full frame dict)."""
+def contour_muscle(solids: dict, *, source_path, name: str, notes: str, origin: str | None = None,
+                   side: str | None = None, species: str | None = None, license: str | None = None,
+                   attribution: str | None = None, frame: str | dict | None = None, links=()) -> Muscle:
+    """A muscle document of solids reconstructed from a mesh's contours, with provenance (``frame``: words,
+    or a full frame dict)."""
     src = {"name": Path(source_path).name, "kind": "real", "sha256": sha256_of(source_path)}
     if license:
         src["license"] = license
-    prov = {"method": "contours", "sources": [src],
-            "notes": f"Reconstructed by myosolid {__version__} from axial contours every "
-                     f"{rec.report['parameters']['spacing_mm']:g} mm along {rec.report['parameters']['axis']}."}
+    prov = {"method": "contours", "sources": [src], "notes": notes}
     if license:
         prov["license"] = license
     if attribution:
         prov["attribution"] = attribution
     muscle = {"name": name}
-    if rec.origin:
-        muscle["origin"] = rec.origin
+    if origin:
+        muscle["origin"] = origin
     if side:
         muscle["side"] = side
     if species:
         muscle["species"] = species
-    return Muscle(solids={"whole": rec.record()}, muscle=muscle,
+    return Muscle(solids=solids, muscle=muscle,
                   frame=dict(frame) if isinstance(frame, dict) else
                   {"description": frame or "the source mesh's frame (mm), unchanged"},
-                  provenance=prov)
+                  provenance=prov, links=list(links))
+
+
+def reconstruction_muscle(rec: Reconstruction, *, source_path, name: str, side: str | None = None,
+                          species: str | None = None, license: str | None = None, attribution: str | None = None,
+                          frame: str | dict | None = None) -> Muscle:
+    """Wrap a reconstruction in a muscle document with provenance (``frame``: words, or a full frame dict)."""
+    notes = (f"Reconstructed by myosolid {__version__} from axial contours every "
+             f"{rec.report['parameters']['spacing_mm']:g} mm along {rec.report['parameters']['axis']}.")
+    return contour_muscle({"whole": rec.record()}, source_path=source_path, name=name, notes=notes, origin=rec.origin,
+                          side=side, species=species, license=license, attribution=attribution, frame=frame)

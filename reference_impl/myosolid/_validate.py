@@ -721,6 +721,8 @@ LINK_GAP_LIMIT_MM = 1e-6   # common points must coincide this closely (#links); 
 
 
 def _check_links(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
+    seen: dict[frozenset, int] = {}
+    samples = {s.get("id"): s.get("samples") for s in doc.get("solids") or [] if isinstance(s, dict)}
     for i, k in enumerate(doc.get("links") or []):
         ptr = f"/links/{i}"
         ok = True
@@ -738,14 +740,30 @@ def _check_links(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
         if pa is None or pb is None:
             continue
         if pa.ndim != 2 or pa.shape[1] != 3 or pa.shape != pb.shape or not len(pa):
-            col.add("LINK_SHAPE", f"{ptr}/b_parameters/shape", a=list(pa.shape), b=list(pb.shape))
+            bad_side = "a" if (pa.ndim != 2 or pa.shape[-1] != 3 or not len(pa)) else "b"
+            col.add("LINK_SHAPE", f"{ptr}/{bad_side}_parameters/shape", a=list(pa.shape), b=list(pb.shape))
             continue
+        pair = frozenset((k["a"], k["b"]))
+        if pair in seen:
+            col.add("LINK_DUPLICATE", f"{ptr}/b", a=k["a"], b=k["b"], first=seen[pair])
+            continue
+        seen[pair] = i
         flat = np.vstack([pa, pb])
         bad = np.flatnonzero(np.any(~((flat >= 0.0) & (flat <= 1.0)), axis=1))
         if bad.size:
             side, row = ("a", int(bad[0])) if bad[0] < len(pa) else ("b", int(bad[0]) - len(pa))
             col.add("LINK_OUT_OF_DOMAIN", f"{ptr}/{side}_parameters/data/{3 * row}", count=int(bad.size),
                     value=flat[bad[0]].tolist())
+            continue
+        smp = samples.get(k["b"]) or {}
+        arr = smp.get("parameters") if isinstance(smp, dict) else None
+        known = set()
+        if isinstance(arr, dict) and isinstance(arr.get("data"), list) and len(arr["data"]) % 3 == 0:
+            d = arr["data"]
+            known = {(d[j], d[j + 1], d[j + 2]) for j in range(0, len(d), 3)}
+        missing = [r for r, row in enumerate(pb.tolist()) if tuple(row) not in known]
+        if missing:
+            col.add("LINK_NOT_SAMPLES", f"{ptr}/b_parameters/data/{3 * missing[0]}", b=k["b"], count=len(missing))
             continue
         if k["a"] in solids and k["b"] in solids:
             try:

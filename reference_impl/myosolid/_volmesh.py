@@ -404,7 +404,12 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     offset = 0
     # linked parts (format 1.1 links: a branched muscle's trunk and branches) are one body; their joined caps
     # are neither origin nor insertion, and each link keeps its two caps' nodes (``link<i>_a``, ``link<i>_b``)
-    links = [k for k in getattr(muscle, "links", []) if k.a in ids and k.b in ids] if not separate else []
+    def cap_join(k) -> bool:   # a link between two caps (what a branched reconstruction writes)
+        wa, wb = np.asarray(k.a_parameters)[:, 2], np.asarray(k.b_parameters)[:, 2]
+        return bool(np.all(wa == wa[0]) and np.all(wb == wb[0]) and wa[0] in (0.0, 1.0) and wb[0] in (0.0, 1.0))
+
+    links = [k for k in getattr(muscle, "links", []) if k.a in ids and k.b in ids and cap_join(k)] \
+        if not separate else []
     joined: dict[str, list[float]] = {}
     owner = {sid: sid for sid in ids}
 
@@ -445,7 +450,7 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     sets = {}
     for name, cap in (("origin", 0.0), ("insertion", 1.0)):
         free = [(m, off, i) for (m, off), i in zip(parts, ids, strict=True) if cap not in joined.get(i, [])]
-        sets[name] = np.concatenate([m.point_sets[name] + off for m, off, _ in free])
+        sets[name] = np.concatenate([m.point_sets[name] + off for m, off, _ in free] or [np.zeros(0, np.int64)])
         if len(ids) > 1:
             for m, off, i in free:
                 sets[f"{i}_{name}"] = m.point_sets[name] + off

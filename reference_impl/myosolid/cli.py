@@ -310,15 +310,17 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         frame["handedness"] = "right"
     from ._branches import BranchedReconstruction, branched_muscle, reconstruct_muscle
 
+    policy = args.multi_loop
+    if fibres and policy == "branch":   # fibre-aligned solids are nested in one whole muscle
+        policy = "largest"
+        progress("contours: with --tracts/--bundles the fibre-aligned solids are nested in one whole muscle: "
+                 "--multi-loop branch acts as largest")
     rec = reconstruct_muscle(args.mesh, spacing=args.spacing, axis=args.axis,
                              shape=tuple(args.shape) if args.shape else None, degree=tuple(args.degree),
-                             tolerance=args.tolerance, multi_loop=args.multi_loop, origin=args.origin, frame=frame,
+                             tolerance=args.tolerance, multi_loop=policy, origin=args.origin, frame=frame,
                              progress=progress)
     name = args.name or Path(args.mesh).name.split(".")[0]
     if isinstance(rec, BranchedReconstruction):
-        if fibres:
-            raise _Usage("PARAMETER_INVALID", "--tracts/--bundles: fibre-aligned solids are nested in one whole "
-                                              "muscle; this mesh branches (use --multi-loop largest for one solid)")
         muscle = branched_muscle(rec, source_path=args.mesh, name=name, side=args.side, species=args.species,
                                  license=args.license, attribution=args.attribution, frame=frame)
         out = save(muscle, args.output)
@@ -624,9 +626,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
                    help="degrees (default 2 3 3)")
     p.add_argument("--multi-loop", choices=("branch", "largest", "refuse"), default="branch",
-                   help="a plane cutting several loops: branch (default) fits a trunk and one solid per branch "
-                        "where the sections split, joined at common points (format 1.1 links), fragments "
-                        "dropped; largest keeps the largest loop (reported); refuse refuses")
+                   help="a plane cutting several loops: branch (default) fits a trunk and one solid for each of "
+                        "two branches where the sections split once, joined at common points (a format 1.1 "
+                        "document with links; --shape is then refused, and with --tracts/--bundles branch acts "
+                        "as largest), loops under a tenth of their level's largest dropped as fragments; "
+                        "largest keeps the largest loop (reported); refuse refuses")
     p.add_argument("-o", "--output", required=True, help="the .myosolid.json document to write")
     p.add_argument("--report", help="also write the fit report (JSON) here")
     p.add_argument("--name", help="muscle name (default: the mesh file's stem)")
