@@ -132,13 +132,13 @@ def test_parts_coincide_at_the_common_points(y_rec):
 
 
 def test_the_union_matches_the_mesh(y_mesh, y_rec):
-    """Volume against trimesh's exact mesh volume; surface distance both ways (the crotch between the split
-    level and the first branch loops is the worst part)."""
+    """Volume against trimesh's exact mesh volume (0.5 %); surface distance both ways within the default
+    tolerance (mean 0.1, p95 0.3 mm)."""
     y = y_mesh[0]
     vol = sum(p.fitted.solid.signed_volume(method="jacobian") for p in y_rec.parts)
-    assert abs(vol / y.volume - 1) < 0.02
+    assert abs(vol / y.volume - 1) < 0.005
     d = y_rec.report["surface_distance"]["both"]
-    assert d["mean_mm"] < 0.3 and d["p95_mm"] < 1.5
+    assert d["mean_mm"] < 0.08 and d["p95_mm"] < 0.3 and y_rec.report["tolerance"]["met"]
 
 
 def test_the_document_is_1_1_and_round_trips(y_mesh, y_rec, tmp_path):

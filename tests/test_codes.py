@@ -708,14 +708,6 @@ TRIGGERED_ELSEWHERE = {
     "USD_ASSET_OUTSIDE": "tests/test_usd.py::test_untrusted_files_are_refused",
     "USD_SCHEMA_CHECK": "tests/test_usd.py::test_broken_stages_give_codes",
     "USD_VALIDATOR_WARNING": "tests/test_usd.py::test_validator_warnings_keep_their_severity",
-    "LINK_TARGET_MISSING": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINK_SELF": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINK_SHAPE": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINK_OUT_OF_DOMAIN": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINK_GAP": "tests/test_branches.py::test_a_moved_part_breaks_its_link",
-    "LINK_DUPLICATE": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINK_NOT_SAMPLES": "tests/test_branches.py::test_broken_links_give_codes",
-    "LINKS_VERSION": "tests/test_branches.py::test_links_need_version_1_1",
 }
 # Validation codes whose conformance case is being written: {code: "TODO(name): where it will be"}. An entry whose
 # code has reached the corpus fails test_pending_entries_are_still_pending, so that it is deleted.

@@ -247,6 +247,20 @@ class TestClosestPoints:
         ref = trimesh.proximity.closest_point_naive(sphere, q[:50])[1]
         assert np.abs(d[:50] - ref).max() < 1e-9
 
+    def test_long_slivers_are_split_not_searched_whole(self):
+        """A mesh of long slivers (a capsule's side, a CAD export) beside small triangles: exact against trimesh's
+        naive search, and the split surface keeps its area."""
+        from myosolid._reconstruct import _split_long
+        mesh = trimesh.util.concatenate([trimesh.creation.box((2.0, 2.0, 200.0)),
+                                         trimesh.creation.icosphere(3, radius=3.0).apply_translation((0, 0, 110))])
+        split = _split_long(np.asarray(mesh.triangles))
+        area = 0.5 * np.linalg.norm(np.cross(split[:, 1] - split[:, 0], split[:, 2] - split[:, 0]), axis=1).sum()
+        assert len(split) > len(mesh.faces) and area == pytest.approx(mesh.area, rel=1e-12)
+        q = np.random.default_rng(1).uniform([-5, -5, -110], [5, 5, 120], (300, 3))
+        _, d = closest_points(mesh, q)
+        ref = trimesh.proximity.closest_point_naive(mesh, q)[1]
+        assert np.abs(d - ref).max() < 1e-9
+
 
 def _source_mesh_volume(path: Path) -> float:
     """The enclosed volume of a compressed STL, read here (lzma, trimesh's parser only) and summed as signed

@@ -75,6 +75,33 @@ def _closest_on_triangles(p, a, b, c):
     return out
 
 
+def _split_long(tris: np.ndarray, *, ratio: float = 4.0, limit: int = 4_000_000) -> np.ndarray:
+    """The same surface with triangles whose longest edge exceeds ``ratio`` times the median split in two at
+    that edge's midpoint, until none does (at most ``limit`` triangles): long slivers (a CAD export's) would
+    otherwise make every query's candidate radius large, and the search check nearly every triangle."""
+    def longest(t):
+        e = np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2)       # edge i joins vertex i and i + 1
+        return e.max(axis=1), e.argmax(axis=1)
+
+    size, _ = longest(tris)
+    cap = ratio * float(np.median(size))
+    for _ in range(64):
+        size, which = longest(tris)
+        big = np.flatnonzero(size > cap)
+        if not big.size or len(tris) + big.size > limit:
+            break
+        t = tris[big]
+        i = which[big]
+        a = t[np.arange(len(t)), i]
+        b = t[np.arange(len(t)), (i + 1) % 3]
+        c = t[np.arange(len(t)), (i + 2) % 3]
+        m = 0.5 * (a + b)
+        keep = np.ones(len(tris), dtype=bool)
+        keep[big] = False
+        tris = np.concatenate([tris[keep], np.stack([a, m, c], 1), np.stack([m, b, c], 1)])
+    return tris
+
+
 def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     """Exact closest points on a triangle mesh for query points near it.
 
@@ -84,7 +111,7 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     re-checked against more triangles, so the result is exact, not sampled.
     Returns ``(closest, distance)``.
     """
-    tris = np.asarray(mesh.triangles)
+    tris = _split_long(np.asarray(mesh.triangles, dtype=np.float64))
     cen = tris.mean(axis=1)
     radius = np.linalg.norm(tris - cen[:, None], axis=2).max()
     tree = cKDTree(cen)

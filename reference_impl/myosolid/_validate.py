@@ -721,9 +721,13 @@ LINK_GAP_LIMIT_MM = 1e-6   # common points must coincide this closely (#links); 
 
 
 def _check_links(doc: dict, shapes: dict, solids: dict, col: Collector) -> None:
+    links = doc.get("links") or []
+    if not links:
+        return
     seen: dict[frozenset, int] = {}
-    samples = {s.get("id"): s.get("samples") for s in doc.get("solids") or [] if isinstance(s, dict)}
-    for i, k in enumerate(doc.get("links") or []):
+    samples = {s["id"]: s.get("samples") for s in doc.get("solids") or []
+               if isinstance(s, dict) and isinstance(s.get("id"), str)}
+    for i, k in enumerate(links):
         ptr = f"/links/{i}"
         ok = True
         for role in ("a", "b"):

@@ -30,10 +30,10 @@ FRAME = {"description": "synthetic: origin at the centre of the proximal cap, z 
 MUSCLE = {"name": "synthetic", "side": "none", "species": "none (synthetic)"}
 
 
-def muscle_doc(solids, nesting=(), strict=True) -> dict:
+def muscle_doc(solids, nesting=(), strict=True, links=()) -> dict:
     m = ms.Muscle(solids={r.id: r for r in solids}, muscle=dict(MUSCLE), frame=dict(FRAME),
                   provenance=copy.deepcopy(PROVENANCE) if strict else None, nesting=list(nesting),
-                  generator="myosolid conformance corpus")
+                  links=list(links), generator="myosolid conformance corpus")
     return to_document(m)
 
 
@@ -69,6 +69,21 @@ def nested_pair():
                                                                ms.uniform_knots(4, 3)), cp, (False, True, False)),
                            fibre_group="anterior")
     return parent, child, ms.NestingLink("inner", "whole", "control_points", params)
+
+
+def linked_pair():
+    """A trunk and a branch (format 1.1 links): two cylinders of one lattice, the branch on top of the trunk, so
+    the branch's samples on its w = 0 cap are the trunk's points at the same (u, v) and w = 1, exactly."""
+    trunk = ms.cylinder(15.0, 60.0, shape=(4, 6, 4), degree=(3, 3, 3))
+    top = trunk.with_control_points(trunk.control_points + [0.0, 0.0, 60.0])
+    recs = []
+    for sid, s in (("trunk", trunk), ("branch", top)):
+        p, x = samples_for(s)
+        recs.append(ms.SolidRecord(sid, s, fibre_group="whole", sample_parameters=p, sample_points=x))
+    bp = recs[1].sample_parameters[recs[1].sample_parameters[:, 2] == 0.0]
+    ap = bp.copy()
+    ap[:, 2] = 1.0
+    return recs, [ms.CommonPointsLink("trunk", "branch", ap, bp)]
 
 
 def undecided_box():
@@ -260,6 +275,14 @@ def cases():
     split = muscle_doc(recs, links)
     yield "valid/compartments", split, {"valid": True, "codes": [], "strict": True}
 
+    # 1.1: links (#links)
+    lrecs, llinks = linked_pair()
+    linked = muscle_doc(lrecs, links=llinks)
+    yield "valid/linked", linked, {"valid": True, "codes": [], "strict": True}
+    d = copy.deepcopy(linked)
+    d["format_version"] = d["min_reader_version"] = "1.0"
+    yield "valid/links_version", d, {"valid": True, "codes": [["LINKS_VERSION", "/links"]]}
+
     text = dumps(valid)
     yield "invalid/parse_error", text[: len(text) // 2], {"codes": [["JSON_PARSE_ERROR", ""]]}
     yield "invalid/duplicate_key", text.replace('"units": "mm",', '"units": "mm",\n  "units": "mm",'), \
@@ -438,6 +461,30 @@ def cases():
     def ndomain(d):
         d["nesting"][0]["parameters"]["data"][4] = -0.25
     yield nest(ndomain, [["NESTING_OUT_OF_DOMAIN", "/nesting/0/parameters/data/3"]], "nesting_domain")
+
+    lrecs, llinks = linked_pair()
+    linked = muscle_doc(lrecs, links=llinks)
+
+    def link(fn, codes, name):
+        d = copy.deepcopy(linked)
+        fn(d["links"][0] if fn.__code__.co_argcount == 1 and name != "link_duplicate" else d)
+        return f"invalid/{name}", d, {"codes": codes}
+
+    yield link(lambda k: k.update(b="nobody"), [["LINK_TARGET_MISSING", "/links/0/b"]], "link_target")
+    yield link(lambda k: k.update(b="trunk"), [["LINK_SELF", "/links/0/b"]], "link_self")
+    yield link(lambda k: k["b_parameters"].update(shape=[1, 3], data=k["b_parameters"]["data"][:3]),
+               [["LINK_SHAPE", "/links/0/b_parameters/shape"]], "link_shape")
+    yield link(lambda d: d["links"].append(dict(copy.deepcopy(d["links"][0]), a="branch", b="trunk",
+                                                a_parameters=d["links"][0]["b_parameters"],
+                                                b_parameters=d["links"][0]["a_parameters"])),
+               [["LINK_DUPLICATE", "/links/1/b"]], "link_duplicate")
+    yield link(lambda k: k["a_parameters"]["data"].__setitem__(0, 1.25),
+               [["LINK_OUT_OF_DOMAIN", "/links/0/a_parameters/data/0"]], "link_domain")
+    yield link(lambda k: k["b_parameters"]["data"].__setitem__(7, 0.3),
+               [["LINK_NOT_SAMPLES", "/links/0/b_parameters/data/6"]], "link_not_samples")
+    # the last common point (on the rim, u = 1) moved round in v on the trunk by 1/60: 15 mm x 2 pi / 60 off
+    yield link(lambda k: k["a_parameters"]["data"].__setitem__(70, k["a_parameters"]["data"][70] + 1 / 60),
+               [["LINK_GAP", "/links/0/b_parameters/data/69"]], "link_gap")
 
     # document checks (#orientation, #compartments, #architecture-report)
     yield mutate("origin_sense", lambda d: d["muscle"].update(origin="distal"),
