@@ -141,7 +141,7 @@ def test_the_union_matches_the_mesh(y_mesh, y_rec):
     assert d["mean_mm"] < 0.08 and d["p95_mm"] < 0.3 and y_rec.report["tolerance"]["met"]
 
 
-def test_the_document_is_1_1_and_round_trips(y_mesh, y_rec, tmp_path):
+def test_the_document_is_1_1_and_round_trips(y_mesh, y_rec, tmp_path, capsys):
     m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
     path = ms.save(m, tmp_path / "y.myosolid.json")
     doc = json.loads(path.read_text())
@@ -151,6 +151,12 @@ def test_the_document_is_1_1_and_round_trips(y_mesh, y_rec, tmp_path):
     back = ms.load(path)
     assert [(k.a, k.b) for k in back.links] == [("trunk", "branch-1"), ("trunk", "branch-2")]
     assert dumps(to_document(back)) == path.read_text()
+
+    from myosolid.cli import main
+    assert main(["info", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [(k["a"], k["b"], k["common_points"]) for k in info["links"]] == [
+        ("trunk", "branch-1", len(m.links[0].a_parameters)), ("trunk", "branch-2", len(m.links[1].a_parameters))]
 
 
 def _doc(y_mesh, y_rec):

@@ -181,7 +181,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    """Summarise a muscle document: solids, lattice shapes, volumes, bounding box, fibre groups."""
+    """Summarise a muscle document: solids, lattice shapes, volumes, bounding box, fibre groups, nesting, links."""
     import json
 
     from ._document import load
@@ -203,6 +203,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         "units": muscle.units, "frame": muscle.frame.get("description"), "solids": solids,
         "fibre_groups": muscle.fibre_groups(), "bounding_box_mm": [lo.tolist(), hi.tolist()],
         "nesting": [{"child": n.child, "parent": n.parent, "stores": n.stores} for n in muscle.nesting],
+        "links": [{"a": k.a, "b": k.b, "common_points": int(len(k.a_parameters))} for k in muscle.links],
         "license": (muscle.provenance or {}).get("license")}
     if args.json:
         print(json.dumps(info, indent=2))
@@ -219,6 +220,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
     print(f"  bounding box (mm): {np.round(lo, 2).tolist()} to {np.round(hi, 2).tolist()}")
     for n in info["nesting"]:
         print(f"  nesting: {n['child']} in {n['parent']} (stores {n['stores']})")
+    for k in info["links"]:
+        print(f"  link: {k['b']} joined to {k['a']} at {k['common_points']} common points (one body)")
     return 0
 
 
