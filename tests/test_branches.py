@@ -63,8 +63,8 @@ def test_the_stack_splits_into_two_branches(y_mesh):
 
 def _flipped(mesh):
     m = mesh.copy()
-    m.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))
-    m.invert()
+    m.apply_transform(np.diag([1.0, 1.0, -1.0, 1.0]))   # trimesh rewinds the faces of a reflection
+    assert m.volume > 0
     return m
 
 
@@ -322,3 +322,17 @@ def test_fibres_run_through_the_join(y_mesh, y_rec):
     assert g["pcsa_mm2"]["volume_over_length"] == pytest.approx(g["volume_mm3"] / g["fibre_length_mm"]["mean"])
     # each part alone keeps its own fibres (its own w)
     assert arch["solids"]["trunk"]["fibre_length_mm"]["mean"] < 110
+
+
+def test_an_inside_out_mesh_reports_its_enclosed_volume():
+    """A closed mesh wound inside out (negative signed volume) encloses the same volume: the report compares
+    the solid with that, not with the negative number."""
+    body = _capsule((0, 0, 0), (0, 0, 80), 10.0)
+    inside_out = body.copy()
+    inside_out.invert()
+    assert inside_out.volume < 0
+    rec = reconstruct_muscle(inside_out, spacing=10.0, shape="uniform", n_surface=2000)
+    right = reconstruct_muscle(body, spacing=10.0, shape="uniform", n_surface=2000)
+    assert rec.report["volume"]["mesh_mm3"] == pytest.approx(body.volume)
+    assert rec.report["volume"]["relative_error"] == pytest.approx(right.report["volume"]["relative_error"], abs=1e-9)
+    assert abs(rec.report["volume"]["relative_error"]) < 0.02

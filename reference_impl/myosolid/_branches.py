@@ -194,8 +194,8 @@ def _union_report(parts: list[Part], mesh, axis: int, n_surface: int, seed: int)
                           f"left out) and {n_surface} on the mesh; exact closest points on the other",
                 "solid_to_mesh": stats(d1), "mesh_to_solid": stats(d2), "both": stats(both),
                 "max_at_height_mm": float(np.vstack([sp, mp])[int(np.argmax(both)), axis])},
-            "volume": {"solid_mm3": vol, "mesh_mm3": float(mesh.volume),
-                       "relative_error": vol / float(mesh.volume) - 1}}
+            "volume": {"solid_mm3": vol, "mesh_mm3": abs(float(mesh.volume)),
+                       "relative_error": vol / abs(float(mesh.volume)) - 1}}
 
 
 def _picker(chain: ContourStack, split_h: float, axis: int):
@@ -325,7 +325,8 @@ def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", 
         return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop=multi_loop, progress=progress,
                                 **kw)
     mesh = read_mesh(mesh_or_path) if isinstance(mesh_or_path, (str, Path)) else mesh_or_path
-    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {mesh.volume / 1000:.1f} cm^3")
+    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {abs(mesh.volume) / 1000:.1f} "
+        "cm^3")
     branched = slice_branches(mesh, spacing, axis=axis)
     if not branched.branches:
         for e in branched.events:

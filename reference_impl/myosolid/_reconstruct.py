@@ -201,8 +201,8 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
                    "from": "solid" if worst < n_surface else "mesh",
                    "height_mm": float(where[stack.axis])}}
     vol = solid.volume()
-    out["volume"] = {"solid_mm3": vol, "mesh_mm3": float(mesh.volume),
-                     "relative_error": float(vol / mesh.volume - 1.0)}
+    enclosed = abs(float(mesh.volume))     # an inside-out (consistently wound) mesh encloses as much
+    out["volume"] = {"solid_mm3": vol, "mesh_mm3": enclosed, "relative_error": float(vol / enclosed - 1.0)}
     # cross-sections midway between the contours used (never fitted)
     mids = 0.5 * (stack.heights[1:] + stack.heights[:-1])
     v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
@@ -729,7 +729,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
         source_bytes = Path(mesh_or_path).stat().st_size
     else:
         mesh = mesh_or_path
-    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {mesh.volume / 1000:.1f} cm^3")
+    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {abs(mesh.volume) / 1000:.1f} "
+        "cm^3")
     end, how_origin, anatomical = origin_end(origin, frame, axis)
     if stack is None:
         stack = slice_mesh(mesh, spacing, axis=axis, multi_loop=multi_loop)
