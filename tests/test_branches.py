@@ -98,6 +98,16 @@ def test_unsupported_splits_are_refused(shape):
     assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
 
 
+def test_crowded_levels_are_refused_before_the_overlap_tests():
+    """Nine loops of one size at a level (a hostile mesh): refused before the pairwise overlap tests."""
+    from myosolid._contours import MAX_BRANCH_LOOPS
+    rods = [trimesh.creation.box((3.0, 3.0, 60.0)).apply_translation((6.0 * i, 0, 0))
+            for i in range(MAX_BRANCH_LOOPS + 1)]
+    with pytest.raises(ms.ReconstructionError) as err:
+        slice_branches(trimesh.util.concatenate(rods), 10.0)
+    assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED" and "more than 8" in str(err.value)
+
+
 def test_split_pieces_partition_the_loop():
     """A peanut (two overlapping circles) divided between two circles: the pieces' areas (shoelace) add up to
     the loop's area, and the two chords are one segment."""

@@ -29,7 +29,6 @@ from ._errors import ParameterError, ReconstructionError
 from ._nesting import invert
 from ._reconstruct import (
     DEFAULT_DEGREE,
-    DEFAULT_TOLERANCE_MM,
     StackFit,
     check_tolerance,
     closest_points,
@@ -230,7 +229,7 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     """Fit a trunk and its branches (from :func:`slice_branches`) and join them at common points."""
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
-    tol = DEFAULT_TOLERANCE_MM if tolerance is None else float(tolerance)
+    tol = check_tolerance(tolerance, None)
     a = branched.trunk.axis
     end, how_origin, anatomical = origin_end(origin, frame, axis)
     split_h = branched.split_height
@@ -324,9 +323,8 @@ def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", 
     if multi_loop != "branch":
         return reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop=multi_loop, progress=progress,
                                 **kw)
-    mesh = read_mesh(mesh_or_path) if isinstance(mesh_or_path, (str, Path)) else mesh_or_path
-    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {abs(mesh.volume) / 1000:.1f} "
-        "cm^3")
+    is_path = isinstance(mesh_or_path, (str, Path))
+    mesh = read_mesh(mesh_or_path) if is_path else mesh_or_path
     branched = slice_branches(mesh, spacing, axis=axis)
     if not branched.branches:
         for e in branched.events:
@@ -335,14 +333,18 @@ def reconstruct_muscle(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", 
         if branched.events:
             say("contours: the sections do not split into branches: one solid (the largest loop where a level has "
                 "several)")
-        rec = reconstruct_mesh(mesh_or_path, spacing=spacing, axis=axis, multi_loop="largest", progress=progress,
+        rec = reconstruct_mesh(mesh, spacing=spacing, axis=axis, multi_loop="largest", progress=progress,
                                stack=branched.trunk, **kw)
         if rec.report:
             rec.report["parameters"]["multi_loop"] = "branch"
+            if is_path:     # the mesh was read here once: its file size as reconstruct_mesh reports it
+                rec.report["size"]["source_bytes"] = int(Path(mesh_or_path).stat().st_size)
         return rec
     if kw.pop("shape", None) is not None:
         raise ParameterError("shape: a fixed lattice is one solid's, and this mesh branches; give a tolerance, or "
                              "the multi-loop policy largest for one solid")
+    say(f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, volume {abs(mesh.volume) / 1000:.1f} "
+        "cm^3")
     return reconstruct_branched(mesh, branched, spacing=spacing, axis=axis, progress=progress, **kw)
 
 

@@ -25,6 +25,7 @@ __all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
 FRAGMENT_SHARE = 0.1      # branch policy: a loop under this share of its level's largest is a fragment
+MAX_BRANCH_LOOPS = 8      # branch policy: more kept loops at one level are refused before the overlap tests
 MIN_BRANCH_LEVELS = 3     # branch policy: a branch needs loops at this many levels past the split (tip plane included)
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -334,6 +335,10 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                                    "--multi-loop largest to keep the largest loop",
                                    code="CONTOUR_BRANCHING_UNSUPPORTED")
 
+    crowded = next(((h, len(lps)) for h, lps in levels if len(lps) > MAX_BRANCH_LOOPS), None)
+    if crowded is not None:     # a limit before the pairwise overlap tests
+        raise unsupported(f"{axis} = {crowded[0]:.1f} mm cuts {crowded[1]} loops of comparable size (more than "
+                          f"{MAX_BRANCH_LOOPS})")
     # the overlap graph between neighbouring levels, going up; the one split (or merge) event
     links = []
     event = None

@@ -350,13 +350,12 @@ def _abaqus_ties(vm: VolumeMesh, cells: dict) -> list[str]:
     while f"link{n}_a" in vm.point_sets:
         master = np.zeros(len(vm.points), dtype=bool)
         master[vm.point_sets[f"link{n}_a"]] = True
-        faces, eid = [], 0
+        faces, first = [], 1          # elements are numbered type by type, from 1 (as _write_abaqus writes them)
         for t, c in cells.items():
-            for row in c:
-                eid += 1
-                for k, f in enumerate(_INP_FACES[t], start=1):
-                    if master[row[list(f)]].all():
-                        faces.append(f"{eid}, S{k}")
+            hits = [(e, k) for k, f in enumerate(_INP_FACES[t], start=1)
+                    for e in np.flatnonzero(master[c[:, list(f)]].all(axis=1))]
+            faces += [f"{first + int(e)}, S{k}" for e, k in sorted(hits)]
+            first += len(c)
         slave = np.sort(vm.point_sets[f"link{n}_b"])
         # the slave nodes lie in the master's plane; in it, within a fraction of the master's cell size
         pts = vm.points[vm.point_sets[f"link{n}_a"]]
