@@ -68,3 +68,14 @@ def single_thread() -> None:
     """Limit BLAS and numba to one thread (call before importing numpy)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+
+
+def arguments(doc: str | None, argv=None, extra=None):
+    """The script's command line: ``--help`` prints its docstring (goals and method); ``extra(parser)`` adds options."""
+    import argparse
+    first, _, rest = (doc or "").strip().partition("\n")
+    parser = argparse.ArgumentParser(description=first, epilog=rest.strip() or None,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    if extra is not None:
+        extra(parser)
+    return parser.parse_args(argv)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import sys
 
-from _common import Goals, header, median_time, single_thread
+from _common import Goals, arguments, header, median_time, single_thread
 
 single_thread()
 
@@ -146,6 +146,7 @@ def network_and_frames(goals) -> None:
 
 
 def main() -> int:
+    arguments(__doc__)
     header("Myosolid deformation benchmark", ["myosolid", "numpy", "scipy", "splinepy"])
     goals = Goals()
     network_and_frames(goals)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from _common import Goals, header, median_time, single_thread
+from _common import Goals, arguments, header, median_time, single_thread
 
 single_thread()
 
@@ -47,6 +47,7 @@ def geomdl_volume(solid):
 
 
 def main() -> int:
+    arguments(__doc__)
     header("Myosolid engine benchmark: cubic 10x12x10 solid",
            ["myosolid", "numpy", "scipy", "numba", "splipy", "geomdl"])
     rng = np.random.default_rng(0)

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Goals, header, single_thread
+from _common import Goals, arguments, header, single_thread
 
 single_thread()
 
@@ -114,6 +114,7 @@ def run(name, mesh, tracts, info, field, inside, goals):
 
 
 def main() -> int:
+    arguments(__doc__)
     header("Myosolid fibres-from-tracts benchmark", ["myosolid", "numpy", "scipy", "nibabel"])
     goals = Goals()
     mesh = st.spindle_mesh()

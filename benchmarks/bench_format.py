@@ -6,7 +6,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _common import Goals, header, median_time, single_thread
+from _common import Goals, arguments, header, median_time, single_thread
 
 single_thread()
 
@@ -17,6 +17,7 @@ from myosolid._validate import validate_file  # noqa: E402
 
 
 def main() -> int:
+    arguments(__doc__)
     header("Myosolid format benchmark: validating a 20x24x40 lattice", ["myosolid", "numpy", "jsonschema"])
     goals = Goals()
     s = ms.cylinder(25.0, 300.0, shape=(20, 24, 40), degree=3)

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import Goals, header, median_time, single_thread
+from _common import Goals, arguments, header, median_time, single_thread
 
 single_thread()
 
@@ -71,6 +71,7 @@ def equal_accuracy(mesh, rec, target) -> tuple[int, float, float] | None:
 
 
 def main() -> int:
+    arguments(__doc__)
     header("Myosolid reconstruction benchmark", ["myosolid", "numpy", "scipy", "trimesh", "splipy"])
     goals = Goals()
     import splipy

@@ -17,6 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _common import arguments  # noqa: E402
+
 import myosolid as ms  # noqa: E402
 from myosolid import _validate as V  # noqa: E402
 from tests.hostile import mutants  # noqa: E402
@@ -74,4 +76,9 @@ def main(n: int = 10_000, seed: int = 0) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(*(int(a) for a in sys.argv[1:3])))
+    def _options(p):
+        p.add_argument("n", nargs="?", type=int, default=10_000, help="mutants (default 10000)")
+        p.add_argument("seed", nargs="?", type=int, default=0, help="seed (default 0)")
+
+    args = arguments(__doc__, extra=_options)
+    sys.exit(main(args.n, args.seed))

@@ -11,11 +11,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _common import arguments
+
 HERE = Path(__file__).resolve().parent
 GOAL = re.compile(r"^\s*goal (.+?): (.+) (met|MISSED)\s*$")
 
 
 def main() -> int:
+    arguments(__doc__)
     scripts = sorted(HERE.glob("bench_*.py"))
     rows: list[tuple[str, str, str, bool]] = []
     failed: list[tuple[str, int]] = []

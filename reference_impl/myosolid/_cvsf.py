@@ -217,6 +217,12 @@ def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: Fl
     tree = cKDTree(dt.mean(axis=1))
     out = np.full((len(q), 2), np.nan)
     todo = np.arange(len(q))
+    # points clearly outside the polygonal disk (its edges are chords) are in no triangle: straight to the rim rule
+    ang = np.arctan2(q[:, 1], q[:, 0]) % (2 * np.pi)
+    mid = (np.floor(ang / (2 * np.pi / m)) + 0.5) * (2 * np.pi / m)
+    outside = np.hypot(q[:, 0], q[:, 1]) * np.cos(ang - mid) > np.cos(np.pi / m) * (1.0 + 1e-6)
+    rim = todo[outside]
+    todo = todo[~outside]
     k = 8
     while todo.size and k <= len(tri):
         _, idx = tree.query(q[todo], k=min(k, len(tri)))
@@ -236,6 +242,7 @@ def harmonic_disk_map(ring: FloatArray, normal: FloatArray, u: FloatArray, v: Fl
         out[todo[ok]] = np.einsum("nk,nkd->nd", bary[ok], pts[tri[t[ok]]])
         todo = todo[~ok]
         k *= 4
+    todo = np.concatenate([rim, todo])
     if todo.size:  # points outside the polygonal disk (numerically on its rim): the nearest boundary point
         ang = np.arctan2(q[todo, 1], q[todo, 0]) % (2 * np.pi) / (2 * np.pi) * m
         out[todo] = p[np.rint(ang).astype(int) % m]

@@ -109,16 +109,31 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     the exact point-triangle distance is taken over them, and a point whose
     best candidate is farther than the farthest candidate centroid's reach is
     re-checked against more triangles, so the result is exact, not sampled.
+    Triangles are searched in two groups by size (each with its own reach), so
+    that a few large ones (a tessellated cap's) do not widen every query's.
     Returns ``(closest, distance)``.
     """
     tris = _split_long(np.asarray(mesh.triangles, dtype=np.float64))
     cen = tris.mean(axis=1)
-    radius = np.linalg.norm(tris - cen[:, None], axis=2).max()
-    tree = cKDTree(cen)
-    k = min(candidates, len(cen))
+    reach = np.linalg.norm(tris - cen[:, None], axis=2).max(axis=1)
+    large = reach > 2.0 * float(np.median(reach))
+    points = np.asarray(points, dtype=np.float64)
     best_d = np.full(len(points), np.inf)
     best_p = np.empty_like(points)
+    for group in (np.flatnonzero(~large), np.flatnonzero(large)):
+        if group.size:
+            _closest_in(tris[group], cen[group], float(reach[group].max()), points, candidates, best_p, best_d)
+    return best_p, best_d
+
+
+def _closest_in(tris, cen, radius: float, points, candidates: int, best_p, best_d) -> None:
+    """:func:`closest_points` over one group of triangles, improving ``best_p``/``best_d`` in place."""
+    tree = cKDTree(cen)
+    k = min(candidates, len(cen))
     todo = np.arange(len(points))
+    if np.isfinite(best_d).any():   # a later group: only points that one of its triangles could bring closer
+        near, _ = tree.query(points, k=1)
+        todo = todo[np.asarray(near) - radius < best_d]
     pairs = 1 << 20   # point-triangle pairs held at once: memory stays bounded however far the points are
     while todo.size:
         safe = np.zeros(len(todo), dtype=bool)
@@ -142,7 +157,6 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
             break
         todo = todo[~safe]
         k = min(4 * k, len(cen))
-    return best_p, best_d
 
 
 def sample_mesh(mesh, n: int, seed: int) -> np.ndarray:
@@ -425,10 +439,13 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: s
     state = None            # the measured round: (ring_d, between, mean, p95)
     undo = None             # the set before the last insertion, with its measured round
     last_ring = None        # (n_v, planes, contour-plane p95) of the last measured round
+    lateral_of: list | None = None   # the planes of the CVSF built last
     for _ in range(60):
         if state is None:
-            cvsf = ContourCVSF(contours, ring_points=LATERAL_POINTS, radial="linear",
-                               curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(heights))
+            if lateral_of != heights:   # only the lateral surface is measured: no axis, no interior map
+                cvsf = ContourCVSF(contours, ring_points=LATERAL_POINTS, radial="linear", axis="centroid",
+                                   curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(heights))
+                lateral_of = list(heights)
             lat = _lateral(cvsf, n_v, heights, degree)
             ring_d = np.concatenate([plane_distances(c, lat.ring_at(h), a)
                                      for h, c in zip(heights, contours, strict=True)])

@@ -31,6 +31,8 @@ __all__ = ["as_triple", "sample_residual", "lattice_mismatch", "TOPOLOGY_PERIODI
 
 AXES = ("u", "v", "w")
 TOPOLOGIES = ("box", "cylinder", "tube")
+# values of det J per slab of the certificate grid (see BSplineSolid._certificate_grid)
+CERTIFICATE_SLAB = 1 << 18
 # The periodic flags each topology has (spec #topology): the one table the constructor and the validator use.
 TOPOLOGY_PERIODIC = {"box": (False, False, False), "cylinder": (False, True, False), "tube": (False, True, False)}
 
@@ -728,12 +730,31 @@ class BSplineSolid:
             det = samples.reshape(*nsp, *q).transpose(0, 3, 1, 4, 2, 5).reshape(*(n * qa for n, qa in zip(nsp, q,
                                                                                                         strict=True)))
             return nodes, det, coef
-        J = self.jacobian_grid(*nodes)
-        det = np.einsum("...d,...d->...", J[..., 0], np.cross(J[..., 1], J[..., 2]))
-        cells = det.reshape(nsp[0], q[0], nsp[1], q[1], nsp[2], q[2])
-        coef = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
-        coef = np.einsum("jb,uvwibc->uvwijc", inv[1], coef, optimize=True)
-        coef = np.einsum("kc,uvwijc->uvwijk", inv[2], coef, optimize=True)   # (cells..., q_u, q_v, q_w)
+        # w slabs of spans, so that the temporaries stay near CERTIFICATE_SLAB values (a large solid's whole grid
+        # is hundreds of MB, and allocating it costs more than the arithmetic)
+        tab = [(b.dense(x, 0), b.dense(x, 1)) for b, x in zip(self.bases, nodes, strict=True)]
+        n_uv = len(nodes[0]) * len(nodes[1])
+        per = max(1, CERTIFICATE_SLAB // (n_uv * q[2]))
+        det = np.empty((len(nodes[0]), len(nodes[1]), len(nodes[2])))
+        coef = np.empty((nsp[0], nsp[1], nsp[2], *q))
+        for s0 in range(0, nsp[2], per):
+            s1 = min(nsp[2], s0 + per)
+            rows = slice(s0 * q[2], s1 * q[2])
+            bw, dw = tab[2][0][rows], tab[2][1][rows]
+            cols = np.flatnonzero(np.any(bw != 0.0, axis=0) | np.any(dw != 0.0, axis=0))
+            cp = self._cp[:, :, cols]
+            bw, dw = bw[:, cols], dw[:, cols]
+            a = grid_contract(tab[0][1], tab[1][0], bw, cp)
+            b = grid_contract(tab[0][0], tab[1][1], bw, cp)
+            c = grid_contract(tab[0][0], tab[1][0], dw, cp)
+            d = (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
+                 + a[..., 1] * (b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2])
+                 + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
+            det[:, :, rows] = d
+            cells = d.reshape(nsp[0], q[0], nsp[1], q[1], s1 - s0, q[2])
+            k = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
+            k = np.einsum("jb,uvwibc->uvwijc", inv[1], k, optimize=True)
+            coef[:, :, s0:s1] = np.einsum("kc,uvwijc->uvwijk", inv[2], k, optimize=True)  # (cells..., q_u, q_v, q_w)
         return nodes, det, coef.reshape(-1, *q)
 
     def det_bernstein(self, spans: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
