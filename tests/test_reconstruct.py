@@ -261,6 +261,21 @@ class TestClosestPoints:
         ref = trimesh.proximity.closest_point_naive(mesh, q)[1]
         assert np.abs(d - ref).max() < 1e-9
 
+    def test_small_and_large_triangles_together(self):
+        """A fine sphere beside a coarse one (triangles 20x larger, not slivers, so not split): the two size groups
+        are searched apart and the result is still exact against trimesh's naive search, for points near either,
+        between them and far away."""
+        fine = trimesh.creation.icosphere(5, radius=5.0)
+        coarse = trimesh.creation.icosphere(1, radius=12.0).apply_translation((30.0, 0, 0))
+        mesh = trimesh.util.concatenate([fine, coarse])
+        rng = np.random.default_rng(2)
+        q = np.vstack([rng.normal(size=(150, 3)) * 6.0, rng.normal(size=(150, 3)) * 13.0 + (30.0, 0, 0),
+                       rng.uniform([-10, -10, -10], [45, 10, 10], (100, 3))])
+        p, d = closest_points(mesh, q)
+        ref_p, ref_d = trimesh.proximity.closest_point_naive(mesh, q)[:2]
+        assert np.abs(d - ref_d).max() < 1e-9
+        assert np.abs(np.linalg.norm(p - q, axis=1) - d).max() < 1e-9
+
 
 def _source_mesh_volume(path: Path) -> float:
     """The enclosed volume of a compressed STL, read here (lzma, trimesh's parser only) and summed as signed

@@ -211,6 +211,23 @@ class TestCertificate:
             cert = s.jacobian_certificate()
             assert cert.status == "positive" and cert.lower_bound > 0
 
+    def test_slabs_do_not_change_the_coefficients(self, monkeypatch):
+        """The certificate grid is worked through in w slabs to bound its temporaries: one span a slab and the
+        whole grid at once give the same coefficients and samples, and both the span-by-span path's."""
+        from myosolid import _solid
+        s = random_solid(np.random.default_rng(5), **CASES[0])
+        nsp = [b.n_spans for b in s.bases]
+        spans = np.stack(np.meshgrid(*(np.arange(n) for n in nsp), indexing="ij"), -1).reshape(-1, 3)
+        by_span = s.det_bernstein(spans)
+        got = []
+        for slab in (1, 1 << 40):
+            monkeypatch.setattr(_solid, "CERTIFICATE_SLAB", slab)
+            got.append(s.det_bernstein())
+        size = np.abs(by_span[0]).max()
+        for coef, samples in got:
+            assert np.abs(coef - by_span[0]).max() <= 1e-9 * size
+            assert np.abs(samples - by_span[1]).max() <= 1e-9 * size
+
     def test_catches_a_folded_lattice(self):
         s = ms.box(shape=(5, 5, 5), degree=2)
         cp = s.control_points.copy()
