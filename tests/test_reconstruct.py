@@ -552,6 +552,32 @@ class TestRealData:
         assert folded.jacobian_certificate().status == "folded"  # the linear blend would fold there
         assert reconstructions("VHF soleus").cvsf.radial == "linear"
 
+    def test_bodyparts3d_folds_at_the_rim_not_in_its_lateral_surface(self):
+        """What the README says of the refusal: on the chosen lattice (no fold repair), det J <= 0 at u = 1, while
+        every section of the lateral surface is a closed curve turning once (its tangent's angle, unwrapped, gains
+        exactly 2 pi), so the fault is the radial direction's, not the fitted surface's. det J from finite
+        differences of positions here, not the solid's Jacobian."""
+        from myosolid._contours import read_mesh, slice_mesh
+        from myosolid._reconstruct import DEFAULT_DEGREE, _fit_chosen, choose_lattice
+
+        mesh = read_mesh(MESHES["BodyParts3D soleus"])
+        stack = slice_mesh(mesh, 10.0)
+        choice = choose_lattice(mesh, stack, 0.3)
+        solid, *_, cert, _ = _fit_chosen(mesh, stack, choice, DEFAULT_DEGREE, lambda m: None, repairs=0)
+        assert cert.status == "folded" and cert.where[0] == 1.0
+        v = np.linspace(0.0, 1.0, 4001)
+        h = 1e-6
+        u, w = cert.where[0], cert.where[2]
+        x = solid.evaluate(np.stack([np.full_like(v, u), v, np.full_like(v, w)], -1))
+        xu = (x - solid.evaluate(np.stack([np.full_like(v, u - h), v, np.full_like(v, w)], -1))) / h
+        xv = np.gradient(x, v, axis=0)
+        assert np.any(xu[:, 0] * xv[:, 1] - xu[:, 1] * xv[:, 0] < 0)   # in-plane det of (x_u, x_v): the rim folds
+        for w in np.linspace(0.0, 1.0, 41):
+            ring = solid.evaluate(np.stack([np.ones_like(v), v, np.full_like(v, w)], -1))
+            t = np.diff(ring[:, :2], axis=0)
+            turn = np.diff(np.unwrap(np.arctan2(t[:, 1], t[:, 0]))).sum()
+            assert turn == pytest.approx(2 * np.pi, abs=0.05)
+
     def test_bodyparts3d_refuses_with_a_code(self):
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, report=False)
