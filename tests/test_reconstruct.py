@@ -582,6 +582,7 @@ class TestRealData:
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, report=False)
         assert info.value.code == "RECONSTRUCT_FOLDED"
+        assert "at the outer surface (u = 1)" in str(info.value)   # where, so that the user knows what to change
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, multi_loop="refuse", report=False)
         assert info.value.code == "CONTOUR_MULTI_LOOP"

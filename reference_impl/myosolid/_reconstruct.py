@@ -691,10 +691,13 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
     if cert.status == "folded":
         where = np.round(cert.where, 3).tolist()
         height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
+        why = ("at the outer surface (u = 1), where the radial lines meet it almost tangentially (a thin "
+               "protrusion of the sections, such as a spike, does this)" if cert.where[0] >= 1.0 else
+               "inside: the contours there cannot be spanned without folding (e.g. a split or twisted section)")
         raise ReconstructionError(
-            f"{label}the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm: the "
-            "contours there cannot be spanned without folding (e.g. a split or twisted section); try --multi-loop "
-            "refuse to see split levels, or another lattice (--tolerance, --shape)", code="RECONSTRUCT_FOLDED")
+            f"{label}the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm, {why}; "
+            "try --multi-loop refuse to see split levels, another lattice (--tolerance, --shape), or a mesh "
+            "smoothed of such a feature", code="RECONSTRUCT_FOLDED")
     return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries)
 
 
