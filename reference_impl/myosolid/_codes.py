@@ -316,8 +316,9 @@ _ENTRIES = [
          "orientation"),
     Code("RECONSTRUCT_FOLDED", "library", "error",
          "the solid fitted to the contours folds (its det J certificate found det J <= 0), e.g. at a split or "
-         "twisted section; look at the multi-loop levels (--multi-loop refuse), or use a finer lattice or "
-         "spacing", "jacobian"),
+         "twisted section, or at the outer surface where radial lines meet a thin protrusion (a spike) almost "
+         "tangentially; the message says which; look at the multi-loop levels (--multi-loop refuse), use another "
+         "lattice or spacing, or a mesh smoothed of such a feature", "jacobian"),
     # library: nesting and deformation
     Code("NESTING_OUTSIDE", "library", "error",
          "some points to be stored in the parent's (u, v, w) space lie outside the parent; move the child "
