@@ -101,6 +101,12 @@ def _contraction_order(shape: tuple, rows: tuple) -> tuple:
     return best
 
 
+def _triple(a, b, c):
+    """``a . (b x c)`` for vectors given by their components ``a[0], a[1], a[2]`` (arrays of one shape)."""
+    return (a[0] * (b[1] * c[2] - b[2] * c[1]) + a[1] * (b[2] * c[0] - b[0] * c[2])
+            + a[2] * (b[0] * c[1] - b[1] * c[0]))
+
+
 def grid_contract(bu: FloatArray, bv: FloatArray, bw: FloatArray, cp: FloatArray) -> FloatArray:
     """Contract a lattice with dense 1-D basis tables: ``out[a,b,c] = sum B_u[a,i] B_v[b,j] B_w[c,k] C[i,j,k]``.
 
@@ -747,9 +753,7 @@ class BSplineSolid:
             a = grid_contract(tab[0][1], tab[1][0], bw, cp)
             b = grid_contract(tab[0][0], tab[1][1], bw, cp)
             c = grid_contract(tab[0][0], tab[1][0], dw, cp)
-            d = (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
-                 + a[..., 1] * (b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2])
-                 + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
+            d = _triple(*(np.moveaxis(x, -1, 0) for x in (a, b, c)))
             det[:, :, rows] = d
             cells = d.reshape(nsp[0], q[0], nsp[1], q[1], s1 - s0, q[2])
             k = np.einsum("ia,uavbwc->uvwibc", inv[0], cells, optimize=True)
@@ -831,8 +835,7 @@ class BSplineSolid:
         xw = np.matmul(dw, z[0].reshape(3, n, nk, -1))                                  # (3, S, q_w, q_v q_u)
         xuv = np.matmul(vw, z[1:].reshape(2, 3, n, nk, -1))                             # (2, 3, S, q_w, q_v q_u)
         xu, xv = xuv[0], xuv[1]
-        det = (xu[0] * (xv[1] * xw[2] - xv[2] * xw[1]) + xu[1] * (xv[2] * xw[0] - xv[0] * xw[2])
-               + xu[2] * (xv[0] * xw[1] - xv[1] * xw[0])).reshape(n, qw, qv, qu)        # det[s, k, j, i]
+        det = _triple(xu, xv, xw).reshape(n, qw, qv, qu)                               # det[s, k, j, i]
         inv = [self.chebyshev_bernstein(qa)[1] for qa in q]
         coef = np.matmul(inv[2], det.reshape(n, qw, -1)).reshape(det.shape)
         coef = np.matmul(inv[1], coef) @ inv[0].T
