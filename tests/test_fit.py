@@ -157,3 +157,57 @@ class TestAxisSamples:
         with pytest.raises(ms.MyosolidError) as info:
             fit.solid(moved, certify=True)
         assert info.value.code == "REFIT_FOLDED"
+
+
+class TestUntangleSections:
+    """Plane sections whose samples fold are untangled in their plane; the surface and the volume stay."""
+
+    @staticmethod
+    def _folded():
+        s = ms.cylinder(10.0, 50.0, shape=(5, 16, 8), degree=(2, 3, 3))
+        fit = Fit.for_solid(s)
+        grid = s.evaluate(fit.sample_parameters).reshape(*s.shape, 3)
+        # row w = 3: the layer next to the rim pushed out past it over a few v, so radial lines leave and
+        # re-enter the surface there (det J < 0 at u = 1), while every sample stays in its plane
+        grid[3, 2:5, 3, :2] *= 1.35
+        return s, fit, grid.reshape(-1, 3)
+
+    def test_a_folded_section_is_untangled_and_the_surface_kept(self):
+        s, fit, samples = self._folded()
+        assert fit.solid(samples).jacobian_certificate().status == "folded"
+        moved_samples, moved = fit.untangle_sections(samples, [0.0, 0.0, 1.0])
+        assert [m["index"] for m in moved] == [3]
+        assert moved[0]["before"] < 0 < 0.09 < moved[0]["after"]   # up to the margin (0.1), less the pull back
+        solid = fit.solid(moved_samples)
+        assert solid.jacobian_certificate().status == "positive"
+        before, after = samples.reshape(*s.shape, 3), moved_samples.reshape(*s.shape, 3)
+        # other rows bit for bit; in the moved row the axis and the rim stay, and nothing leaves the plane
+        assert np.array_equal(np.delete(before, 3, axis=2), np.delete(after, 3, axis=2))
+        assert np.array_equal(before[[0, -1], :, 3], after[[0, -1], :, 3])
+        assert np.array_equal(before[..., 2], after[..., 2])
+        # the lateral surface is the rim's alone: its control points, and with them the volume (the
+        # divergence theorem over the same boundary), equal those of the unperturbed cylinder's
+        assert np.array_equal(solid.control_points[-1], fit.solid(before.reshape(-1, 3)).control_points[-1])
+        assert np.abs(solid.control_points[-1] - s.control_points[-1]).max() < 1e-9
+        assert solid.volume() == pytest.approx(s.volume(), rel=1e-12)
+
+    def test_sections_that_turn_one_way_are_left_alone(self):
+        s = ms.cylinder(10.0, 50.0, shape=(5, 16, 8), degree=(2, 3, 3))
+        fit = Fit.for_solid(s)
+        samples = s.evaluate(fit.sample_parameters)
+        out, moved = fit.untangle_sections(samples, [0.0, 0.0, 1.0])
+        assert moved == [] and np.array_equal(out, samples)
+
+    def test_rows_not_in_planes_are_left_alone(self):
+        s, fit, samples = self._folded()
+        out, moved = fit.untangle_sections(samples, [1.0, 0.0, 0.0])   # the rows are not normal to x
+        assert moved == [] and np.array_equal(out, samples)
+
+    def test_bad_arguments(self):
+        s, fit, samples = self._folded()
+        for normal in ([0.0, 0.0, 0.0], [np.nan, 0.0, 1.0], [1.0, 2.0]):
+            with pytest.raises(ms.ParameterError, match="normal"):
+                fit.untangle_sections(samples, normal)
+        box = ms.box((3.0, 4.0, 5.0), shape=(4, 4, 4))
+        with pytest.raises(ms.ParameterError, match="cylinder"):
+            Fit.for_solid(box).untangle_sections(box.evaluate(Fit.for_solid(box).sample_parameters), [0, 0, 1.0])

@@ -553,36 +553,51 @@ class TestRealData:
         assert reconstructions("VHF soleus").cvsf.radial == "linear"
 
     def test_bodyparts3d_folds_at_the_rim_not_in_its_lateral_surface(self):
-        """What the README says of the refusal: on the chosen lattice (no fold repair), det J <= 0 at u = 1, while
-        every section of the lateral surface is a closed curve turning once (its tangent's angle, unwrapped, gains
-        exactly 2 pi), so the fault is the radial direction's, not the fitted surface's. det J from finite
-        differences of positions here, not the solid's Jacobian."""
+        """What the README says of the refusal. On the chosen lattice (no fold repair) and without untangling,
+        det J <= 0 at u = 1, while every section of the lateral surface is a closed curve turning once (its
+        tangent's angle, unwrapped, gains exactly 2 pi): the fault is the radial direction's, not the fitted
+        surface's. Untangled, every section from z = 190 to 370 mm turns one way, and the fold left is in the
+        last 12 mm. det J from finite differences of positions here, not the solid's Jacobian."""
         from myosolid._contours import read_mesh, slice_mesh
         from myosolid._reconstruct import DEFAULT_DEGREE, _fit_chosen, choose_lattice
 
         mesh = read_mesh(MESHES["BodyParts3D soleus"])
         stack = slice_mesh(mesh, 10.0)
         choice = choose_lattice(mesh, stack, 0.3)
-        solid, *_, cert, _ = _fit_chosen(mesh, stack, choice, DEFAULT_DEGREE, lambda m: None, repairs=0)
+        solid, *_, cert, _ = _fit_chosen(mesh, stack, choice, DEFAULT_DEGREE, lambda m: None, repairs=0,
+                                         untangle=False)
         assert cert.status == "folded" and cert.where[0] == 1.0
         v = np.linspace(0.0, 1.0, 4001)
         h = 1e-6
-        u, w = cert.where[0], cert.where[2]
-        x = solid.evaluate(np.stack([np.full_like(v, u), v, np.full_like(v, w)], -1))
-        xu = (x - solid.evaluate(np.stack([np.full_like(v, u - h), v, np.full_like(v, w)], -1))) / h
-        xv = np.gradient(x, v, axis=0)
-        assert np.any(xu[:, 0] * xv[:, 1] - xu[:, 1] * xv[:, 0] < 0)   # in-plane det of (x_u, x_v): the rim folds
+
+        def section_det(s, u, w):      # in-plane det of (x_u, x_v), shape (len(u), len(v))
+            uu, vv = np.meshgrid(u, v, indexing="ij")
+            pts = np.stack([uu.ravel(), vv.ravel(), np.full(uu.size, w)], -1)
+            x = s.evaluate(pts).reshape(len(u), len(v), 3)
+            xu = (x - s.evaluate(pts - [h, 0.0, 0.0]).reshape(x.shape)) / h
+            xv = np.gradient(x, v, axis=1)
+            return xu[..., 0] * xv[..., 1] - xu[..., 1] * xv[..., 0]
+
+        assert np.any(section_det(solid, np.array([cert.where[0]]), cert.where[2]) < 0)   # the rim folds
         for w in np.linspace(0.0, 1.0, 41):
             ring = solid.evaluate(np.stack([np.ones_like(v), v, np.full_like(v, w)], -1))
             t = np.diff(ring[:, :2], axis=0)
             turn = np.diff(np.unwrap(np.arctan2(t[:, 1], t[:, 0]))).sum()
             assert turn == pytest.approx(2 * np.pi, abs=0.05)
+        untangled, *_, cert, _ = _fit_chosen(mesh, stack, choice, DEFAULT_DEGREE, lambda m: None, repairs=0)
+        assert choice.untangled and cert.status == "folded"
+        assert untangled.evaluate(np.array([cert.where]))[0, 2] > 370.0
+        u = np.linspace(0.02, 1.0, 50)
+        z = untangled.evaluate(np.stack([np.zeros(201), np.zeros(201), np.linspace(0, 1, 201)], -1))[:, 2]
+        for w in np.linspace(0, 1, 201)[(z >= 190.0) & (z <= 370.0)]:
+            assert section_det(untangled, u, w).min() > 0, w
 
     def test_bodyparts3d_refuses_with_a_code(self):
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, report=False)
         assert info.value.code == "RECONSTRUCT_FOLDED"
-        assert "at the outer surface (u = 1)" in str(info.value)   # where, so that the user knows what to change
+        # where, so that the user knows what to change: the spike's rim folds are untangled, the thin tip's are not
+        assert "inside" in str(info.value) and "very thin section" in str(info.value)
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, multi_loop="refuse", report=False)
         assert info.value.code == "CONTOUR_MULTI_LOOP"

@@ -290,7 +290,8 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                                     "degree": list(f.solid.degree), "multi_loop": "branch", "radial": f.cvsf.radial,
                                     "origin_end": end, "origin_decided": how_origin,
                                     "lattice": lattice_record(f.choice, tol, f.solid, f.tries)
-                                    if f.choice is not None else {}},
+                                    if f.choice is not None else {},
+                                    **({"untangled_sections": f.untangled} if f.untangled else {})},
                      "sample_residual_mm": res, "sample_residual_relative": rel,
                      "jacobian": {"status": f.cert.status, "lower_bound": f.cert.lower_bound,
                                   "min_sampled": f.cert.min_sampled, "where": list(f.cert.where),

@@ -315,10 +315,11 @@ _ENTRIES = [
          "superior or inferior; declare frame.axes (--frame-axes) or name the end (--origin low or high)",
          "orientation"),
     Code("RECONSTRUCT_FOLDED", "library", "error",
-         "the solid fitted to the contours folds (its det J certificate found det J <= 0), e.g. at a split or "
-         "twisted section, or at the outer surface where radial lines meet a thin protrusion (a spike) almost "
-         "tangentially; the message says which; look at the multi-loop levels (--multi-loop refuse), use another "
-         "lattice or spacing, or a mesh smoothed of such a feature", "jacobian"),
+         "the solid fitted to the contours folds (its det J certificate found det J <= 0; on a lattice chosen by "
+         "tolerance, still after its plane sections were untangled and contour planes inserted), e.g. at a split, "
+         "twisted or very thin section (a sheet a few mm thick), or at the outer surface where radial lines meet a "
+         "thin protrusion (a spike) almost tangentially; the message says which; look at the multi-loop levels "
+         "(--multi-loop refuse), use another lattice or spacing, or a mesh smoothed of such a feature", "jacobian"),
     # library: nesting and deformation
     Code("NESTING_OUTSIDE", "library", "error",
          "some points to be stored in the parent's (u, v, w) space lie outside the parent; move the child "

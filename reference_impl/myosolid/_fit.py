@@ -33,6 +33,9 @@ from ._typing import ArrayLike, FloatArray
 
 __all__ = ["Fit", "fit_solid", "default_bases"]
 
+UNTANGLE_MARGIN = 0.1   # a plane section whose Jacobian falls below this share of its median is untangled
+UNTANGLE_GRID = (4, 4)  # checking points a (u, v) span of a section
+
 
 def default_bases(shape, degree, topology: str) -> tuple[BSplineBasis, BSplineBasis, BSplineBasis]:
     """Uniform bases of a muscle lattice: clamped u and w, v periodic for cylinders and tubes."""
@@ -283,6 +286,152 @@ class Fit:
                                     f"{w:.3f}) (certificate: {cert.status}); move the samples less far or "
                                     "in smaller steps", code="REFIT_FOLDED")
         return out
+
+    def untangle_sections(self, sample_points: ArrayLike, normal: ArrayLike, *, margin: float = UNTANGLE_MARGIN,
+                          max_iter: int = 100, between: int = 3, rounds: int = 2) -> tuple[FloatArray, list[dict]]:
+        """Samples moved inside plane sections, so that the solid's sections turn one way (det J > 0).
+
+        For a cylinder whose samples at each w lie in one plane normal to ``normal`` (contour planes), the
+        solid's iso-w section at any w is a 2-D spline in that plane, and det J is the section's Jacobian
+        ``det [x_u, x_v]`` times ``dh/dw``. The section Jacobian is checked, divided by ``u`` (a polar map's
+        vanishes linearly at the axis), on a grid of ``8 (n_u - 1) x 6 n_v`` points at each row of samples
+        and at ``between`` sections inside each gap between rows. Where it falls below ``margin`` times
+        that section's median, the interior control rows (0 < u < 1; the axis and the rim stay, so the
+        lateral surface, and with it the volume and the distance to a source, do not change) are moved in
+        the plane by L-BFGS, minimising the squared shortfall below the margin plus a small pull back to
+        where they were: first each row's section alone, then, for a gap whose sections still fall short,
+        the four rows around it together (the sections between rows blend them through the w basis).
+        The samples are then the moved interpolant's values at the sample parameters, which :meth:`solid`
+        fits exactly.
+
+        Parameters
+        ----------
+        sample_points : array_like, shape (n_u * n_v * n_w, 3)
+        normal : array_like, shape (3,)
+            The planes' common normal.
+        margin : float
+            The share of a section's median Jacobian below which it is untangled.
+        between : int
+            Sections checked inside each gap between rows of samples.
+        rounds : int
+            Passes over the gaps.
+
+        Returns
+        -------
+        samples : ndarray, shape (n_u * n_v * n_w, 3)
+            The samples, those of untouched rows bit for bit (all of them when the rows are not plane sections).
+        moved : list of dict
+            One entry per row moved: ``index`` (of w), ``before`` and ``after`` (the smallest scaled section
+            Jacobian at the row, as a share of its median), ``moved_mm`` (the largest sample move).
+        """
+        import scipy.optimize
+
+        if self.topology != "cylinder":
+            raise ParameterError(f"untangle_sections: got topology {self.topology!r}; need a cylinder")
+        n = np.asarray(normal, dtype=np.float64)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
+            raise ParameterError(f"normal: got {n!r}; need a finite non-zero 3-vector")
+        n = n / np.linalg.norm(n)
+        s = np.array(self._samples(sample_points))
+        n_u, n_v, n_w = self.shape
+        ex = np.eye(3)[int(np.argmin(np.abs(n)))]
+        ex = ex - (ex @ n) * n
+        ex /= np.linalg.norm(ex)
+        ey = np.cross(n, ex)
+        height = s @ n
+        extent = np.ptp(s @ ex, axis=(0, 1)) + np.ptp(s @ ey, axis=(0, 1))
+        if n_u < 3 or np.any(extent == 0) or np.any(np.ptp(height, axis=(0, 1)) > self.tolerances.planar * extent):
+            return s.reshape(-1, 3), []                         # not plane sections
+        bu, bv = self.bases[0], self.bases[1]
+
+        def grid(per):
+            """Basis tables of a (u, v) grid ``per`` points a span, and 1 / u (``per`` = (u, v))."""
+            ue = np.linspace(0.0, 1.0, per[0] * (n_u - 1) + 1)[1:]
+            ve = np.arange(per[1] * n_v) / (per[1] * n_v)
+            return bu.dense(ue), bu.dense(ue, 1), bv.dense(ve).T, bv.dense(ve, 1).T, 1.0 / ue[:, None]
+
+        coarse = grid(UNTANGLE_GRID)
+
+        def jac(nets, g):                                       # nets (E, n_u, n_v, 2) -> (E, u points, v points)
+            b0, b1, c0t, c1t, by_u = g
+            x, y = nets[..., 0], nets[..., 1]
+            xu, yu, xv, yv = b1 @ x @ c0t, b1 @ y @ c0t, b0 @ x @ c1t, b0 @ y @ c1t
+            return xu, yu, xv, yv, (xu * yv - xv * yu) * by_u
+
+        p2 = np.stack([s @ ex, s @ ey], -1)                     # (n_u, n_v, n_w, 2)
+        q0 = np.einsum("ia,ajkd,jb->ibkd", self._inverse[0], p2, self._inverse[1].T)
+        q = q0.copy()
+        wk = self.sample_grid[2]
+        t = np.arange(1, between + 1) / (between + 1)
+        w_gap = (wk[:-1, None] + t[None] * np.diff(wk)[:, None]).ravel()
+        gap_of = np.repeat(np.arange(n_w - 1), between)
+        beta_gap = self.bases[2].dense(w_gap) @ self._inverse[2]     # gap sections from the rows' nets
+        eye = np.eye(n_w)
+        free = slice(1, n_u - 1)
+
+        def nets(beta, qq):
+            return np.einsum("ek,uvkd->euvd", beta, qq)
+
+        d_rows = jac(nets(eye, q0), coarse)[-1]
+        med = np.median(d_rows, axis=(1, 2))
+        sgn = np.sign(np.median(med))
+        scale_rows = np.abs(med)
+        scale_gap = np.abs(np.median(jac(nets(beta_gap, q0), coarse)[-1], axis=(1, 2)))
+        if sgn == 0 or np.any(scale_rows == 0) or np.any(scale_gap == 0):
+            return s.reshape(-1, 3), []
+        share_rows = (sgn * d_rows).min(axis=(1, 2)) / scale_rows
+        radius2 = np.mean((q0[-1] - q0[-1].mean(axis=0, keepdims=True)) ** 2, axis=(0, 2))   # per row
+        pull = 1e-3 / radius2
+
+        def solve(k_idx, beta, scale, g):
+            """Move rows k_idx's interior nets; sections beta @ nets (beta (E, n_w)), each with its scale."""
+            b0, b1, c0t, c1t, by_u = g
+            bk = beta[:, k_idx]
+            rest = nets(beta, q) - nets(bk, q[:, :, k_idx])
+            ref = q0[:, :, k_idx]
+            w_pull = pull[k_idx][None, None, :, None]
+
+            def objective(z):
+                qk = q[:, :, k_idx].copy()
+                qk[free] = z.reshape(n_u - 2, n_v, len(k_idx), 2)
+                xu, yu, xv, yv, d = jac(rest + nets(bk, qk), g)
+                short = np.maximum(margin - sgn * d / scale[:, None, None], 0.0)
+                gd = -2.0 * short * sgn / scale[:, None, None] * by_u
+                gx = b1.T @ (gd * yv) @ c0t.T - b0.T @ (gd * yu) @ c1t.T
+                gy = b0.T @ (gd * xu) @ c1t.T - b1.T @ (gd * xv) @ c0t.T
+                grad = np.einsum("ek,euvd->uvkd", bk, np.stack([gx, gy], -1)) + 2.0 * w_pull * (qk - ref)
+                f = float((short ** 2).sum()) + float((w_pull * (qk - ref) ** 2).sum())
+                return f, grad[free].ravel()
+
+            res = scipy.optimize.minimize(objective, q[free][:, :, k_idx].ravel(), jac=True, method="L-BFGS-B",
+                                          options={"maxiter": int(max_iter)})
+            sub = q[:, :, k_idx]
+            sub[free] = res.x.reshape(n_u - 2, n_v, len(k_idx), 2)
+            q[:, :, k_idx] = sub
+
+        for k in np.flatnonzero(share_rows <= margin):          # each row's own section first
+            solve(np.array([k]), eye[[k]], scale_rows[[k]], coarse)
+        for _ in range(int(rounds)):                            # then the sections between rows
+            share_gap = (sgn * jac(nets(beta_gap, q), coarse)[-1]).min(axis=(1, 2)) / scale_gap
+            bad = np.unique(gap_of[share_gap <= 0.5 * margin])
+            if not bad.size:
+                break
+            # the rows around every gap that falls short, moved together: the sections between rows blend
+            # several rows through the w basis, so neighbouring gaps are one problem
+            k_idx = np.unique(np.concatenate([np.arange(max(0, g - 1), min(n_w, g + 3)) for g in bad]))
+            e_gap = np.flatnonzero(np.isin(gap_of, k_idx[:-1]))
+            solve(k_idx, np.vstack([eye[k_idx], beta_gap[e_gap]]), np.r_[scale_rows[k_idx], scale_gap[e_gap]], coarse)
+        after = (sgn * jac(nets(eye, q), coarse)[-1]).min(axis=(1, 2)) / scale_rows
+        moved = []
+        for k in np.flatnonzero(np.any(q != q0, axis=(0, 1, 3))):
+            p_new = np.einsum("ia,ajd,jb->ibd", self.collocation[0], q[:, :, k], self.collocation[1].T)
+            delta = (p_new - p2[:, :, k])[..., :1] * ex + (p_new - p2[:, :, k])[..., 1:] * ey
+            delta[0] = 0.0                                  # the axis point stays exactly
+            delta[-1] = 0.0                                 # and so does the rim
+            s[:, :, k] += delta
+            moved.append({"index": int(k), "before": float(share_rows[k]), "after": float(after[k]),
+                          "moved_mm": float(np.linalg.norm(delta, axis=-1).max())})
+        return s.reshape(-1, 3), moved
 
     @classmethod
     def for_solid(cls, solid: BSplineSolid) -> Fit:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,8 +31,8 @@ from ._version import __version__
 
 __all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
            "DEFAULT_DEGREE", "DEFAULT_TOLERANCE_MM", "choose_lattice", "LatticeChoice", "contour_knots",
-           "plane_distances", "fit_stack", "StackFit", "origin_end", "lattice_record", "sample_solid_surface",
-           "sample_mesh", "check_tolerance", "contour_muscle"]
+           "plane_distances", "fit_stack", "StackFit", "untangle_folded", "origin_end", "lattice_record",
+           "sample_solid_surface", "sample_mesh", "check_tolerance", "contour_muscle"]
 
 DEFAULT_SHAPE_V = 24
 DEFAULT_DEGREE = (2, 3, 3)
@@ -353,6 +353,7 @@ class LatticeChoice:
     rounds: list
     met: bool
     stopped: str = ""
+    untangled: list = field(default_factory=list)   # plane sections whose interior samples were moved
 
 
 def _size(n_v: int, planes: int, n_u: int = 5) -> int:
@@ -538,9 +539,29 @@ def check_tolerance(tolerance, shape) -> float:
     return tol
 
 
+def untangle_folded(fit: Fit, samples: np.ndarray, solid: BSplineSolid, cert, axis: int):
+    """A folded solid's plane sections untangled (:meth:`Fit.untangle_sections`), refitted and re-certified.
+
+    Returns (samples, solid, certificate, record): untouched when the certificate found no fold or no
+    section needed moving; ``record`` lists each moved section (its height, the largest sample move, and
+    its smallest scaled section Jacobian before and after, as shares of the median).
+    """
+    if cert.status != "folded":
+        return samples, solid, cert, []
+    moved_samples, moved = fit.untangle_sections(samples, np.eye(3)[axis])
+    if not moved:
+        return samples, solid, cert, []
+    solid = fit.solid(moved_samples, method="partitioned")
+    grid = moved_samples.reshape(*fit.shape, 3)
+    record = [{"at_mm": float(grid[0, 0, m["index"], axis]), "moved_mm": m["moved_mm"],
+               "jacobian_share_before": m["before"], "jacobian_share_after": m["after"]} for m in moved]
+    return moved_samples, solid, solid.jacobian_certificate(), record
+
+
 def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *, multi_loop: str = "largest",
-                repairs: int = 6, pick=None):
-    """The solid on a chosen lattice; a fold inserts a contour plane in the gap holding it (up to ``repairs``)."""
+                repairs: int = 6, pick=None, untangle: bool = True):
+    """The solid on a chosen lattice; a fold untangles the plane sections (unless not ``untangle``), then inserts a
+    contour plane in the gap holding it (up to ``repairs``)."""
     tries: list[dict] = []
     maps: dict = {}
     sections = _Sections(mesh, stack, multi_loop, pick)
@@ -560,6 +581,12 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
         samples = cvsf.on_grid(*fit.sample_grid).reshape(-1, 3)
         solid = fit.solid(samples, method="partitioned")
         cert = solid.jacobian_certificate()
+        if untangle:
+            samples, solid, cert, choice.untangled = untangle_folded(fit, samples, solid, cert, a)
+        if choice.untangled:
+            say(f"fit: {len(choice.untangled)} plane sections folded; their interior samples moved in the plane "
+                f"(at most {max(r['moved_mm'] for r in choice.untangled):.2f} mm), det J "
+                f"{'positive' if cert.status == 'positive' else cert.status}")
         if cert.status != "folded" or len(tries) >= repairs:
             return solid, fit, samples, cvsf, cert, tries
         h = float(solid.evaluate(np.array([cert.where]))[0, a])
@@ -653,6 +680,7 @@ class StackFit:
     cert: JacobianCertificate
     choice: LatticeChoice | None
     tries: list
+    untangled: list = field(default_factory=list)
 
 
 def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None = None, degree=DEFAULT_DEGREE,
@@ -693,12 +721,14 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
         height = float(solid.evaluate(np.array([cert.where]))[0, stack.axis])
         why = ("at the outer surface (u = 1), where the radial lines meet it almost tangentially (a thin "
                "protrusion of the sections, such as a spike, does this)" if cert.where[0] >= 1.0 else
-               "inside: the contours there cannot be spanned without folding (e.g. a split or twisted section)")
+               "inside: the sections there cannot be spanned without folding, even with their interior samples "
+               "moved (e.g. a split, twisted or very thin section, such as a sheet a few mm thick)")
         raise ReconstructionError(
             f"{label}the fitted solid folds (det J <= 0) near (u, v, w) = {where}, {axis} = {height:.1f} mm, {why}; "
             "try --multi-loop refuse to see split levels, another lattice (--tolerance, --shape), or a mesh "
             "smoothed of such a feature", code="RECONSTRUCT_FOLDED")
-    return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries)
+    return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries,
+                    choice.untangled if choice is not None else [])
 
 
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
@@ -785,6 +815,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
                 f"({d['mean_mm']:.3f} / {d['p95_mm']:.3f} mm)")
     else:
         rep_params["lattice"] = {"fixed": list(solid.shape), "w_knots": "uniform"}
+    if sf.untangled:
+        rep_params["untangled_sections"] = sf.untangled
     if report:
         rep = {"generator": f"myosolid {__version__}", "parameters": rep_params, **rep}
     say(f"reconstructed in {time.perf_counter() - t0:.1f} s")

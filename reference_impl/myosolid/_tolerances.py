@@ -32,6 +32,9 @@ class Tolerances:
     inversion : float
         Distance (mm) within which inversion (x to (u, v, w)) and nesting must
         recover a point.
+    planar : float
+        Relative spread (of a row of samples' extent) along a normal under which the row counts as one
+        plane section (``Fit.untangle_sections``).
     """
 
     knot: float = 1e-12
@@ -39,6 +42,7 @@ class Tolerances:
     transfer: float = 1e-9
     parameter: float = 1e-12
     inversion: float = 1e-10
+    planar: float = 1e-9
 
 
 DEFAULT_TOLERANCES = Tolerances()
