@@ -152,6 +152,8 @@ def main() -> int:
         goals.check(f"{name}: loft p95 / solid p95", lp / sp, 1.0)
         goals.check(f"{name}: loft points / shell control points at equal accuracy",
                     0.0 if eq is None else loft_points / eq[0], 1.0)
+        goals.check(f"{name}: loft points less shell control points at equal accuracy (fewer)",
+                    0.0 if eq is None else float(loft_points - eq[0]), 1.0, unit=" points")
     return goals.finish()
 
 

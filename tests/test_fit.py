@@ -177,7 +177,7 @@ class TestUntangleSections:
         assert fit.solid(samples).jacobian_certificate().status == "folded"
         moved_samples, moved = fit.untangle_sections(samples, [0.0, 0.0, 1.0])
         assert [m["index"] for m in moved] == [3]
-        assert moved[0]["before"] < 0 < 0.09 < moved[0]["after"]   # up to the margin (0.1), less the pull back
+        assert moved[0]["before"] < 0 < 0.08 < moved[0]["after"]   # about the margin (0.1), less the pull back
         solid = fit.solid(moved_samples)
         assert solid.jacobian_certificate().status == "positive"
         before, after = samples.reshape(*s.shape, 3), moved_samples.reshape(*s.shape, 3)

@@ -301,6 +301,16 @@ def reconstructions():
     return get
 
 
+def _section_det(solid, u, v, w, h: float = 1e-6) -> np.ndarray:
+    """In-plane det of (x_u, x_v) of a solid's section at w, by finite differences of positions: (len(u), len(v))."""
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    pts = np.stack([uu.ravel(), vv.ravel(), np.full(uu.size, w)], -1)
+    x = solid.evaluate(pts).reshape(len(u), len(v), 3)
+    xu = (x - solid.evaluate(pts - [h, 0.0, 0.0]).reshape(x.shape)) / h
+    xv = np.gradient(x, v, axis=1)
+    return xu[..., 0] * xv[..., 1] - xu[..., 1] * xv[..., 0]
+
+
 def _revolved(profile_z, profile_r, sections: int = 256, ellipse: float = 1.0) -> trimesh.Trimesh:
     """A closed surface of revolution (optionally squashed to an ellipse) from a profile r(z), capped flat."""
     t = np.arange(sections) / sections * 2 * np.pi
@@ -481,7 +491,7 @@ class TestLatticeByTolerance:
 
 class TestRealData:
     @pytest.mark.parametrize("name", ["VHF soleus", "VHM soleus", "VHM medial gastrocnemius",
-                                      "VHM tibialis anterior"])
+                                      "VHM tibialis anterior", "BodyParts3D soleus"])
     def test_accuracy_goals_from_10mm_contours(self, name, reconstructions):
         rec = reconstructions(name)
         rep = rec.report
@@ -520,7 +530,7 @@ class TestRealData:
         table = text.split("| muscle | lattice | planes (inserted)", 1)[1].split("\n\n", 1)[0]
         rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in table.splitlines()[2:] if ln.startswith("|")]
         assert [r[0] for r in rows] == ["VHF soleus", "VHM soleus", "VHM medial gastrocnemius",
-                                        "VHM tibialis anterior"]
+                                        "VHM tibialis anterior", "BodyParts3D soleus"]
         for name, lattice, planes, dist, vol, _time, loft, equal in rows:
             rec = reconstructions(name)
             rep = rec.report
@@ -534,7 +544,9 @@ class TestRealData:
             m_loft, p_loft = _two_sided(mesh_loft, rec.mesh)
             assert m_loft == pytest.approx(lm, rel=0.06) and p_loft == pytest.approx(lp, rel=0.06)
             shell, points = (int(x) for x in equal.split(" vs "))
-            assert points == 32 * len(rec.stack.heights) and shell < points
+            # fewer shell points than the loft has for the Visible Human muscles; the BodyParts3D soleus needs as many
+            assert points == 32 * len(rec.stack.heights) and shell <= points
+            assert shell < points or name == "BodyParts3D soleus"
             n_v, rest = divmod(shell, len(rec.stack.heights))
             assert rest == 0
             choice = LatticeChoice(n_v, [float(h) for h in rec.stack.heights], list(rec.stack.contours), [], [], True)
@@ -553,11 +565,10 @@ class TestRealData:
         assert reconstructions("VHF soleus").cvsf.radial == "linear"
 
     def test_bodyparts3d_folds_at_the_rim_not_in_its_lateral_surface(self):
-        """What the README says of the refusal. On the chosen lattice (no fold repair) and without untangling,
-        det J <= 0 at u = 1, while every section of the lateral surface is a closed curve turning once (its
-        tangent's angle, unwrapped, gains exactly 2 pi): the fault is the radial direction's, not the fitted
-        surface's. Untangled, every section from z = 190 to 370 mm turns one way, and the fold left is in the
-        last 12 mm. det J from finite differences of positions here, not the solid's Jacobian."""
+        """What the README says of the fold untangling clears. On the chosen lattice (no fold repair) and without
+        untangling, det J <= 0 at u = 1, while every section of the lateral surface is a closed curve turning once
+        (its tangent's angle, unwrapped, gains exactly 2 pi): the fault is the radial direction's, not the fitted
+        surface's. det J from finite differences of positions here, not the solid's Jacobian."""
         from myosolid._contours import read_mesh, slice_mesh
         from myosolid._reconstruct import DEFAULT_DEGREE, _fit_chosen, choose_lattice
 
@@ -568,36 +579,29 @@ class TestRealData:
                                          untangle=False)
         assert cert.status == "folded" and cert.where[0] == 1.0
         v = np.linspace(0.0, 1.0, 4001)
-        h = 1e-6
-
-        def section_det(s, u, w):      # in-plane det of (x_u, x_v), shape (len(u), len(v))
-            uu, vv = np.meshgrid(u, v, indexing="ij")
-            pts = np.stack([uu.ravel(), vv.ravel(), np.full(uu.size, w)], -1)
-            x = s.evaluate(pts).reshape(len(u), len(v), 3)
-            xu = (x - s.evaluate(pts - [h, 0.0, 0.0]).reshape(x.shape)) / h
-            xv = np.gradient(x, v, axis=1)
-            return xu[..., 0] * xv[..., 1] - xu[..., 1] * xv[..., 0]
-
-        assert np.any(section_det(solid, np.array([cert.where[0]]), cert.where[2]) < 0)   # the rim folds
+        assert np.any(_section_det(solid, np.array([cert.where[0]]), v, cert.where[2]) < 0)   # the rim folds
         for w in np.linspace(0.0, 1.0, 41):
             ring = solid.evaluate(np.stack([np.ones_like(v), v, np.full_like(v, w)], -1))
             t = np.diff(ring[:, :2], axis=0)
             turn = np.diff(np.unwrap(np.arctan2(t[:, 1], t[:, 0]))).sum()
             assert turn == pytest.approx(2 * np.pi, abs=0.05)
-        untangled, *_, cert, _ = _fit_chosen(mesh, stack, choice, DEFAULT_DEGREE, lambda m: None, repairs=0)
-        assert choice.untangled and cert.status == "folded"
-        assert untangled.evaluate(np.array([cert.where]))[0, 2] > 370.0
-        u = np.linspace(0.02, 1.0, 50)
-        z = untangled.evaluate(np.stack([np.zeros(201), np.zeros(201), np.linspace(0, 1, 201)], -1))[:, 2]
-        for w in np.linspace(0, 1, 201)[(z >= 190.0) & (z <= 370.0)]:
-            assert section_det(untangled, u, w).min() > 0, w
 
-    def test_bodyparts3d_refuses_with_a_code(self):
+    def test_bodyparts3d_is_untangled_and_refused_without(self, reconstructions):
+        rec = reconstructions("BodyParts3D soleus")
+        # every section turns one way: det of (x_u, x_v) by finite differences of positions (a second method
+        # beside the certificate), at 121 w, 40 u and 1537 v
+        u, v = np.linspace(0.025, 1.0, 40), np.linspace(0.0, 1.0, 1537)
+        for w in np.linspace(0.0, 1.0, 121):
+            assert _section_det(rec.solid, u, v, w).min() > 0, w
+        moved = rec.report["parameters"]["untangled_sections"]
+        # what the README says: more than 30 sections untangled, no sample moved by 4 mm or more
+        assert len(moved) > 30 and all(m["jacobian_share_after"] > 0 for m in moved)
+        assert any(m["jacobian_share_before"] < 0 for m in moved)
+        assert all(0 < m["moved_mm"] < 4.0 for m in moved)
+        # a fixed lattice is not untangled: it is refused, saying where, so that the user knows what to change
         with pytest.raises(ms.ReconstructionError) as info:
-            reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, report=False)
-        assert info.value.code == "RECONSTRUCT_FOLDED"
-        # where, so that the user knows what to change: the spike's rim folds are untangled, the thin tip's are not
-        assert "inside" in str(info.value) and "very thin section" in str(info.value)
+            reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False)
+        assert info.value.code == "RECONSTRUCT_FOLDED" and " z = " in str(info.value)
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, multi_loop="refuse", report=False)
         assert info.value.code == "CONTOUR_MULTI_LOOP"
@@ -614,6 +618,7 @@ class TestRealData:
         assert rec.sample_parameters.shape == (rec.solid.n_control_points, 3)
         assert muscle.provenance["method"] == "contours" and muscle.provenance["license"] == "CC-BY-4.0"
         assert rec.fit_report["jacobian"]["status"] == "positive"
-        bp = ["reconstruct", str(MESHES["BodyParts3D soleus"]), "--spacing", "10", "-o", str(tmp_path / "m.json")]
+        bp = ["reconstruct", str(MESHES["BodyParts3D soleus"]), "--spacing", "10", "--shape", "5", "24", "29", "-o",
+              str(tmp_path / "m.json")]
         assert main(bp) == 1
         assert "[RECONSTRUCT_FOLDED]" in capsys.readouterr().err and not (tmp_path / "m.json").exists()

@@ -34,7 +34,7 @@ from ._typing import ArrayLike, FloatArray
 __all__ = ["Fit", "fit_solid", "default_bases"]
 
 UNTANGLE_MARGIN = 0.1   # a plane section whose Jacobian falls below this share of its median is untangled
-UNTANGLE_GRID = (4, 4)  # checking points a (u, v) span of a section
+UNTANGLE_GRID = ((4, 4), (6, 12))   # checking points a (u, v) span of a section: coarse, then fine
 
 
 def default_bases(shape, degree, topology: str) -> tuple[BSplineBasis, BSplineBasis, BSplineBasis]:
@@ -288,21 +288,24 @@ class Fit:
         return out
 
     def untangle_sections(self, sample_points: ArrayLike, normal: ArrayLike, *, margin: float = UNTANGLE_MARGIN,
-                          max_iter: int = 100, between: int = 3, rounds: int = 2) -> tuple[FloatArray, list[dict]]:
+                          max_iter: int = 100, between: int = 7, rounds: int = 2) -> tuple[FloatArray, list[dict]]:
         """Samples moved inside plane sections, so that the solid's sections turn one way (det J > 0).
 
         For a cylinder whose samples at each w lie in one plane normal to ``normal`` (contour planes), the
         solid's iso-w section at any w is a 2-D spline in that plane, and det J is the section's Jacobian
         ``det [x_u, x_v]`` times ``dh/dw``. The section Jacobian is checked, divided by ``u`` (a polar map's
-        vanishes linearly at the axis), on a grid of ``8 (n_u - 1) x 6 n_v`` points at each row of samples
-        and at ``between`` sections inside each gap between rows. Where it falls below ``margin`` times
-        that section's median, the interior control rows (0 < u < 1; the axis and the rim stay, so the
-        lateral surface, and with it the volume and the distance to a source, do not change) are moved in
-        the plane by L-BFGS, minimising the squared shortfall below the margin plus a small pull back to
-        where they were: first each row's section alone, then, for a gap whose sections still fall short,
-        the four rows around it together (the sections between rows blend them through the w basis).
-        The samples are then the moved interpolant's values at the sample parameters, which :meth:`solid`
-        fits exactly.
+        vanishes linearly at the axis), at each row of samples and at ``between`` sections inside each gap
+        between rows, on a grid of points a (u, v) span (``UNTANGLE_GRID``: coarse, then fine; a few more
+        towards the axis). Where it falls below ``margin`` times that section's median, the interior
+        control rows (0 < u < 1; the axis and the rim stay, so the lateral surface, and with it the volume
+        and the distance to a source, do not change) are moved in the plane by L-BFGS, minimising the
+        squared shortfall below the margin plus a small pull back to where they were, over the grid points
+        within three margins of falling short (re-chosen until no other point falls short): first each
+        row's section alone; then, for every section still short of half the margin, the rows it blends
+        (the sections between rows blend several through the w basis), each run of such rows together
+        against every section they reach, ``rounds`` times on the coarse grid, then on the fine one. The
+        samples are then the moved interpolant's values at the sample parameters, which :meth:`solid`
+        fits exactly. Nothing here proves det J > 0: the solid's certificate does.
 
         Parameters
         ----------
@@ -311,10 +314,12 @@ class Fit:
             The planes' common normal.
         margin : float
             The share of a section's median Jacobian below which it is untangled.
+        max_iter : int
+            L-BFGS iterations per solve.
         between : int
             Sections checked inside each gap between rows of samples.
         rounds : int
-            Passes over the gaps.
+            Passes over all sections on each grid.
 
         Returns
         -------
@@ -345,18 +350,26 @@ class Fit:
         bu, bv = self.bases[0], self.bases[1]
 
         def grid(per):
-            """Basis tables of a (u, v) grid ``per`` points a span, and 1 / u (``per`` = (u, v))."""
+            """Basis tables of a (u, v) grid ``per`` points a span (``per`` = (u, v)): u values and derivatives,
+            v values and derivatives (sparse, and as the few functions each point sees), and 1 / u."""
             ue = np.linspace(0.0, 1.0, per[0] * (n_u - 1) + 1)[1:]
+            ue = np.r_[ue[0] * np.array([0.125, 0.25, 0.5]), ue]       # and towards the axis, where det J / u is set
             ve = np.arange(per[1] * n_v) / (per[1] * n_v)
-            return bu.dense(ue), bu.dense(ue, 1), bv.dense(ve).T, bv.dense(ve, 1).T, 1.0 / ue[:, None]
+            vals, vidx = bv.evaluate(ve, 1)
+            return {"b0": bu.dense(ue), "b1": bu.dense(ue, 1), "c0": bv.design_matrix(ve).tocsr(),
+                    "c1": bv.design_matrix(ve, 1).tocsr(), "vals": vals, "vidx": vidx, "by_u": 1.0 / ue}
 
-        coarse = grid(UNTANGLE_GRID)
+        coarse, fine = grid(UNTANGLE_GRID[0]), grid(UNTANGLE_GRID[1])
+
+        def along_v(m, t):                                      # m (P, n) applied along t's axis 2 (E, U, n, ...)
+            e, uu, nn = t.shape[:3]
+            r = m @ np.moveaxis(t, 2, 0).reshape(nn, -1)
+            return np.moveaxis(r.reshape(m.shape[0], e, uu, *t.shape[3:]), 0, 2)
 
         def jac(nets, g):                                       # nets (E, n_u, n_v, 2) -> (E, u points, v points)
-            b0, b1, c0t, c1t, by_u = g
-            x, y = nets[..., 0], nets[..., 1]
-            xu, yu, xv, yv = b1 @ x @ c0t, b1 @ y @ c0t, b0 @ x @ c1t, b0 @ y @ c1t
-            return xu, yu, xv, yv, (xu * yv - xv * yu) * by_u
+            du = along_v(g["c0"], np.einsum("ui,eivd->euvd", g["b1"], nets))
+            dv = along_v(g["c1"], np.einsum("ui,eivd->euvd", g["b0"], nets))
+            return (du[..., 0] * dv[..., 1] - dv[..., 0] * du[..., 1]) * g["by_u"][:, None]
 
         p2 = np.stack([s @ ex, s @ ey], -1)                     # (n_u, n_v, n_w, 2)
         q0 = np.einsum("ia,ajkd,jb->ibkd", self._inverse[0], p2, self._inverse[1].T)
@@ -369,14 +382,14 @@ class Fit:
         eye = np.eye(n_w)
         free = slice(1, n_u - 1)
 
-        def nets(beta, qq):
-            return np.einsum("ek,uvkd->euvd", beta, qq)
+        def nets(beta, qq):     # the sections' nets (E, n_u, n_v, 2) from the rows' (n_u, n_v, K, 2)
+            return (beta @ np.moveaxis(qq, 2, 0).reshape(qq.shape[2], -1)).reshape(len(beta), n_u, n_v, 2)
 
-        d_rows = jac(nets(eye, q0), coarse)[-1]
+        d_rows = jac(nets(eye, q0), coarse)
         med = np.median(d_rows, axis=(1, 2))
         sgn = np.sign(np.median(med))
         scale_rows = np.abs(med)
-        scale_gap = np.abs(np.median(jac(nets(beta_gap, q0), coarse)[-1], axis=(1, 2)))
+        scale_gap = np.abs(np.median(jac(nets(beta_gap, q0), coarse), axis=(1, 2)))
         if sgn == 0 or np.any(scale_rows == 0) or np.any(scale_gap == 0):
             return s.reshape(-1, 3), []
         share_rows = (sgn * d_rows).min(axis=(1, 2)) / scale_rows
@@ -384,44 +397,89 @@ class Fit:
         pull = 1e-3 / radius2
 
         def solve(k_idx, beta, scale, g):
-            """Move rows k_idx's interior nets; sections beta @ nets (beta (E, n_w)), each with its scale."""
-            b0, b1, c0t, c1t, by_u = g
+            """Move rows k_idx's interior nets; sections beta @ nets (beta (E, n_w)), each with its scale.
+
+            The shortfall is summed over the grid points within three margins of falling short (an active
+            set: the rest cannot matter until they come close), re-chosen until no other point falls short.
+            """
             bk = beta[:, k_idx]
             rest = nets(beta, q) - nets(bk, q[:, :, k_idx])
             ref = q0[:, :, k_idx]
             w_pull = pull[k_idx][None, None, :, None]
+            n_e, n_ue = len(beta), len(g["by_u"])
+            active = np.zeros((n_e, n_ue, len(g["vidx"])), dtype=bool)
+            for _ in range(4):
+                share = sgn * jac(nets(beta, q), g) / scale[:, None, None]
+                if active.any() and not np.any((share <= 0.5 * margin) & ~active):
+                    break
+                active |= share <= 3.0 * margin
+                e, i, j = np.nonzero(active)
+                # the (section, u) rows the points lie on: their x_u and x_v along v are affine in the moved nets
+                uniq, r = np.unique(e * n_ue + i, return_inverse=True)
+                e_r, i_r = uniq // n_ue, uniq % n_ue
+                m1 = (bk[e_r][:, :, None] * g["b1"][i_r][:, None, :]).reshape(len(uniq), -1)   # (R, K n_u)
+                m0 = (bk[e_r][:, :, None] * g["b0"][i_r][:, None, :]).reshape(len(uniq), -1)
+                rest_r = rest.reshape(n_e, n_u, 2 * n_v)[e_r]
+                c1 = np.einsum("ra,rab->rb", g["b1"][i_r], rest_r)
+                c0 = np.einsum("ra,rab->rb", g["b0"][i_r], rest_r)
+                idx, w0, w1 = g["vidx"][j], g["vals"][0][j], g["vals"][1][j]
+                flat = (r[:, None] * n_v + idx).ravel()
+                by_u = g["by_u"][i]
+                sc = scale[e]
 
-            def objective(z):
-                qk = q[:, :, k_idx].copy()
-                qk[free] = z.reshape(n_u - 2, n_v, len(k_idx), 2)
-                xu, yu, xv, yv, d = jac(rest + nets(bk, qk), g)
-                short = np.maximum(margin - sgn * d / scale[:, None, None], 0.0)
-                gd = -2.0 * short * sgn / scale[:, None, None] * by_u
-                gx = b1.T @ (gd * yv) @ c0t.T - b0.T @ (gd * yu) @ c1t.T
-                gy = b0.T @ (gd * xu) @ c1t.T - b1.T @ (gd * xv) @ c0t.T
-                grad = np.einsum("ek,euvd->uvkd", bk, np.stack([gx, gy], -1)) + 2.0 * w_pull * (qk - ref)
-                f = float((short ** 2).sum()) + float((w_pull * (qk - ref) ** 2).sum())
-                return f, grad[free].ravel()
+                def objective(z, r=r, idx=idx, w0=w0, w1=w1, flat=flat, by_u=by_u, sc=sc, m1=m1, m0=m0, c1=c1, c0=c0):
+                    qk = q[:, :, k_idx].copy()
+                    qk[free] = z.reshape(n_u - 2, n_v, len(k_idx), 2)
+                    qt = np.moveaxis(qk, 2, 0).reshape(-1, 2 * n_v)
+                    t1 = (c1 + m1 @ qt).reshape(-1, n_v, 2)
+                    t0 = (c0 + m0 @ qt).reshape(-1, n_v, 2)
+                    du = (w0[..., None] * t1[r[:, None], idx]).sum(axis=1)
+                    dv = (w1[..., None] * t0[r[:, None], idx]).sum(axis=1)
+                    d = (du[:, 0] * dv[:, 1] - dv[:, 0] * du[:, 1]) * by_u
+                    short = np.maximum(margin - sgn * d / sc, 0.0)
+                    gd = -2.0 * short * sgn / sc * by_u
+                    # det = x_u y_v - x_v y_u: x_u, y_u through (u', v); x_v, y_v through (u, v')
+                    f1 = np.stack([gd * dv[:, 1], -gd * dv[:, 0]], -1)
+                    f0 = np.stack([-gd * du[:, 1], gd * du[:, 0]], -1)
+                    size = len(m1) * n_v
+                    g1 = np.stack([np.bincount(flat, (w0 * f1[:, None, c]).ravel(), size) for c in range(2)], -1)
+                    g0 = np.stack([np.bincount(flat, (w1 * f0[:, None, c]).ravel(), size) for c in range(2)], -1)
+                    gq = m1.T @ g1.reshape(-1, 2 * n_v) + m0.T @ g0.reshape(-1, 2 * n_v)
+                    grad = np.moveaxis(gq.reshape(len(k_idx), n_u, n_v, 2), 0, 2) + 2.0 * w_pull * (qk - ref)
+                    f = float((short ** 2).sum()) + float((w_pull * (qk - ref) ** 2).sum())
+                    return f, grad[free].ravel()
 
-            res = scipy.optimize.minimize(objective, q[free][:, :, k_idx].ravel(), jac=True, method="L-BFGS-B",
-                                          options={"maxiter": int(max_iter)})
-            sub = q[:, :, k_idx]
-            sub[free] = res.x.reshape(n_u - 2, n_v, len(k_idx), 2)
-            q[:, :, k_idx] = sub
+                res = scipy.optimize.minimize(objective, q[free][:, :, k_idx].ravel(), jac=True, method="L-BFGS-B",
+                                              options={"maxiter": int(max_iter)})
+                sub = q[:, :, k_idx]
+                sub[free] = res.x.reshape(n_u - 2, n_v, len(k_idx), 2)
+                q[:, :, k_idx] = sub
 
         for k in np.flatnonzero(share_rows <= margin):          # each row's own section first
             solve(np.array([k]), eye[[k]], scale_rows[[k]], coarse)
-        for _ in range(int(rounds)):                            # then the sections between rows
-            share_gap = (sgn * jac(nets(beta_gap, q), coarse)[-1]).min(axis=(1, 2)) / scale_gap
-            bad = np.unique(gap_of[share_gap <= 0.5 * margin])
+        # then every section, rows and those between them: a section short of half the margin moves the rows
+        # whose nets it blends most (the w basis's reach), each run of such rows together, checked against
+        # every section those rows reach
+        beta_all = np.vstack([eye, beta_gap])
+        scale_all = np.r_[scale_rows, scale_gap]
+        lo = np.r_[np.arange(n_w) - 1, gap_of - 1].clip(0, n_w - 1)          # rows each section moves
+        hi = np.r_[np.arange(n_w) + 1, gap_of + 2].clip(0, n_w - 1)
+        for g in [coarse] * int(rounds) + [fine] * int(rounds):      # coarse checks first, then fine
+            share = (sgn * jac(nets(beta_all, q), g)).min(axis=(1, 2)) / scale_all
+            bad = np.flatnonzero(share <= 0.5 * margin)
             if not bad.size:
-                break
-            # the rows around every gap that falls short, moved together: the sections between rows blend
-            # several rows through the w basis, so neighbouring gaps are one problem
-            k_idx = np.unique(np.concatenate([np.arange(max(0, g - 1), min(n_w, g + 3)) for g in bad]))
-            e_gap = np.flatnonzero(np.isin(gap_of, k_idx[:-1]))
-            solve(k_idx, np.vstack([eye[k_idx], beta_gap[e_gap]]), np.r_[scale_rows[k_idx], scale_gap[e_gap]], coarse)
-        after = (sgn * jac(nets(eye, q), coarse)[-1]).min(axis=(1, 2)) / scale_rows
+                if g is fine:
+                    break
+                continue
+            cover = np.zeros(n_w, dtype=bool)
+            for e in bad:
+                cover[lo[e]:hi[e] + 1] = True
+            edges = np.flatnonzero(np.diff(np.r_[0, cover.astype(int), 0]))
+            for first, end in zip(edges[::2], edges[1::2], strict=True):      # each run of covered rows
+                k_idx = np.arange(first, end)
+                e_idx = np.flatnonzero((hi >= first) & (lo <= end - 1))   # every section the rows reach
+                solve(k_idx, beta_all[e_idx], scale_all[e_idx], g)
+        after = (sgn * jac(nets(eye, q), fine)).min(axis=(1, 2)) / scale_rows
         moved = []
         for k in np.flatnonzero(np.any(q != q0, axis=(0, 1, 3))):
             p_new = np.einsum("ia,ajd,jb->ibd", self.collocation[0], q[:, :, k], self.collocation[1].T)
