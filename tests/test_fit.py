@@ -203,8 +203,24 @@ class TestUntangleSections:
         out, moved = fit.untangle_sections(samples, [1.0, 0.0, 0.0])   # the rows are not normal to x
         assert moved == [] and np.array_equal(out, samples)
 
+    def test_a_section_turning_the_other_way_is_left_alone(self):
+        # one whole row mirrored (its rim too): no move inside the plane can undo that, so nothing moves
+        s, fit, samples = self._folded()
+        grid = samples.reshape(*s.shape, 3).copy()
+        grid[:, :, 5, 0] *= -1.0
+        out, moved = fit.untangle_sections(grid.reshape(-1, 3), [0.0, 0.0, 1.0])
+        assert moved == [] and np.array_equal(out, grid.reshape(-1, 3))
+
+    def test_no_sections_between_rows(self):
+        s, fit, samples = self._folded()
+        out, moved = fit.untangle_sections(samples, [0.0, 0.0, 1.0], between=0)
+        assert [m["index"] for m in moved] == [3]
+
     def test_bad_arguments(self):
         s, fit, samples = self._folded()
+        for kw in ({"between": -1}, {"rounds": -1}, {"max_iter": 0}, {"margin": 0.0}, {"margin": np.nan}):
+            with pytest.raises(ms.ParameterError):
+                fit.untangle_sections(samples, [0.0, 0.0, 1.0], **kw)
         for normal in ([0.0, 0.0, 0.0], [np.nan, 0.0, 1.0], [1.0, 2.0]):
             with pytest.raises(ms.ParameterError, match="normal"):
                 fit.untangle_sections(samples, normal)

@@ -300,10 +300,12 @@ class Fit:
         control rows (0 < u < 1; the axis and the rim stay, so the lateral surface, and with it the volume
         and the distance to a source, do not change) are moved in the plane by L-BFGS, minimising the
         squared shortfall below the margin plus a small pull back to where they were, over the grid points
-        within three margins of falling short (re-chosen until no other point falls short): first each
-        row's section alone; then, for every section still short of half the margin, the rows it blends
-        (the sections between rows blend several through the w basis), each run of such rows together
-        against every section they reach, ``rounds`` times on the coarse grid, then on the fine one. The
+        within three margins of falling short (re-chosen, up to 4 times, until no other point falls short
+        of half the margin): first each row's section alone; then, for every section still short of half
+        the margin, the rows it reaches (a row's section: that row and its two neighbours; a section
+        between rows k and k + 1: rows k - 1 to k + 2, since the w basis blends them), each run of such
+        rows together against every section they reach, ``rounds`` times on the coarse grid, then on the
+        fine one. A stack whose sections do not all turn the same way as a whole is left alone. The
         samples are then the moved interpolant's values at the sample parameters, which :meth:`solid`
         fits exactly. Nothing here proves det J > 0: the solid's certificate does.
 
@@ -327,7 +329,8 @@ class Fit:
             The samples, those of untouched rows bit for bit (all of them when the rows are not plane sections).
         moved : list of dict
             One entry per row moved: ``index`` (of w), ``before`` and ``after`` (the smallest scaled section
-            Jacobian at the row, as a share of its median), ``moved_mm`` (the largest sample move).
+            Jacobian at the row on the fine grid, as a share of its median), ``moved_mm`` (the largest sample
+            move).
         """
         import scipy.optimize
 
@@ -337,6 +340,11 @@ class Fit:
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
             raise ParameterError(f"normal: got {n!r}; need a finite non-zero 3-vector")
         n = n / np.linalg.norm(n)
+        for name, value, least in (("between", between, 0), ("rounds", rounds, 0), ("max_iter", max_iter, 1)):
+            if operator.index(value) < least:
+                raise ParameterError(f"{name}: got {value}; need at least {least}")
+        if not (np.isfinite(margin) and margin > 0):
+            raise ParameterError(f"margin: got {margin}; need a positive share")
         s = np.array(self._samples(sample_points))
         n_u, n_v, n_w = self.shape
         ex = np.eye(3)[int(np.argmin(np.abs(n)))]
@@ -389,11 +397,15 @@ class Fit:
         med = np.median(d_rows, axis=(1, 2))
         sgn = np.sign(np.median(med))
         scale_rows = np.abs(med)
-        scale_gap = np.abs(np.median(jac(nets(beta_gap, q0), coarse), axis=(1, 2)))
-        if sgn == 0 or np.any(scale_rows == 0) or np.any(scale_gap == 0):
+        scale_gap = (np.abs(np.median(jac(nets(beta_gap, q0), coarse), axis=(1, 2))) if len(beta_gap)
+                     else np.empty(0))
+        radius2 = np.mean((q0[-1] - q0[-1].mean(axis=0, keepdims=True)) ** 2, axis=(0, 2))   # per row
+        if sgn == 0 or np.any(np.sign(med) != sgn) or np.any(scale_gap == 0) or np.any(radius2 == 0):
+            # a section turning the other way as a whole (or degenerate) is not a fold moving samples in its
+            # plane can undo: nothing is moved
             return s.reshape(-1, 3), []
         share_rows = (sgn * d_rows).min(axis=(1, 2)) / scale_rows
-        radius2 = np.mean((q0[-1] - q0[-1].mean(axis=0, keepdims=True)) ** 2, axis=(0, 2))   # per row
+        before = (sgn * jac(nets(eye, q0), fine)).min(axis=(1, 2)) / scale_rows
         pull = 1e-3 / radius2
 
         def solve(k_idx, beta, scale, g):
@@ -487,7 +499,7 @@ class Fit:
             delta[0] = 0.0                                  # the axis point stays exactly
             delta[-1] = 0.0                                 # and so does the rim
             s[:, :, k] += delta
-            moved.append({"index": int(k), "before": float(share_rows[k]), "after": float(after[k]),
+            moved.append({"index": int(k), "before": float(before[k]), "after": float(after[k]),
                           "moved_mm": float(np.linalg.norm(delta, axis=-1).max())})
         return s.reshape(-1, 3), moved
 
