@@ -34,6 +34,7 @@ from ._typing import ArrayLike, FloatArray
 __all__ = ["Fit", "fit_solid", "default_bases"]
 
 UNTANGLE_MARGIN = 0.1   # a plane section whose Jacobian falls below this share of its median is untangled
+UNTANGLE_SLAB = 1 << 18  # section Jacobian values computed at once (sections are taken in slabs of about this)
 UNTANGLE_GRID = ((4, 4), (6, 12))   # checking points a (u, v) span of a section: coarse, then fine
 
 
@@ -340,9 +341,9 @@ class Fit:
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
             raise ParameterError(f"normal: got {n!r}; need a finite non-zero 3-vector")
         n = n / np.linalg.norm(n)
-        for name, value, least in (("between", between, 0), ("rounds", rounds, 0), ("max_iter", max_iter, 1)):
-            if operator.index(value) < least:
-                raise ParameterError(f"{name}: got {value}; need at least {least}")
+        for name, value, lowest in (("between", between, 0), ("rounds", rounds, 0), ("max_iter", max_iter, 1)):
+            if operator.index(value) < lowest:
+                raise ParameterError(f"{name}: got {value}; need at least {lowest}")
         if not (np.isfinite(margin) and margin > 0):
             raise ParameterError(f"margin: got {margin}; need a positive share")
         s = np.array(self._samples(sample_points))
@@ -393,26 +394,40 @@ class Fit:
         def nets(beta, qq):     # the sections' nets (E, n_u, n_v, 2) from the rows' (n_u, n_v, K, 2)
             return (beta @ np.moveaxis(qq, 2, 0).reshape(qq.shape[2], -1)).reshape(len(beta), n_u, n_v, 2)
 
-        d_rows = jac(nets(eye, q0), coarse)
-        med = np.median(d_rows, axis=(1, 2))
+        def slabs(beta, g, qq):
+            """(sections, section Jacobians on grid g) in slabs of sections, so that memory stays bounded."""
+            per = max(1, UNTANGLE_SLAB // (len(g["by_u"]) * len(g["vidx"])))
+            for a in range(0, len(beta), per):
+                yield slice(a, a + per), jac(nets(beta[a:a + per], qq), g)
+
+        def reduce(beta, g, qq, how):
+            out = np.empty(len(beta))
+            for part, d in slabs(beta, g, qq):
+                out[part] = how(d, axis=(1, 2))
+            return out
+
+        med = reduce(eye, coarse, q0, np.median)
         sgn = np.sign(np.median(med))
         scale_rows = np.abs(med)
-        scale_gap = (np.abs(np.median(jac(nets(beta_gap, q0), coarse), axis=(1, 2))) if len(beta_gap)
-                     else np.empty(0))
+        scale_gap = np.abs(reduce(beta_gap, coarse, q0, np.median))
+
+        def least(beta, g, scale):                              # the smallest share of each section
+            return sgn * reduce(beta, g, q, np.min if sgn > 0 else np.max) / scale
         radius2 = np.mean((q0[-1] - q0[-1].mean(axis=0, keepdims=True)) ** 2, axis=(0, 2))   # per row
         if sgn == 0 or np.any(np.sign(med) != sgn) or np.any(scale_gap == 0) or np.any(radius2 == 0):
             # a section turning the other way as a whole (or degenerate) is not a fold moving samples in its
             # plane can undo: nothing is moved
             return s.reshape(-1, 3), []
-        share_rows = (sgn * d_rows).min(axis=(1, 2)) / scale_rows
-        before = (sgn * jac(nets(eye, q0), fine)).min(axis=(1, 2)) / scale_rows
+        share_rows = sgn * reduce(eye, coarse, q0, np.min if sgn > 0 else np.max) / scale_rows
+        before = sgn * reduce(eye, fine, q0, np.min if sgn > 0 else np.max) / scale_rows
         pull = 1e-3 / radius2
 
         def solve(k_idx, beta, scale, g):
             """Move rows k_idx's interior nets; sections beta @ nets (beta (E, n_w)), each with its scale.
 
             The shortfall is summed over the grid points within three margins of falling short (an active
-            set: the rest cannot matter until they come close), re-chosen until no other point falls short.
+            set: the rest cannot matter until they come close), re-chosen, up to 4 times, until no other point
+            falls short of half the margin.
             """
             bk = beta[:, k_idx]
             rest = nets(beta, q) - nets(bk, q[:, :, k_idx])
@@ -421,10 +436,13 @@ class Fit:
             n_e, n_ue = len(beta), len(g["by_u"])
             active = np.zeros((n_e, n_ue, len(g["vidx"])), dtype=bool)
             for _ in range(4):
-                share = sgn * jac(nets(beta, q), g) / scale[:, None, None]
-                if active.any() and not np.any((share <= 0.5 * margin) & ~active):
+                missed = False
+                for part, d in slabs(beta, g, q):
+                    share = sgn * d / scale[part, None, None]
+                    missed |= bool(np.any((share <= 0.5 * margin) & ~active[part]))
+                    active[part] |= share <= 3.0 * margin
+                if not missed:
                     break
-                active |= share <= 3.0 * margin
                 e, i, j = np.nonzero(active)
                 # the (section, u) rows the points lie on: their x_u and x_v along v are affine in the moved nets
                 uniq, r = np.unique(e * n_ue + i, return_inverse=True)
@@ -476,22 +494,20 @@ class Fit:
         scale_all = np.r_[scale_rows, scale_gap]
         lo = np.r_[np.arange(n_w) - 1, gap_of - 1].clip(0, n_w - 1)          # rows each section moves
         hi = np.r_[np.arange(n_w) + 1, gap_of + 2].clip(0, n_w - 1)
-        for g in [coarse] * int(rounds) + [fine] * int(rounds):      # coarse checks first, then fine
-            share = (sgn * jac(nets(beta_all, q), g)).min(axis=(1, 2)) / scale_all
-            bad = np.flatnonzero(share <= 0.5 * margin)
-            if not bad.size:
-                if g is fine:
+        for g in (coarse, fine):                                 # coarse checks first, then fine
+            for _ in range(int(rounds)):
+                bad = np.flatnonzero(least(beta_all, g, scale_all) <= 0.5 * margin)
+                if not bad.size:
                     break
-                continue
-            cover = np.zeros(n_w, dtype=bool)
-            for e in bad:
-                cover[lo[e]:hi[e] + 1] = True
-            edges = np.flatnonzero(np.diff(np.r_[0, cover.astype(int), 0]))
-            for first, end in zip(edges[::2], edges[1::2], strict=True):      # each run of covered rows
-                k_idx = np.arange(first, end)
-                e_idx = np.flatnonzero((hi >= first) & (lo <= end - 1))   # every section the rows reach
-                solve(k_idx, beta_all[e_idx], scale_all[e_idx], g)
-        after = (sgn * jac(nets(eye, q), fine)).min(axis=(1, 2)) / scale_rows
+                cover = np.zeros(n_w, dtype=bool)
+                for e in bad:
+                    cover[lo[e]:hi[e] + 1] = True
+                edges = np.flatnonzero(np.diff(np.r_[0, cover.astype(int), 0]))
+                for first, end in zip(edges[::2], edges[1::2], strict=True):      # each run of covered rows
+                    k_idx = np.arange(first, end)
+                    e_idx = np.flatnonzero((hi >= first) & (lo <= end - 1))   # every section the rows reach
+                    solve(k_idx, beta_all[e_idx], scale_all[e_idx], g)
+        after = least(eye, fine, scale_rows)
         moved = []
         for k in np.flatnonzero(np.any(q != q0, axis=(0, 1, 3))):
             p_new = np.einsum("ia,ajd,jb->ibd", self.collocation[0], q[:, :, k], self.collocation[1].T)

@@ -581,12 +581,12 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
         samples = cvsf.on_grid(*fit.sample_grid).reshape(-1, 3)
         solid = fit.solid(samples, method="partitioned")
         cert = solid.jacobian_certificate()
+        choice.untangled = []
         if untangle:
             samples, solid, cert, choice.untangled = untangle_folded(fit, samples, solid, cert, a)
         if choice.untangled:
             say(f"fit: {len(choice.untangled)} plane sections folded; their interior samples moved in the plane "
-                f"(at most {max(r['moved_mm'] for r in choice.untangled):.2f} mm), det J "
-                f"{'positive' if cert.status == 'positive' else cert.status}")
+                f"(at most {max(r['moved_mm'] for r in choice.untangled):.2f} mm), det J {cert.status}")
         if cert.status != "folded" or len(tries) >= repairs:
             return solid, fit, samples, cvsf, cert, tries
         h = float(solid.evaluate(np.array([cert.where]))[0, a])
