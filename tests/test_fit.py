@@ -177,7 +177,9 @@ class TestUntangleSections:
         assert fit.solid(samples).jacobian_certificate().status == "folded"
         moved_samples, moved = fit.untangle_sections(samples, [0.0, 0.0, 1.0])
         assert [m["index"] for m in moved] == [3]
-        assert moved[0]["before"] < 0 < 0.08 < moved[0]["after"]   # about the margin (0.1), less the pull back
+        # a solve stops once its points have UNTANGLE_STOP of the margin (0.1); the rows are solved again while a
+        # section falls short of half of it, so on the finer grid the row ends between the two
+        assert moved[0]["before"] < 0 < 0.05 < moved[0]["after"]
         solid = fit.solid(moved_samples)
         assert solid.jacobian_certificate().status == "positive"
         before, after = samples.reshape(*s.shape, 3), moved_samples.reshape(*s.shape, 3)

@@ -63,9 +63,10 @@ def span_bounds(solid: BSplineSolid) -> np.ndarray:
     axis = all_spans(solid)[:, 0] == 0
     scale = abs(solid.signed_volume())
     axis &= solid.axis_face_skipped(coef[axis], scale)
-    low, _, _, _ = BSplineSolid.bernstein_bounds(coef, axis)
     cert = solid.jacobian_certificate()
-    assert low.min() / scale == cert.lower_bound            # the same computation as the certificate's
+    # the same computation as the certificate's, which does not subdivide once a sample is negative
+    low, _, _, _ = BSplineSolid.bernstein_bounds(coef, axis, max_refinements=0 if cert.min_sampled <= 0 else 4)
+    assert low.min() / scale == cert.lower_bound
     return low
 
 
@@ -182,7 +183,11 @@ class TestCertificatePieces:
         coef, samples = s.det_bernstein()
         low, undecided, depth, where = BSplineSolid.bernstein_bounds(coef)
         cert = s.jacobian_certificate()
-        assert low.min() / s.volume() == cert.lower_bound and depth == cert.refinements
+        assert cert.status == "folded" and samples.min() < 0
+        # a negative sample decides: the certificate reports the bound without subdividing for it
+        low0, _, depth0, _ = BSplineSolid.bernstein_bounds(coef, max_refinements=0)
+        assert low0.min() / s.volume() == cert.lower_bound and depth0 == cert.refinements == 0
+        assert depth > 0 and np.all(low >= low0)                 # subdividing only tightens the bound
         assert low.shape == undecided.shape == (len(coef),) and where.shape == (len(coef), 3)
         assert np.all(low <= samples.reshape(len(coef), -1).min(axis=1) + 1e-12)
         assert np.all((where >= 0.0) & (where <= 1.0))

@@ -51,6 +51,24 @@ class TestSlicing:
             assert r.max() <= 10.0 + 1e-9 and r.min() > 10.0 * np.cos(np.pi / 256) - 1e-9
             assert np.allclose(c[:, 2], h)
 
+    def test_section_areas_of_a_prism_and_a_muscle(self):
+        """Section areas from oriented face segments (no loops traced): a 256-gon prism's exact area, either winding,
+        and a real muscle's against the loops the slicer traces (a second algorithm)."""
+        from myosolid._contours import SectionAreas, loop_area, loops_at
+        prism = trimesh.creation.cylinder(radius=10.0, height=100.0, sections=256)
+        exact = 0.5 * 256 * 100.0 * np.sin(2 * np.pi / 256)
+        for faces in (prism.faces, prism.faces[:, ::-1]):
+            areas = SectionAreas(prism.vertices, faces, 2)
+            assert [areas(h) for h in (-30.0, 0.0, 41.3)] == pytest.approx([exact] * 3, rel=1e-12)
+        mesh = read_mesh(MESHES["VHF soleus"])
+        v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+        areas = SectionAreas(mesh.vertices, mesh.faces, 2)
+        z = mesh.vertices[:, 2]
+        for h in np.linspace(z.min(), z.max(), 12)[1:-1]:
+            traced = sum(abs(loop_area(lp, 2)) for lp in loops_at(v, e, fe, 2, float(h)))
+            assert areas(h) == pytest.approx(traced, rel=1e-10)
+        assert areas(z.max() + 1.0) == 0.0
+
     @pytest.mark.parametrize("name", ["VHF soleus", "VHM tibialis anterior"])
     def test_cuts_agree_with_trimesh(self, name):
         """The slicer against trimesh's own plane cut (a second algorithm): the same cut points, one loop edge per
@@ -594,10 +612,10 @@ class TestRealData:
         for w in np.linspace(0.0, 1.0, 121):
             assert _section_det(rec.solid, u, v, w).min() > 0, w
         moved = rec.report["parameters"]["untangled_sections"]
-        # what the README says: more than 30 sections untangled, no sample moved by 4 mm or more
+        # what the README says: more than 30 sections untangled, no sample moved by 5 mm or more
         assert len(moved) > 30 and all(m["jacobian_share_after"] > 0 for m in moved)
         assert any(m["jacobian_share_before"] < 0 for m in moved)
-        assert all(0 < m["moved_mm"] < 4.0 for m in moved)
+        assert all(0 < m["moved_mm"] < 5.0 for m in moved)
         # a fixed lattice is not untangled: it is refused, saying where, so that the user knows what to change
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False)

@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from ._errors import ParameterError, ReconstructionError
-from ._typing import FloatArray
+from ._typing import ArrayLike, FloatArray
 
-__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "MULTI_LOOP_POLICIES",
+__all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "SectionAreas", "MULTI_LOOP_POLICIES",
            "BranchedStack", "slice_branches", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
@@ -149,6 +149,51 @@ def loops_at(vertices, edges, face_edges, axis: int, h: float) -> list[FloatArra
         if len(order) >= 3:
             loops.append(pts[order])
     return loops
+
+
+class SectionAreas:
+    """Areas of the sections of a closed, consistently wound triangle mesh by planes normal to ``axis``.
+
+    No loops are traced: each face the plane crosses gives one segment, oriented along ``axis x normal``,
+    and the shoelace sum over the segments (Green's theorem; every loop closes) is the sections' total area
+    (holes count negative). Faces are bounded by their extent along the axis once, so each plane only
+    touches the faces it crosses. The mesh need not share vertices at seams.
+    """
+
+    def __init__(self, vertices: ArrayLike, faces: ArrayLike, axis: int):
+        self.tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]           # (F, 3, 3)
+        self.axis = int(axis)
+        z = self.tri[:, :, self.axis]
+        self.lo, self.hi = z.min(axis=1), z.max(axis=1)
+        self.eps = 1e-9 * (float(self.hi.max() - self.lo.min()) or 1.0)
+        a, b = (self.axis + 1) % 3, (self.axis + 2) % 3
+        n = np.cross(self.tri[:, 1] - self.tri[:, 0], self.tri[:, 2] - self.tri[:, 0])
+        self.along = np.stack([-n[:, b], n[:, a]], -1)     # (axis x normal) in the plane's (a, b) coordinates
+        self.ab = [a, b]
+
+    def __call__(self, h: float) -> float:
+        h = float(h)
+        near = np.flatnonzero((self.lo <= h + self.eps) & (self.hi >= h - self.eps))
+        d = self.tri[near, :, self.axis] - h
+        while np.any(np.abs(d) < self.eps):  # a vertex on the plane: nudge the plane, as loops_at does
+            h += 7.3 * self.eps
+            d = self.tri[near, :, self.axis] - h
+        up = d > 0
+        nxt = [1, 2, 0]
+        cut = up != up[:, nxt]                                  # edge i joins vertex i and i + 1
+        keep = cut.sum(axis=1) == 2
+        t2 = self.tri[near[keep]][:, :, self.ab]
+        d, cut = d[keep], cut[keep]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = d / (d - d[:, nxt])
+        pts = t2 + (t2[:, nxt] - t2) * t[..., None]            # (C, 3 edges, 2)
+        first = np.argmax(cut, axis=1)
+        second = 2 - np.argmax(cut[:, ::-1], axis=1)
+        rows = np.arange(len(pts))
+        p, q = pts[rows, first], pts[rows, second]
+        flip = np.einsum("ij,ij->i", q - p, self.along[near[keep]]) < 0
+        p[flip], q[flip] = q[flip], p[flip].copy()
+        return abs(0.5 * float(np.sum(p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1])))
 
 
 @dataclass

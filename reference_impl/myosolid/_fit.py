@@ -36,6 +36,7 @@ __all__ = ["Fit", "fit_solid", "default_bases"]
 UNTANGLE_MARGIN = 0.1   # a plane section whose Jacobian falls below this share of its median is untangled
 UNTANGLE_SLAB = 1 << 18  # section Jacobian values computed at once (sections are taken in slabs of about this)
 UNTANGLE_GRID = ((4, 4), (6, 12))   # checking points a (u, v) span of a section: coarse, then fine
+UNTANGLE_STOP = 0.75     # a solve stops once every point it sums has this share of the margin
 
 
 def default_bases(shape, degree, topology: str) -> tuple[BSplineBasis, BSplineBasis, BSplineBasis]:
@@ -289,7 +290,7 @@ class Fit:
         return out
 
     def untangle_sections(self, sample_points: ArrayLike, normal: ArrayLike, *, margin: float = UNTANGLE_MARGIN,
-                          max_iter: int = 100, between: int = 7, rounds: int = 2) -> tuple[FloatArray, list[dict]]:
+                          max_iter: int = 30, between: int = 7, rounds: int = 2) -> tuple[FloatArray, list[dict]]:
         """Samples moved inside plane sections, so that the solid's sections turn one way (det J > 0).
 
         For a cylinder whose samples at each w lie in one plane normal to ``normal`` (contour planes), the
@@ -301,10 +302,11 @@ class Fit:
         control rows (0 < u < 1; the axis and the rim stay, so the lateral surface, and with it the volume
         and the distance to a source, do not change) are moved in the plane by L-BFGS, minimising the
         squared shortfall below the margin plus a small pull back to where they were, over the grid points
-        within three margins of falling short (re-chosen, up to 4 times, until no other point falls short
-        of half the margin): first each row's section alone; then, for every section still short of half
-        the margin, the rows it reaches (a row's section: that row and its two neighbours; a section
-        between rows k and k + 1: rows k - 1 to k + 2, since the w basis blends them), each run of such
+        within three margins of falling short (re-chosen, up to 4 times, until no other point falls short of
+        half the margin), each solve stopping at the first iterate where all those points have ``UNTANGLE_STOP``
+        of the margin, or after ``max_iter`` iterations: first each row's section alone; then, for every section
+        still short of half the margin, the rows it reaches (a row's section: that row and its two neighbours; a
+        section between rows k and k + 1: rows k - 1 to k + 2, since the w basis blends them), each run of such
         rows together against every section they reach, ``rounds`` times on the coarse grid, then on the
         fine one. A stack whose sections do not all turn the same way as a whole is left alone. The
         samples are then the moved interpolant's values at the sample parameters, which :meth:`solid`
@@ -334,6 +336,7 @@ class Fit:
             move).
         """
         import scipy.optimize
+        import scipy.sparse
 
         if self.topology != "cylinder":
             raise ParameterError(f"untangle_sections: got topology {self.topology!r}; need a cylinder")
@@ -431,8 +434,11 @@ class Fit:
             """
             bk = beta[:, k_idx]
             rest = nets(beta, q) - nets(bk, q[:, :, k_idx])
-            ref = q0[:, :, k_idx]
-            w_pull = pull[k_idx][None, None, :, None]
+            n_k = len(k_idx)
+            # the rows' nets as (row, u, v and coordinate): the solve's variables are their interior layers
+            start = np.ascontiguousarray(np.moveaxis(q[:, :, k_idx], 2, 0)).reshape(n_k, n_u, 2 * n_v)
+            ref = np.moveaxis(q0[:, :, k_idx], 2, 0).reshape(n_k, n_u, 2 * n_v)[:, free]
+            w_pull = pull[k_idx][:, None, None]
             n_e, n_ue = len(beta), len(g["by_u"])
             active = np.zeros((n_e, n_ue, len(g["vidx"])), dtype=bool)
             for _ in range(4):
@@ -452,38 +458,44 @@ class Fit:
                 rest_r = rest.reshape(n_e, n_u, 2 * n_v)[e_r]
                 c1 = np.einsum("ra,rab->rb", g["b1"][i_r], rest_r)
                 c0 = np.einsum("ra,rab->rb", g["b0"][i_r], rest_r)
-                idx, w0, w1 = g["vidx"][j], g["vals"][0][j], g["vals"][1][j]
-                flat = (r[:, None] * n_v + idx).ravel()
+                # x_u and x_v at each point: a few v basis functions of its row's coefficients (sparse rows)
+                cols = (r[:, None] * n_v + g["vidx"][j]).ravel()
+                rows = np.repeat(np.arange(len(r)), g["vidx"].shape[1])
+                size = (len(r), len(uniq) * n_v)
+                s0 = scipy.sparse.csr_array((g["vals"][0][j].ravel(), (rows, cols)), shape=size)
+                s1 = scipy.sparse.csr_array((g["vals"][1][j].ravel(), (rows, cols)), shape=size)
+                s0t, s1t = s0.T.tocsr(), s1.T.tocsr()
                 by_u = g["by_u"][i]
-                sc = scale[e]
+                sc = sgn / scale[e] * by_u          # the signed share of a point per unit of det [x_u, x_v]
+                least_share = [-np.inf]
 
-                def objective(z, r=r, idx=idx, w0=w0, w1=w1, flat=flat, by_u=by_u, sc=sc, m1=m1, m0=m0, c1=c1, c0=c0):
-                    qk = q[:, :, k_idx].copy()
-                    qk[free] = z.reshape(n_u - 2, n_v, len(k_idx), 2)
-                    qt = np.moveaxis(qk, 2, 0).reshape(-1, 2 * n_v)
-                    t1 = (c1 + m1 @ qt).reshape(-1, n_v, 2)
-                    t0 = (c0 + m0 @ qt).reshape(-1, n_v, 2)
-                    du = (w0[..., None] * t1[r[:, None], idx]).sum(axis=1)
-                    dv = (w1[..., None] * t0[r[:, None], idx]).sum(axis=1)
-                    d = (du[:, 0] * dv[:, 1] - dv[:, 0] * du[:, 1]) * by_u
-                    short = np.maximum(margin - sgn * d / sc, 0.0)
-                    gd = -2.0 * short * sgn / sc * by_u
+                def stop(intermediate_result, least_share=least_share):   # the last point evaluated is the iterate
+                    if least_share[0] >= UNTANGLE_STOP * margin:
+                        raise StopIteration
+
+                def objective(z, s0=s0, s1=s1, s0t=s0t, s1t=s1t, sc=sc, m1=m1, m0=m0, c1=c1, c0=c0,
+                              least_share=least_share):
+                    qt = start.copy()
+                    qt[:, free] = z.reshape(n_k, n_u - 2, 2 * n_v)
+                    flat = qt.reshape(-1, 2 * n_v)
+                    du = s0 @ (c1 + m1 @ flat).reshape(-1, 2)
+                    dv = s1 @ (c0 + m0 @ flat).reshape(-1, 2)
+                    share = (du[:, 0] * dv[:, 1] - dv[:, 0] * du[:, 1]) * sc
+                    least_share[0] = share.min()
+                    short = np.maximum(margin - share, 0.0)
+                    gd = -2.0 * short * sc
                     # det = x_u y_v - x_v y_u: x_u, y_u through (u', v); x_v, y_v through (u, v')
-                    f1 = np.stack([gd * dv[:, 1], -gd * dv[:, 0]], -1)
-                    f0 = np.stack([-gd * du[:, 1], gd * du[:, 0]], -1)
-                    size = len(m1) * n_v
-                    g1 = np.stack([np.bincount(flat, (w0 * f1[:, None, c]).ravel(), size) for c in range(2)], -1)
-                    g0 = np.stack([np.bincount(flat, (w1 * f0[:, None, c]).ravel(), size) for c in range(2)], -1)
-                    gq = m1.T @ g1.reshape(-1, 2 * n_v) + m0.T @ g0.reshape(-1, 2 * n_v)
-                    grad = np.moveaxis(gq.reshape(len(k_idx), n_u, n_v, 2), 0, 2) + 2.0 * w_pull * (qk - ref)
-                    f = float((short ** 2).sum()) + float((w_pull * (qk - ref) ** 2).sum())
-                    return f, grad[free].ravel()
+                    g1 = s0t @ np.stack([gd * dv[:, 1], -gd * dv[:, 0]], -1)
+                    g0 = s1t @ np.stack([-gd * du[:, 1], gd * du[:, 0]], -1)
+                    gq = (m1.T @ g1.reshape(-1, 2 * n_v) + m0.T @ g0.reshape(-1, 2 * n_v)).reshape(qt.shape)
+                    off = qt[:, free] - ref
+                    f = float((short ** 2).sum()) + float((w_pull * off ** 2).sum())
+                    return f, (gq[:, free] + 2.0 * w_pull * off).ravel()
 
-                res = scipy.optimize.minimize(objective, q[free][:, :, k_idx].ravel(), jac=True, method="L-BFGS-B",
-                                              options={"maxiter": int(max_iter)})
-                sub = q[:, :, k_idx]
-                sub[free] = res.x.reshape(n_u - 2, n_v, len(k_idx), 2)
-                q[:, :, k_idx] = sub
+                x = scipy.optimize.minimize(objective, start[:, free].ravel(), jac=True, method="L-BFGS-B",
+                                            callback=stop, options={"maxiter": int(max_iter)}).x
+                start[:, free] = x.reshape(n_k, n_u - 2, 2 * n_v)
+                q[:, :, k_idx] = np.moveaxis(start.reshape(n_k, n_u, n_v, 2), 0, 2)
 
         for k in np.flatnonzero(share_rows <= margin):          # each row's own section first
             solve(np.array([k]), eye[[k]], scale_rows[[k]], coarse)

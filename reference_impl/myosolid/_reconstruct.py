@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._basis import BSplineBasis, uniform_knots
-from ._contours import ContourStack, loop_area, loops_at, read_mesh, slice_mesh
+from ._contours import ContourStack, SectionAreas, loop_area, loops_at, read_mesh, slice_mesh
 from ._cvsf import ContourCVSF
 from ._document import Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
@@ -122,12 +122,19 @@ def closest_points(mesh, points: np.ndarray, *, candidates: int = 24):
     best_p = np.empty_like(points)
     for group in (np.flatnonzero(~large), np.flatnonzero(large)):
         if group.size:
-            _closest_in(tris[group], cen[group], float(reach[group].max()), points, candidates, best_p, best_d)
+            _closest_in(tris[group], cen[group], reach[group], points, candidates, best_p, best_d)
     return best_p, best_d
 
 
-def _closest_in(tris, cen, radius: float, points, candidates: int, best_p, best_d) -> None:
-    """:func:`closest_points` over one group of triangles, improving ``best_p``/``best_d`` in place."""
+EXACT_FIRST = 4   # candidates taken exactly before the rest are bounded by their centroid distance less their reach
+
+
+def _closest_in(tris, cen, reach, points, candidates: int, best_p, best_d) -> None:
+    """:func:`closest_points` over one group of triangles, improving ``best_p``/``best_d`` in place.
+
+    Of each point's candidates, the nearest few are measured exactly; a further one only where its centroid
+    distance less its own reach (a lower bound on its distance) is below the best so far."""
+    radius = float(reach.max())
     tree = cKDTree(cen)
     k = min(candidates, len(cen))
     todo = np.arange(len(points))
@@ -143,10 +150,20 @@ def _closest_in(tris, cen, radius: float, points, candidates: int, best_p, best_
             dist, idx = tree.query(points[part], k=k)
             idx = np.asarray(idx).reshape(len(part), -1)
             dist = np.asarray(dist).reshape(len(part), -1)
-            p = np.repeat(points[part], idx.shape[1], axis=0)
-            t = tris[idx.ravel()]
-            q = _closest_on_triangles(p, t[:, 0], t[:, 1], t[:, 2]).reshape(len(part), idx.shape[1], 3)
-            d = np.linalg.norm(q - points[part][:, None], axis=2)
+            n_p, kk = idx.shape
+            d = np.full((n_p, kk), np.inf)
+            q = np.empty((n_p, kk, 3))
+            first = min(EXACT_FIRST, kk)
+
+            def exact(pi, ci, part=part, idx=idx, d=d, q=q):
+                t = tris[idx[pi, ci]]
+                q[pi, ci] = _closest_on_triangles(points[part][pi], t[:, 0], t[:, 1], t[:, 2])
+                d[pi, ci] = np.linalg.norm(q[pi, ci] - points[part][pi], axis=1)
+
+            exact(np.repeat(np.arange(n_p), first), np.tile(np.arange(first), n_p))
+            bound = np.minimum(d[:, :first].min(axis=1), best_d[part])
+            pi, ci = np.nonzero(dist[:, first:] - reach[idx[:, first:]] < bound[:, None])
+            exact(pi, ci + first)     # the rest, only where a candidate could beat the best of the first
             j = np.argmin(d, axis=1)
             better = d[np.arange(len(part)), j] < best_d[part]
             best_d[part[better]] = d[np.arange(len(part)), j][better]
@@ -220,11 +237,11 @@ def fit_report(solid: BSplineSolid, mesh, *, stack: ContourStack, samples: np.nd
     # cross-sections midway between the contours used (never fitted)
     mids = 0.5 * (stack.heights[1:] + stack.heights[:-1])
     v, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
-    bv, be, bfe = np.asarray(bmesh.vertices), np.asarray(bmesh.edges_unique), np.asarray(bmesh.faces_unique_edges)
+    solid_area = SectionAreas(tess.positions, tess.faces, stack.axis)    # the tessellation is wound outwards
     rows = []
     for h in mids:
         la = sum(abs(loop_area(lp, stack.axis)) for lp in loops_at(v, e, fe, stack.axis, float(h)))
-        lb = sum(abs(loop_area(lp, stack.axis)) for lp in loops_at(bv, be, bfe, stack.axis, float(h)))
+        lb = solid_area(float(h))
         if la > 0:
             rows.append((float(h), la, lb, lb / la - 1.0))
     errs = np.abs([r[3] for r in rows])

@@ -617,6 +617,8 @@ class BSplineSolid:
         Spans whose bound is not positive (while no sample is negative) are split
         in two along every direction by exact de Casteljau subdivision of their
         coefficients, up to ``max_refinements`` times, which tightens the bound.
+        A negative sample decides (folded): the bound is then reported as it is,
+        without subdividing.
 
         On a collapsed axis (cylinder), det J vanishes at u = 0 by construction;
         the coefficients on the face u = 0 of the spans there are skipped, which
@@ -886,7 +888,9 @@ class BSplineSolid:
         min_sampled = float(masked[idx]) / scale
         on_axis = (np.arange(len(blocks)) // (nsp[1] * nsp[2])) == 0
         on_axis &= self.axis_face_skipped(blocks[on_axis], scale)   # not actually collapsed: nothing to skip
-        low, open_, depth, _ = self.bernstein_bounds(blocks, on_axis, max_refinements=max_depth)
+        # a negative sample already decides: the bound is then only reported, without subdividing for it
+        low, open_, depth, _ = self.bernstein_bounds(blocks, on_axis,
+                                                     max_refinements=0 if min_sampled <= 0.0 else max_depth)
         lower, undecided = float(low.min()) / scale, bool(open_.any())
         if min_sampled <= 0.0:
             status = "folded"
@@ -964,13 +968,13 @@ class BSplineSolid:
             return np.zeros(0), np.zeros(0, dtype=bool), 0, np.zeros((0, 3))
         splits = [BSplineSolid._halves(qa) for qa in q]
 
+        face = int(np.prod(q[1:]))        # a block's first `face` coefficients (flattened) lie on its u = 0 face
+
         def bounds(bl, ax):
-            masked = bl
-            if np.any(ax):
-                masked = bl.copy()
-                masked[ax, 0] = np.inf
-            flat = masked.reshape(len(bl), -1)
+            flat = bl.reshape(len(bl), -1)
             arg = flat.argmin(axis=1)
+            skip = np.flatnonzero(ax)         # the face skipped: the smallest of the rest (no copy of the blocks)
+            arg[skip] = face + flat[skip, face:].argmin(axis=1)
             return flat[np.arange(len(bl)), arg], arg
 
         parent, origin, size = np.arange(n), np.zeros((n, 3)), 1.0
