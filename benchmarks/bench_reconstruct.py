@@ -58,15 +58,16 @@ def solid_surface(solid):
     return solid.boundary_mesh((4, 8 * solid.shape[1], 8 * solid.shape[2]))
 
 
-def equal_accuracy(mesh, rec, target) -> tuple[int, float, float] | None:
+def equal_accuracy(mesh, rec, target) -> tuple[int, float, float, str] | None:
     """The fewest ring points (step 2) on the reconstruction's contour planes whose solid is at least as close
-    to the mesh as ``target`` (mean, p95); None if 64 do not reach it."""
+    to the mesh as ``target`` (mean, p95): (shell points, mean, p95, "rings x planes", the planes including any
+    a fold repair inserted); None if 64 do not reach it."""
     for n_v in range(16, 66, 2):
         choice = LatticeChoice(n_v, [float(h) for h in rec.stack.heights], list(rec.stack.contours), [], [], True)
         solid = _fit_chosen(mesh, rec.stack, choice, rec.solid.degree, lambda m: None)[0]
         m, p = two_sided(solid_surface(solid), mesh)
         if m <= target[0] and p <= target[1]:
-            return n_v * len(choice.heights), m, p
+            return n_v * len(choice.heights), m, p, f"{n_v}x{len(choice.heights)}"
     return None
 
 
@@ -131,7 +132,7 @@ def main() -> int:
         lm, lp = two_sided(loft, mesh)
         sm, sp = two_sided(solid_surface(rec.solid), mesh)
         eq = equal_accuracy(mesh, rec, (lm, lp))
-        eq_text = "not reached" if eq is None else f"{eq[0]}, {eq[1]:.3f}, {eq[2]:.3f}"
+        eq_text = "not reached" if eq is None else f"{eq[0]} ({eq[3]}), {eq[1]:.3f}, {eq[2]:.3f}"
         print(f"| {name} | {'x'.join(map(str, rec.solid.shape))} | {lat['shell_control_points']} / "
               f"{rec.solid.n_control_points} | {lat['planes']} ({len(lat['inserted_planes_mm'])}) | "
               f"{d['mean_mm']:.3f} | {d['p95_mm']:.3f} | {100 * r['volume']['relative_error']:+.2f} % | "

@@ -363,6 +363,38 @@ class TestLatticeByTolerance:
         assert np.all(m[1:-1] > w[:-2]) and np.all(m[1:-1] < w[2:])
         assert np.linalg.cond(basis.dense(m)) < 1e3
 
+    def test_rims_are_the_least_squares_rings(self):
+        """The rim samples of a lattice chosen by tolerance: interpolated in the ring basis (collocation at the
+        maxima, solved here) they give the spline whose residual to the lateral ring is orthogonal to every basis
+        function (the normal equations); the heights are the planes' exactly; and they are closer to the contours
+        than the samples of the lateral surface itself (measured in the planes)."""
+        from myosolid._basis import BSplineBasis, uniform_knots
+        from myosolid._reconstruct import (CURVATURE_SPACING, LATERAL_POINTS, RING_FIT_POINTS, _plane_w,
+                                           fitted_rims, plane_distances)
+        stack = slice_mesh(read_mesh(MESHES["VHF soleus"]), 10.0)
+        cvsf = ContourCVSF(stack.contours, ring_points=LATERAL_POINTS, radial="linear", axis="centroid",
+                           curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(stack.heights))
+        for n_v in (16, 24):
+            bv = BSplineBasis(3, uniform_knots(n_v, 3, periodic=True), periodic=True, axis="v")
+            rims = fitted_rims(cvsf, bv, cvsf.w_params, 2)
+            assert rims.shape == (n_v, len(stack.heights), 3)
+            plain = cvsf.lateral.evaluate_grid(bv.maxima(), cvsf.w_params)
+            assert np.array_equal(rims[..., 2], plain[..., 2])       # the lateral surface's heights: the planes'
+            assert np.abs(rims[..., 2] - stack.heights).max() <= 1e-9
+            coef = np.linalg.solve(bv.dense(bv.maxima()), rims.reshape(n_v, -1))
+            dense = np.arange(RING_FIT_POINTS * n_v) / (RING_FIT_POINTS * n_v)
+            b = bv.dense(dense)
+            residual = b @ coef - cvsf.lateral.evaluate_grid(dense, cvsf.w_params).reshape(len(dense), -1)
+            assert np.abs(b.T @ residual).max() <= 1e-9 * np.abs(b.T @ (b @ coef)).max()
+            fine = bv.dense(np.arange(512) / 512)
+            for samples, name in ((rims, "fitted"), (plain, "plain")):
+                ring = fine @ np.linalg.solve(bv.dense(bv.maxima()), samples.reshape(n_v, -1))
+                ring = ring.reshape(512, len(stack.heights), 3)
+                d = np.concatenate([plane_distances(c, ring[:, k], 2) for k, c in enumerate(stack.contours)])
+                if name == "fitted":
+                    fitted = (d.mean(), np.percentile(d, 95))
+            assert fitted[0] < d.mean() and fitted[1] < np.percentile(d, 95)
+
     def test_plane_distances_between_concentric_circles(self):
         from myosolid._reconstruct import plane_distances
         t = np.arange(4000) / 4000 * 2 * np.pi
@@ -561,14 +593,15 @@ class TestRealData:
             mesh_loft = loft_mesh(rec.stack.contours, rec.stack.heights, rec.stack.axis, n=32)
             m_loft, p_loft = _two_sided(mesh_loft, rec.mesh)
             assert m_loft == pytest.approx(lm, rel=0.06) and p_loft == pytest.approx(lp, rel=0.06)
-            shell, points = (int(x) for x in equal.split(" vs "))
-            # fewer shell points than the loft has for the Visible Human muscles; the BodyParts3D soleus needs as many
-            assert points == 32 * len(rec.stack.heights) and shell <= points
-            assert shell < points or name == "BodyParts3D soleus"
-            n_v, rest = divmod(shell, len(rec.stack.heights))
-            assert rest == 0
+            claim, points = equal.split(" vs ")
+            shell, rings_planes = claim.split(" ")
+            n_v, planes_used = (int(x) for x in rings_planes.strip("()").split("x"))
+            # fewer shell points than the loft has points, on every muscle
+            assert int(points) == 32 * len(rec.stack.heights) and int(shell) == n_v * planes_used < int(points)
             choice = LatticeChoice(n_v, [float(h) for h in rec.stack.heights], list(rec.stack.contours), [], [], True)
             solid = _fit_chosen(rec.mesh, rec.stack, choice, rec.solid.degree, lambda m: None)[0]
+            # the planes counted are the reconstruction's, and any a fold repair of this lattice adds
+            assert len(choice.heights) == planes_used == solid.shape[2]
             m_eq, p_eq = _two_sided(solid.boundary_mesh((4, 8 * n_v, 8 * solid.shape[2])), rec.mesh)
             # at least as close as the loft by this second measure too (3 % for its sampling noise)
             assert m_eq <= 1.03 * m_loft and p_eq <= 1.03 * p_loft

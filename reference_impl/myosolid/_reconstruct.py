@@ -281,6 +281,7 @@ SATURATION = 0.05            # a refinement that improves the p95 by less than t
 MIN_TOLERANCE_MM = 0.01      # finer than any mesh's own faceting: refused before work
 MAX_CONTROL_POINTS = 60000   # the search stops refining here (a lattice this size is 12 MB of JSON)
 MAX_LOOP_POINTS = 20000      # in-plane distances use at most this many points a loop
+RING_FIT_POINTS = 16         # points a v span of the lateral surface each least-squares ring is fitted to
 
 
 def contour_knots(w_params: FloatArray, degree: int = 3) -> BSplineBasis:
@@ -349,11 +350,33 @@ class _Lateral:
         return self.surface.evaluate_grid(np.arange(n) / n, np.array([w]))[:, 0]
 
 
-def _lateral(cvsf: ContourCVSF, n_v: int, heights, degree=DEFAULT_DEGREE) -> _Lateral:
+def fitted_rims(cvsf: ContourCVSF, bv: BSplineBasis, w: FloatArray, axis: int) -> FloatArray:
+    """The rim samples (u = 1) of a lattice with v basis ``bv`` at the rows ``w`` (contour planes), shape
+    (n_v, len(w), 3).
+
+    Each row's samples are the values at the v basis maxima of the least-squares spline in ``bv`` through the
+    CVSF's lateral ring (``RING_FIT_POINTS`` points a span), so that interpolating them, as the fit does, gives
+    that spline. Interpolating the lateral ring itself leaves the error between the samples; the
+    least-squares ring spreads it, so fewer ring points meet a tolerance. The heights along ``axis`` are the
+    lateral surface's own (the planes'), exactly.
+    """
+    import scipy.linalg
+
+    w = np.asarray(w, dtype=np.float64)
+    dense = np.arange(RING_FIT_POINTS * bv.n) / (RING_FIT_POINTS * bv.n)
+    target = cvsf.lateral.evaluate_grid(dense, w)                          # (D, W, 3)
+    coef = scipy.linalg.lstsq(bv.dense(dense), target.reshape(len(dense), -1))[0]
+    vm = bv.maxima()
+    rims = (bv.dense(vm) @ coef).reshape(bv.n, len(w), 3)
+    rims[..., axis] = cvsf.lateral.evaluate_grid(vm, w)[..., axis]
+    return rims
+
+
+def _lateral(cvsf: ContourCVSF, n_v: int, heights, axis: int, degree=DEFAULT_DEGREE) -> _Lateral:
     bv = BSplineBasis(degree[1], uniform_knots(n_v, degree[1], periodic=True), periodic=True, axis="v")
     bw = contour_knots(cvsf.w_params, degree[2])
     vm, wm = bv.maxima(), bw.maxima()
-    pts = cvsf.lateral.evaluate_grid(vm, wm)
+    pts = fitted_rims(cvsf, bv, wm, axis)
     cp = np.linalg.solve(bv.dense(vm), pts.reshape(n_v, -1)).reshape(n_v, bw.n, 3)
     cp = np.linalg.solve(bw.dense(wm), cp.transpose(1, 0, 2).reshape(bw.n, -1)).reshape(bw.n, n_v, 3)
     return _Lateral(BSplineSurface((bv, bw), cp.transpose(1, 0, 2)), float(heights[0]), float(heights[-1]))
@@ -430,7 +453,8 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: s
     ring gets ``RING_STEP`` more points; then each gap whose mid-plane p95 exceeds the tolerance gets a
     contour plane in its middle (a knot inserted there, the mesh cut exactly, by the ``multi_loop``
     policy). A ring step that improves the contour planes' p95 by less than ``SATURATION`` ends the ring
-    steps; planes that improve the p95 by less are taken out again and no more are inserted. It stops
+    steps; planes that improve the p95 by less are taken out again and no more are inserted.
+    Each ring is the least-squares spline of the lattice's ring basis (:func:`fitted_rims`). It stops
     when the targets are met, nothing is left to refine, or the next step would pass
     ``MAX_CONTROL_POINTS``; ``met`` is False then and ``stopped`` says why. A stack of fewer contours
     than the w degree + 1 first gets planes in its widest gaps (one basis function per contour).
@@ -464,7 +488,7 @@ def choose_lattice(mesh, stack: ContourStack, tolerance: float, *, multi_loop: s
                 cvsf = ContourCVSF(contours, ring_points=LATERAL_POINTS, radial="linear", axis="centroid",
                                    curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(heights))
                 lateral_of = list(heights)
-            lat = _lateral(cvsf, n_v, heights, degree)
+            lat = _lateral(cvsf, n_v, heights, a, degree)
             ring_d = np.concatenate([plane_distances(c, lat.ring_at(h), a)
                                      for h, c in zip(heights, contours, strict=True)])
             mids = 0.5 * (np.asarray(heights[1:]) + np.asarray(heights[:-1]))
@@ -595,7 +619,11 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
                               axis="v"),
                  contour_knots(cvsf.w_params, degree[2]))
         fit = Fit(bases, "cylinder")
-        samples = cvsf.on_grid(*fit.sample_grid).reshape(-1, 3)
+        grid = cvsf.on_grid(*fit.sample_grid)
+        # the rim by least squares, the difference blended in linearly in u (as the CVSF blends its own rim's)
+        grid += fit.sample_grid[0][:, None, None, None] * (fitted_rims(cvsf, bases[1], fit.sample_grid[2], a)
+                                                            - grid[-1])[None]
+        samples = grid.reshape(-1, 3)
         solid = fit.solid(samples, method="partitioned")
         cert = solid.jacobian_certificate()
         choice.untangled = []
@@ -624,6 +652,8 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
 def lattice_record(choice: LatticeChoice, tol: float, solid: BSplineSolid, tries) -> dict:
     return {"tolerance_mm": tol, "target": {"p95_mm": tol, "mean_mm": tol / 3},
             "ring_points": choice.ring_points, "ring_spacing": f"curvature {CURVATURE_SPACING:g}",
+            "ring_fit": f"least squares in the ring basis, through the lateral surface at {RING_FIT_POINTS} points "
+                        "a span",
             "planes": len(choice.heights), "inserted_planes_mm": sorted(choice.inserted),
             "w_knots": "averaged from the contour parameters (one basis function per contour)",
             "met_in_planes": choice.met, "stopped": choice.stopped, "rounds": choice.rounds,
