@@ -369,8 +369,14 @@ class TestLatticeByTolerance:
         function (the normal equations); the heights are the planes' exactly; and they are closer to the contours
         than the samples of the lateral surface itself (measured in the planes)."""
         from myosolid._basis import BSplineBasis, uniform_knots
-        from myosolid._reconstruct import (CURVATURE_SPACING, LATERAL_POINTS, RING_FIT_POINTS, _plane_w,
-                                           fitted_rims, plane_distances)
+        from myosolid._reconstruct import (
+            CURVATURE_SPACING,
+            LATERAL_POINTS,
+            RING_FIT_POINTS,
+            _plane_w,
+            fitted_rims,
+            plane_distances,
+        )
         stack = slice_mesh(read_mesh(MESHES["VHF soleus"]), 10.0)
         cvsf = ContourCVSF(stack.contours, ring_points=LATERAL_POINTS, radial="linear", axis="centroid",
                            curvature_spacing=CURVATURE_SPACING, w_params=_plane_w(stack.heights))
