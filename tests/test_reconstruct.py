@@ -254,6 +254,25 @@ class TestBundleCVSF:
         assert info.value.code == "BUNDLES_INVALID"
 
 
+class TestThreads:
+    def test_reconstruction_runs_on_one_blas_thread_and_restores_the_limit(self):
+        """One BLAS thread inside reconstruction (results the same to the bit on any machine), the caller's
+        limit back afterwards."""
+        threadpoolctl = pytest.importorskip("threadpoolctl")
+
+        def blas_threads():
+            return sorted({i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"})
+
+        seen = []
+        mesh = trimesh.creation.cylinder(radius=10.0, height=100.0, sections=64)
+        with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+            outside = blas_threads()
+            reconstruct_mesh(mesh, spacing=10.0, shape="uniform", report=False, progress=lambda m: seen.append(
+                blas_threads()))
+            assert blas_threads() == outside
+        assert seen and all(s == [1] for s in seen) and outside   # outside: 2 where the machine has the cores
+
+
 class TestClosestPoints:
     def test_against_analytic_sphere(self):
         sphere = trimesh.creation.icosphere(subdivisions=5, radius=10.0)

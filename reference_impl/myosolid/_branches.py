@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from ._contours import FRAGMENT_SHARE, BranchedStack, ContourStack, read_mesh, slice_branches
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
+from ._kernels import one_blas_thread
 from ._nesting import invert
 from ._reconstruct import (
     DEFAULT_DEGREE,
@@ -222,6 +223,7 @@ def _ordered(contours, heights, axis, events, end: str) -> ContourStack:
     return ContourStack([contours[i] for i in o], hs[o], axis, events)
 
 
+@one_blas_thread()
 def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis: str = "z",
                          tolerance: float | None = None, degree=DEFAULT_DEGREE, n_surface: int = 20000, seed: int = 0,
                          origin: str = "auto", frame: dict | None = None, report: bool = True,

@@ -21,6 +21,7 @@ from ._document import Muscle, SolidRecord, save
 from ._errors import MyosolidError, ParameterError
 from ._fibres import SOLEUS_REFERENCES, architecture, architecture_markdown, fibre_polylines, seed_fibres
 from ._frames import frame_direction
+from ._kernels import one_blas_thread
 from ._reconstruct import reconstruct_mesh, sha256_of
 from ._version import __version__
 
@@ -322,6 +323,7 @@ Simulators: `myosolid export {rid}.myosolid.json --to feb -o {rid}.feb` (FEBio),
 """
 
 
+@one_blas_thread()
 def build_catalogue(out: Path | None = None, *, only: list[str] | None = None, progress=None) -> dict:
     """Rebuild the catalogue from ``muscles/recipes.json`` into ``out`` (default: ``muscles/``)."""
     root = catalogue_root()

@@ -13,11 +13,27 @@ knot vector of ``n + 2p + 1`` knots whose ``n + p`` functions map back onto the
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import tempfile
 
 import numpy as np
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """BLAS limited to one thread inside (a context manager, or a decorator as ``@one_blas_thread()``).
+
+    A threaded BLAS splits its sums by the number of threads, which changes their rounding: a catalogue built
+    on a machine with other cores would differ in its last bits. With one thread the results are the same on
+    every machine, and the small matrices of reconstruction run faster than with threads (the BodyParts3D
+    soleus took twice as long with this machine's two).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def numba_cache_folder(package_dir: str = os.path.dirname(__file__), environ=os.environ) -> str | None:

@@ -23,6 +23,7 @@ from ._document import Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._fit import Fit, fit_solid
 from ._frames import frame_direction
+from ._kernels import one_blas_thread
 from ._solid import BSplineSolid, JacobianCertificate, sample_residual
 from ._surfaces import BSplineSurface
 from ._tessellate import BoundaryTessellation
@@ -778,6 +779,7 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
                     choice.untangled if choice is not None else [])
 
 
+@one_blas_thread()
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
                      tolerance: float | None = None, multi_loop: str = "largest", report: bool = True,
                      n_surface: int = 20000, seed: int = 0,
