@@ -1,6 +1,7 @@
 """Reconstruction: slicing, CVSFs from contours and from bundles, and the real Visible Human meshes."""
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,37 @@ class TestSlicing:
             traced = sum(abs(loop_area(lp, 2)) for lp in loops_at(v, e, fe, 2, float(h)))
             assert areas(h) == pytest.approx(traced, rel=1e-10)
         assert areas(z.max() + 1.0) == 0.0
+        with warnings.catch_warnings():       # edges the plane does not cut are not a numerical event
+            warnings.simplefilter("error")
+            sphere = trimesh.creation.icosphere(3, radius=50.0)
+            assert SectionAreas(sphere.vertices, sphere.faces, 2)(0.1) > 0
+
+    def test_section_areas_when_the_nudged_plane_meets_other_faces(self):
+        """A vertex on the plane moves the plane up a few billionths; faces it then cuts count too. A unit box
+        whose roof rises from 2 to 10 eps along x, with a vertex at z = 1 on an edge, cut at z = 1: the traced
+        loops (the slicer's own rule) and the segments agree."""
+        from myosolid._contours import SectionAreas, loop_area, loops_at
+        box = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+        v, faces = box.vertices.copy(), box.faces.copy()
+        top = v[:, 2] == 1
+        v[top, 2] = 1 + np.where(v[top, 0] == 0, 2, 10) * 1e-9
+        a = int(np.flatnonzero((v[:, 0] == 0) & (v[:, 1] == 0) & (v[:, 2] == 0))[0])
+        b = int(np.flatnonzero((v[:, 0] == 0) & (v[:, 1] == 0) & (v[:, 2] > 0))[0])
+        m = len(v)
+        v = np.vstack([v, [0.0, 0.0, 1.0]])
+        split = []
+        for tri in faces.tolist():
+            if a in tri and b in tri:            # the edge a-b becomes a-m-b, the winding kept
+                c = next(x for x in tri if x not in (a, b))
+                first, second = (a, b) if (tri.index(a) + 1) % 3 == tri.index(b) else (b, a)
+                split += [[first, m, c], [m, second, c]]
+            else:
+                split.append(tri)
+        mesh = trimesh.Trimesh(v, np.array(split), process=False)
+        assert mesh.is_watertight and mesh.is_winding_consistent
+        vv, e, fe = np.asarray(mesh.vertices), np.asarray(mesh.edges_unique), np.asarray(mesh.faces_unique_edges)
+        traced = sum(abs(loop_area(lp, 2)) for lp in loops_at(vv, e, fe, 2, 1.0))
+        assert traced > 0 and SectionAreas(mesh.vertices, mesh.faces, 2)(1.0) == pytest.approx(traced, rel=1e-9)
 
     @pytest.mark.parametrize("name", ["VHF soleus", "VHM tibialis anterior"])
     def test_cuts_agree_with_trimesh(self, name):

@@ -173,20 +173,21 @@ class SectionAreas:
 
     def __call__(self, h: float) -> float:
         h = float(h)
-        near = np.flatnonzero((self.lo <= h + self.eps) & (self.hi >= h - self.eps))
-        d = self.tri[near, :, self.axis] - h
-        while np.any(np.abs(d) < self.eps):  # a vertex on the plane: nudge the plane, as loops_at does
-            h += 7.3 * self.eps
+        while True:
+            near = np.flatnonzero((self.lo <= h + self.eps) & (self.hi >= h - self.eps))
             d = self.tri[near, :, self.axis] - h
+            if not np.any(np.abs(d) < self.eps):
+                break
+            h += 7.3 * self.eps   # a vertex on the plane: nudge the plane (its faces taken anew), as loops_at does
         up = d > 0
         nxt = [1, 2, 0]
         cut = up != up[:, nxt]                                  # edge i joins vertex i and i + 1
         keep = cut.sum(axis=1) == 2
         t2 = self.tri[near[keep]][:, :, self.ab]
         d, cut = d[keep], cut[keep]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):   # edges not cut: t is not finite, and not used
             t = d / (d - d[:, nxt])
-        pts = t2 + (t2[:, nxt] - t2) * t[..., None]            # (C, 3 edges, 2)
+            pts = t2 + (t2[:, nxt] - t2) * t[..., None]        # (C, 3 edges, 2)
         first = np.argmax(cut, axis=1)
         second = 2 - np.argmax(cut[:, ::-1], axis=1)
         rows = np.arange(len(pts))

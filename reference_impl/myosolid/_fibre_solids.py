@@ -28,6 +28,7 @@ from ._errors import ParameterError, ReconstructionError
 from ._fibres import distribution as stats
 from ._fibres import group_architecture, line_of_action
 from ._fit import Fit, default_bases
+from ._kernels import one_blas_thread
 from ._nesting import invert
 from ._solid import BSplineSolid
 from ._tracts import CleanedTracts, SurfaceTest, Tracts, clean_tracts, polyline_lengths
@@ -443,6 +444,7 @@ def tracts_for(muscle_solid: BSplineSolid, mesh, tracts: Tracts, **clean) -> tup
     return clean_tracts(tracts, mesh, line, surface=SurfaceTest(mesh), **clean), line
 
 
+@one_blas_thread()
 def reconstruct_tracts(whole: BSplineSolid, mesh, tracts, *, groups=None, shape=None, degree=(3, 3, 3),
                        clean: dict | None = None, progress=None) -> tuple[list[FibreSolid], dict]:
     """Fibre-aligned solids nested in a whole-muscle solid, from tracts (a :class:`Tracts` or a path).
