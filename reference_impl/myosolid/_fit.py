@@ -467,10 +467,10 @@ class Fit:
                 s0t, s1t = s0.T.tocsr(), s1.T.tocsr()
                 by_u = g["by_u"][i]
                 sc = sgn / scale[e] * by_u          # the signed share of a point per unit of det [x_u, x_v]
-                least_share = [-np.inf]
+                least_share: list = [-np.inf, None]     # of the point evaluated last, and that point
 
-                def stop(intermediate_result, least_share=least_share):   # the last point evaluated is the iterate
-                    if least_share[0] >= UNTANGLE_STOP * margin:
+                def stop(xk, least_share=least_share):      # after each iteration, at its iterate xk
+                    if least_share[0] >= UNTANGLE_STOP * margin and np.array_equal(least_share[1], xk):
                         raise StopIteration
 
                 def objective(z, s0=s0, s1=s1, s0t=s0t, s1t=s1t, sc=sc, m1=m1, m0=m0, c1=c1, c0=c0,
@@ -481,7 +481,7 @@ class Fit:
                     du = s0 @ (c1 + m1 @ flat).reshape(-1, 2)
                     dv = s1 @ (c0 + m0 @ flat).reshape(-1, 2)
                     share = (du[:, 0] * dv[:, 1] - dv[:, 0] * du[:, 1]) * sc
-                    least_share[0] = share.min()
+                    least_share[:] = [share.min(), z.copy()]
                     short = np.maximum(margin - share, 0.0)
                     gd = -2.0 * short * sc
                     # det = x_u y_v - x_v y_u: x_u, y_u through (u', v); x_v, y_v through (u, v')
