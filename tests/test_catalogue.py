@@ -15,7 +15,10 @@ from myosolid._validate import schema_path
 
 ROOT = Path(__file__).resolve().parents[1]
 MUSCLES = ROOT / "muscles"
-ENTRIES = ["vhm-right-soleus", "vhf-right-soleus"]
+ENTRIES = ["vhm-right-soleus", "vhf-right-soleus", "bodyparts3d-right-soleus"]
+# each source's licence and whom it credits (muscles/sources/*/PROVENANCE.md); share-alike carries over
+LICENCES = {"vhm-right-soleus": ("CC-BY-4.0", "Andreassen"), "vhf-right-soleus": ("CC-BY-4.0", "Andreassen"),
+            "bodyparts3d-right-soleus": ("CC-BY-SA-2.1-JP", "Database Center for Life Science")}
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +45,8 @@ class TestCatalogue:
             for name, digest in e["files"].items():
                 assert hashlib.sha256((MUSCLES / e["id"] / name).read_bytes()).hexdigest() == digest
         assert [e["id"] for e in index["entries"]] == ENTRIES
-        assert index["refused"][0]["id"] == "bodyparts3d-right-soleus"
-        assert index["refused"][0]["code"] == "RECONSTRUCT_FOLDED"
+        assert index["refused"] == []
+        assert {e["id"]: e["license"] for e in index["entries"]} == {k: v[0] for k, v in LICENCES.items()}
 
     @pytest.mark.parametrize("entry", ENTRIES)
     def test_entry_is_strict_valid_with_provenance(self, entry):
@@ -51,8 +54,12 @@ class TestCatalogue:
         report = ms.validate_file(doc, strict=True)
         assert report.counts == {"error": 0, "warning": 0, "info": 0, "hint": 0}
         m = ms.load(doc)
-        assert m.units == "mm" and m.provenance["license"] == "CC-BY-4.0"
-        assert "Andreassen" in m.provenance["attribution"]
+        licence, credit = LICENCES[entry]
+        assert m.units == "mm" and m.provenance["license"] == licence
+        assert credit in m.provenance["attribution"]
+        assert {s["license"] for s in m.provenance["sources"] if s["kind"] == "real"} == {licence}
+        readme = (MUSCLES / entry / "README.md").read_text()
+        assert f"**Licence: {licence}.**" in readme and ("Share-alike" in readme) == ("-SA-" in licence)
         assert any("modelled" in s for s in m.provenance["modelled"])
         assert {s.get("kind") for s in m.provenance["sources"]} == {"real", "modelled"}
         assert sorted(m.fibre_groups()) == ["anterior", "aponeurosis", "marginal", "posterior", "whole"]
@@ -62,8 +69,8 @@ class TestCatalogue:
 
     @pytest.mark.parametrize("entry", ENTRIES)
     def test_origin_is_proximal(self, entry):
-        # the frames as the sources state them (recipes.json): VHM +z inferior, VHF +z superior
-        superior_z = {"vhm-right-soleus": -1.0, "vhf-right-soleus": 1.0}[entry]
+        # the frames as the sources state them (recipes.json): VHM +z inferior, VHF and BodyParts3D +z superior
+        superior_z = {"vhm-right-soleus": -1.0, "vhf-right-soleus": 1.0, "bodyparts3d-right-soleus": 1.0}[entry]
         m = ms.load(MUSCLES / entry / f"{entry}.myosolid.json")
         assert m.muscle["origin"] == "proximal"
         whole = m["whole"]
@@ -152,3 +159,45 @@ class TestCatalogue:
         assert total == pytest.approx(muscle["whole"].volume() * 1e-9, rel=0.02)   # m^3: glTF is in metres
         report = ms.validate_usd(d / f"{entry}.usdc")
         assert report.counts["error"] == 0 and report.counts["warning"] == 0
+
+
+class TestEntryClaims:
+    @pytest.mark.parametrize("entry", ENTRIES)
+    def test_septum_is_the_whole_muscles_cylinder(self, entry):
+        """The septum is fitted on the whole muscle's own knot lines: it is the whole's map on U <= u_septum exactly,
+        at points no sample was placed on."""
+        m = ms.load(MUSCLES / entry / f"{entry}.myosolid.json")
+        u0 = m.extras["catalogue"]["calibration"]["septum_u"]
+        p = np.random.default_rng(3).random((2000, 3))
+        whole = m["whole"].evaluate(np.column_stack([u0 * p[:, 0], p[:, 1:]]))
+        assert np.abs(m["septum"].evaluate(p) - whole).max() < 1e-9
+
+    def test_bodyparts3d_origin_frays_into_small_loops(self):
+        """What its README and the catalogue README say: at the levels with more than one loop, what is left out
+        is small beside the kept loop (at most 1.4 mm^2), not a second head. Cut here by trimesh, not the library."""
+        import lzma
+
+        import trimesh
+        entry = "bodyparts3d-right-soleus"
+        with lzma.open(MUSCLES / "sources" / "bodyparts3d-soleus" / "FMA22558.stl.xz") as f:
+            mesh = trimesh.load(trimesh.util.wrap_as_stream(f.read()), file_type="stl")
+        m = ms.load(MUSCLES / entry / f"{entry}.myosolid.json")
+        levels = m.solids["whole"].fit_report["contours"]["heights_mm"]
+        multi = {}
+        for z in levels:
+            path = mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
+            areas = sorted((abs(0.5 * np.sum(q[:-1, 0] * q[1:, 1] - q[1:, 0] * q[:-1, 1])) for q in path.discrete),
+                           reverse=True)   # the shoelace formula on each closed loop trimesh traced
+            if len(areas) > 1:
+                multi[round(z)] = (areas[0], sum(areas[1:]))
+        assert sorted(multi) == [370, 380]
+        assert all(left < 1.5 and left < 0.2 * kept for kept, left in multi.values())
+        readme = (MUSCLES / entry / "README.md").read_text()
+        import re
+        said = {int(z): (float(k), float(lo)) for z, lo, k in
+                re.findall(r"z = (\d+) mm: \d+ loops, ([\d.]+) mm\^2 left out beside ([\d.]+) mm\^2 kept", readme)}
+        assert sorted(said) == sorted(multi)
+        for z, (kept, left) in multi.items():
+            assert said[z][0] == pytest.approx(kept, abs=0.06) and said[z][1] == pytest.approx(left, abs=0.006)
+        moved = m.solids["whole"].fit_report["parameters"]["untangled_sections"]
+        assert f"| {len(moved)}, at z = " in readme and m["whole"].jacobian_certificate().positive

@@ -31,6 +31,8 @@ from myosolid._codes import CODES, PHASES, RAISED_PHASES, VALIDATION_PHASES
 from myosolid._versions import FORMAT_VERSION
 from myosolid.cli import main
 
+from .tubes import circle, zigzag_tube
+
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "reference_impl" / "myosolid"
 CORPUS = ROOT / "tests" / "conformance"
@@ -192,29 +194,6 @@ def _muscle(solid, **solids):
                              **{k: ms.SolidRecord(k, s, fibre_group="posterior") for k, s in solids.items()}})
 
 
-def _loft(rings) -> trimesh.Trimesh:
-    """A closed mesh through stacked rings (K, M, 3), each end capped with a fan from its centroid."""
-    rings = np.asarray(rings, dtype=float)
-    k, m = rings.shape[:2]
-    verts = np.concatenate([rings.reshape(-1, 3), rings[[0, -1]].mean(axis=1)])
-    j = np.arange(m)
-    faces = []
-    for r in range(k - 1):
-        a, b = r * m + j, r * m + (j + 1) % m
-        faces += [np.stack([a, b, b + m], -1), np.stack([a, b + m, a + m], -1)]
-    faces += [np.stack([np.full(m, k * m), (j + 1) % m, j], -1),
-              np.stack([np.full(m, k * m + 1), (k - 1) * m + j, (k - 1) * m + (j + 1) % m], -1)]
-    mesh = trimesh.Trimesh(verts, np.concatenate(faces))
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
-
-
-def _circle(z, r=5.0, cx=0.0, n=32):
-    t = 2 * np.pi * np.arange(n) / n
-    return np.stack([cx + r * np.cos(t), r * np.sin(t), np.full(n, z)], -1)
-
-
 # class defaults
 @trigger("PARAMETER_INVALID")
 def _(tmp, mp):
@@ -348,7 +327,7 @@ def _(tmp, mp):
 
 @trigger("CONTOUR_ORDER")
 def _(tmp, mp):
-    ms.ContourCVSF([_circle(z) for z in (0.0, 20.0, 10.0)], ring_points=12)
+    ms.ContourCVSF([circle(z) for z in (0.0, 20.0, 10.0)], ring_points=12)
 
 
 @trigger("BUNDLES_UNREADABLE")
@@ -369,13 +348,13 @@ def _(tmp, mp):
 
 @trigger("BUNDLES_DEGENERATE")
 def _(tmp, mp):
-    ends = _circle(0.0, n=8)
+    ends = circle(0.0, n=8)
     ms.BundleCVSF(ends, ends.copy())   # bundles that start where they end: one centroid for both ends
 
 
 @trigger("BUNDLES_NOT_OUTER")
 def _(tmp, mp):
-    outer = _circle(0.0, n=12)
+    outer = circle(0.0, n=12)
     starts = np.vstack([outer, outer[::3] * [0.4, 0.4, 1.0]])   # four bundles at 40 % depth among twelve outer
     ms.BundleCVSF(starts, starts + [0.0, 0.0, 80.0])
 
@@ -389,7 +368,7 @@ def _(tmp, mp):
 @trigger("RECONSTRUCT_FOLDED")
 def _(tmp, mp):
     # a closed tube whose section jumps 30 mm sideways every 10 mm (6 times its radius): the fitted solid folds
-    zigzag = _loft([_circle(z, cx=30.0 * ((z // 10) % 2)) for z in np.arange(0.0, 41.0, 2.0)])
+    zigzag = zigzag_tube()
     assert zigzag.is_watertight and zigzag.body_count == 1
     ms.reconstruct_mesh(zigzag, spacing=10.0, shape="uniform", report=False)
 

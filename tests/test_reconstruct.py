@@ -17,6 +17,7 @@ from myosolid._reconstruct import closest_points, reconstruct_mesh
 from myosolid.cli import main
 
 from .loft_oracle import loft_mesh
+from .tubes import zigzag_tube
 
 SOURCES = Path(__file__).resolve().parents[1] / "muscles" / "sources"
 MESHES = {
@@ -706,10 +707,17 @@ class TestRealData:
         assert len(moved) > 30 and all(m["jacobian_share_after"] > 0 for m in moved)
         assert any(m["jacobian_share_before"] < 0 for m in moved)
         assert all(0 < m["moved_mm"] < 5.0 for m in moved)
-        # a fixed lattice is not untangled: it is refused, saying where, so that the user knows what to change
-        with pytest.raises(ms.ReconstructionError) as info:
-            reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False)
-        assert info.value.code == "RECONSTRUCT_FOLDED" and " z = " in str(info.value)
+        # a fixed lattice is untangled too: the one the catalogue uses folds as first fitted, and comes out
+        # positive (sections by finite differences again) with its surface samples where they were
+        fixed = reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False)
+        assert fixed.solid.shape == (5, 24, 29)
+        plain, _, first = fit_solid(fixed.cvsf, shape=(5, 24, 29), degree=fixed.solid.degree, topology="cylinder")
+        assert plain.jacobian_certificate().status == "folded"
+        for w in np.linspace(0.0, 1.0, 121):
+            assert _section_det(fixed.solid, u, v, w).min() > 0, w
+        grid, moved_grid = first.reshape(5, 24, 29, 3), fixed.samples.reshape(5, 24, 29, 3)
+        assert np.array_equal(grid[[0, -1]], moved_grid[[0, -1]])          # the axis and the rim stay
+        assert not np.array_equal(grid, moved_grid)
         with pytest.raises(ms.ReconstructionError) as info:
             reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, multi_loop="refuse", report=False)
         assert info.value.code == "CONTOUR_MULTI_LOOP"
@@ -726,7 +734,11 @@ class TestRealData:
         assert rec.sample_parameters.shape == (rec.solid.n_control_points, 3)
         assert muscle.provenance["method"] == "contours" and muscle.provenance["license"] == "CC-BY-4.0"
         assert rec.fit_report["jacobian"]["status"] == "positive"
-        bp = ["reconstruct", str(MESHES["BodyParts3D soleus"]), "--spacing", "10", "--shape", "5", "24", "29", "-o",
+        # a solid that folds still after untangling is refused and nothing is written: a tube whose section
+        # jumps sideways by 6 radii every 10 mm
+        zigzag = zigzag_tube()
+        zigzag.export(tmp_path / "zigzag.stl")
+        bp = ["reconstruct", str(tmp_path / "zigzag.stl"), "--spacing", "10", "--shape", "4", "24", "6", "-o",
               str(tmp_path / "m.json")]
         assert main(bp) == 1
         assert "[RECONSTRUCT_FOLDED]" in capsys.readouterr().err and not (tmp_path / "m.json").exists()

@@ -107,8 +107,8 @@ def build_entry(recipe: dict, out_dir: Path, sources: Path, *, progress=None) ->
     """Build one catalogue entry; returns its index record (raises ReconstructionError if refused)."""
     say = progress or (lambda m: None)
     src = sources / recipe["source"]
-    # the modelled compartments are fitted through the whole muscle's lattice, and are certified fold-free on
-    # the uniform lattice: the catalogue keeps it (lattices chosen by tolerance are finer and not yet used here)
+    # the catalogue keeps the uniform lattice (24 points a ring) for every entry; a fold there is untangled in the
+    # contour planes. The compartments follow the whole muscle's knot lines (see _compartments)
     rec = reconstruct_mesh(src, spacing=recipe["spacing_mm"], frame=recipe["frame"], origin="proximal",
                            shape="uniform", progress=say)
     whole = rec.solid
@@ -200,6 +200,24 @@ def _depths_text(calib: dict) -> str:
     return ", ".join(f"{g} {v['depth_mm']:.1f} mm" for g, v in calib["layers"].items())
 
 
+def _untangled_row(fit_report: dict) -> str:
+    moved = fit_report["parameters"].get("untangled_sections") or []
+    if not moved:
+        return ""
+    heights = ", ".join(f"{m['at_mm']:.0f}" for m in moved)
+    return (f"| plane sections untangled (folded as first fitted; interior samples moved in their plane) | "
+            f"{len(moved)}, at z = {heights} mm; largest move {max(m['moved_mm'] for m in moved):.2f} mm |\n")
+
+
+def _multi_loop_row(fit_report: dict) -> str:
+    events = [e for e in fit_report["contours"]["multi_loop_events"] if e.get("policy") == "largest"]
+    if not events:
+        return ""
+    where = "; ".join(f"z = {e['height_mm']:.0f} mm: {e['loops']} loops, {e['dropped_area_mm2']:.2f} mm^2 left out "
+                      f"beside {e['kept_area_mm2']:.1f} mm^2 kept" for e in events)
+    return f"| contour levels with more than one loop (the largest kept) | {where} |\n"
+
+
 def literature_rows(arch: dict, fit_report: dict) -> list[tuple[str, str, str]]:
     """Each published figure beside this entry's value (rows of the README's calibration table)."""
     g = arch["groups"]
@@ -270,6 +288,7 @@ Cite: {'; '.join(recipe['references'])}
 {100 * fit_report['mid_plane_areas']['median_relative_error']:.2f} % / \
 {100 * fit_report['mid_plane_areas']['max_relative_error']:.1f} % |
 | det J | {fit_report['jacobian']['status']} |
+{_untangled_row(fit_report)}{_multi_loop_row(fit_report)}\
 | lattice | {'x'.join(map(str, fit_report['parameters']['shape']))}, \
 degree {tuple(fit_report['parameters']['degree'])}, radial map {fit_report['parameters']['radial']} |
 

@@ -315,8 +315,8 @@ _ENTRIES = [
          "superior or inferior; declare frame.axes (--frame-axes) or name the end (--origin low or high)",
          "orientation"),
     Code("RECONSTRUCT_FOLDED", "library", "error",
-         "the solid fitted to the contours folds (its det J certificate found det J <= 0; on a lattice chosen by "
-         "tolerance, still after its plane sections were untangled and contour planes inserted), e.g. at a split, "
+         "the solid fitted to the contours folds (its det J certificate found det J <= 0 still after its plane "
+         "sections were untangled and, on a lattice chosen by tolerance, contour planes inserted), e.g. at a split, "
          "twisted or very thin section (a sheet a few mm thick), or at the outer surface where radial lines meet a "
          "thin protrusion (a spike) almost tangentially; the message says which; look at the multi-loop levels "
          "(--multi-loop refuse), use another lattice or spacing, or a mesh smoothed of such a feature", "jacobian"),

@@ -25,6 +25,13 @@ their faces (measured: :func:`partition_measures`):
   The anterior halves also converge on their shared central line (a bipennate
   arrangement around the septum).
 
+Every compartment's lattice starts on the parent's own knot lines and degrees over its region (a
+sector's few spans along its fibres halved once, since the shift bends the parent's knot lines across
+them), so the septum is the parent's cylinder exactly and a sector follows the parent's
+detail; where det J is not yet proven positive, only the spans found folded are halved again
+(:func:`_fit_positive`). A solid fitted on a lattice of its own would not resolve a fine or untangled
+parent and folds.
+
 Each group's shift is set so that its mean attachment angle at the origin (the
 fibre against the tangent plane of the septum, after Agur et al. 2003) is its
 target; the anterior width so that the posterior compartments (posterior and
@@ -41,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._basis import BSplineBasis, uniform_knots
+from ._basis import BSplineBasis
 from ._document import NestingLink
 from ._errors import ParameterError
 from ._fibres import group_architecture, line_of_action
@@ -121,10 +128,45 @@ class _Septum:
         return np.column_stack([self.u0 * p[:, 0], p[:, 1], p[:, 2]])
 
 
-def _fit_region(parent: BSplineSolid, region, shape, degree, topology):
-    per = (False, topology == "cylinder", False)
-    bases = tuple(BSplineBasis(p, uniform_knots(n, p, periodic=q), q, axis=a)
-                  for n, p, q, a in zip(shape, degree, per, "uvw", strict=True))
+def _sub_basis(basis: BSplineBasis, lo: float, hi: float, axis: str) -> BSplineBasis:
+    """A clamped basis on [0, 1] whose knots are the parent direction's breakpoints in (lo, hi), rescaled.
+
+    With the parent's degree, a region that is an affine map of that direction is reproduced exactly, and
+    one that bends away from it (the sectors' shift) keeps its knot lines close to the parent's."""
+    br = basis.breakpoints
+    if basis.periodic:   # the knot lines continue round: every period the region can reach
+        k = np.arange(np.floor(lo) - 1, np.ceil(hi) + 1)
+        br = (br[:-1][None, :] + k[:, None]).ravel()
+    eps = 1e-9 * (hi - lo)
+    inner = (np.unique(br[(br > lo + eps) & (br < hi - eps)]) - lo) / (hi - lo)
+    p = basis.degree
+    return BSplineBasis(p, np.concatenate([np.zeros(p + 1), inner, np.ones(p + 1)]), axis=axis)
+
+
+def _region_bases(parent: BSplineSolid, region) -> tuple[BSplineBasis, ...]:
+    """The lattice a compartment starts from: the parent's own knot lines and degrees over the region.
+
+    A sector's (a, b, t) run along the parent's (V, W, U); its t spans are halved once (a sector's few radial
+    spans carry the shift, which bends the parent's knot lines across them). The septum is the parent's
+    cylinder U <= u0, exactly."""
+    bu, bv, bw = parent.bases
+    if isinstance(region, _Septum):
+        return (_sub_basis(bu, 0.0, region.u0, "u"), bv, bw)
+    return (_sub_basis(bv, region.v0, region.v1, "u"), _sub_basis(bw, 0.0, 1.0, "v"),
+            _split(_sub_basis(bu, region.u0, region.u1, "w")))
+
+
+def _split(basis: BSplineBasis, spans=None) -> BSplineBasis:
+    """``basis`` with a knot inserted in the middle of each span (of the given span indices, default all)."""
+    br = basis.breakpoints
+    s = np.arange(br.size - 1) if spans is None else np.unique(np.asarray(spans, dtype=np.int64))
+    if s.size == 0:
+        return basis
+    return BSplineBasis(basis.degree, np.sort(np.concatenate([basis.knots, 0.5 * (br[s] + br[s + 1])])),
+                        basis.periodic, axis=basis.axis)
+
+
+def _fit_region(parent: BSplineSolid, region, bases, topology):
     fit = Fit(bases, topology)
     params = region(fit.sample_parameters)
     solid = fit.solid(parent.evaluate(params))
@@ -132,24 +174,30 @@ def _fit_region(parent: BSplineSolid, region, shape, degree, topology):
     return solid, params
 
 
-def _fit_positive(parent: BSplineSolid, region, shape, degree, topology, tries: int = 5):
-    """Fit a region, refining the lattice until det J > 0 is certified (the fit of a thin corner can fold)."""
-    shape = list(shape)
-    for _ in range(tries):
-        solid, params = _fit_region(parent, region, tuple(shape), degree, topology)
-        if solid.jacobian_certificate().positive:
+REFINE_TRIES = 6
+
+
+def _fit_positive(parent: BSplineSolid, region, topology, *, certify: bool = True):
+    """Fit a region on the parent's knot lines, halving the spans where det J is not proven positive until it is.
+
+    Only the spans the certificate's samples find folded are split (or, with none folded, those whose bound is
+    not positive): a thin corner gets knots where it needs them and the rest of the lattice stays as it was.
+    The septum's periodic direction is never split. Without ``certify`` the first fit is returned unchecked
+    (the calibration's trial layouts)."""
+    bases = _region_bases(parent, region)
+    for _ in range(REFINE_TRIES):
+        solid, params = _fit_region(parent, region, bases, topology)
+        if not certify or solid.jacobian_certificate().positive:
             return solid, params
-        shape = [int(np.ceil(1.25 * n)) for n in shape] if topology == "box" else [shape[0], shape[1] + 4,
-                                                                                      shape[2] + 4]
-    raise ParameterError(f"the compartment lattice could not be made fold-free (last tried {tuple(shape)})")
-
-
-def _sector_shape(parent: BSplineSolid, region: _Sector) -> tuple[int, int, int]:
-    # as fine across (V) as the parent is around, along (W) as the parent, and across its layer (U)
-    n_across = max(4, int(np.ceil(2.0 * parent.shape[1] * (region.v1 - region.v0))) + 3)
-    n_along = parent.shape[2] + 2
-    n_fibre = max(3, int(np.ceil(parent.shape[0] * (region.u1 - region.u0))) + 3)
-    return (n_across, n_along, n_fibre)
+        coef, samples = solid.det_bernstein()
+        n = len(coef)
+        bad = np.flatnonzero(samples.reshape(n, -1).min(axis=1) <= 0.0)
+        if bad.size == 0:
+            bad = np.flatnonzero(coef.reshape(n, -1).min(axis=1) <= 0.0)
+        spans = np.unravel_index(bad, tuple(b.n_spans for b in solid.bases))
+        bases = tuple(b if b.periodic else _split(b, spans[k]) for k, b in enumerate(bases))
+    raise ParameterError(f"the compartment lattice could not be made fold-free (last tried {solid.shape}, "
+                         f"{REFINE_TRIES} refinements)")
 
 
 def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTargets = SoleusTargets(),
@@ -207,11 +255,10 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
                 out[cid] = (group, _Sector(v0, v1, bounds[k], bounds[k + 1], shifts[group], conv))
         return out
 
-    def measure(half_ant, shifts):
+    def measure(half_ant, shifts, certify):
         made = {}
         for cid, (group, reg) in layout(half_ant, shifts).items():
-            made[cid] = (group, *_fit_positive(parent, reg, _sector_shape(parent, reg), (2, 2, 2),
-                                               "box"))
+            made[cid] = (group, *_fit_positive(parent, reg, "box", certify=certify))
         per_group: dict = {}
         for group, solid, _ in made.values():
             per_group.setdefault(group, []).append(solid)
@@ -224,7 +271,7 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
         return made, arch
 
     for _ in range(iterations):
-        made, arch = measure(half_ant, shifts)
+        made, arch = measure(half_ant, shifts, False)
         vol = {g: a["volume_mm3"] for g, a in arch.items()}
         share = (vol["posterior"] + vol["marginal"]) / sum(vol.values())
         for g in shifts:
@@ -233,9 +280,8 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
                                       / np.tan(np.radians(angles[g])), 0.0, SHIFT_MAX))
         half_ant = float(np.clip(half_ant * ((1 - targets.posterior_volume_share) / max(1 - share, 1e-6)),
                                  0.02, 0.3))
-    made, arch = measure(half_ant, shifts)
-    septum, sparams = _fit_positive(parent, _Septum(u0), (2, parent.shape[1], parent.shape[2]),
-                                    (1, 2, 2), "cylinder")
+    made, arch = measure(half_ant, shifts, True)
+    septum, sparams = _fit_positive(parent, _Septum(u0), "cylinder")
     comps = [Compartment("septum", "aponeurosis", septum, NestingLink("septum", parent_id, "sample_points", sparams))]
     for cid, (group, solid, params) in made.items():
         comps.append(Compartment(cid, group, solid, NestingLink(cid, parent_id, "sample_points", params)))

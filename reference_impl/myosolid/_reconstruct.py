@@ -581,12 +581,13 @@ def check_tolerance(tolerance, shape) -> float:
     return tol
 
 
-def untangle_folded(fit: Fit, samples: np.ndarray, solid: BSplineSolid, cert, axis: int):
+def untangle_folded(fit: Fit, samples: np.ndarray, solid: BSplineSolid, cert, axis: int, say=None):
     """A folded solid's plane sections untangled (:meth:`Fit.untangle_sections`), refitted and re-certified.
 
     Returns (samples, solid, certificate, record): untouched when the certificate found no fold or no
     section needed moving; ``record`` lists each moved section (its height, the largest sample move, and
-    its smallest scaled section Jacobian before and after, as shares of the median).
+    its smallest scaled section Jacobian before and after, as shares of the median). ``say`` gets a
+    progress line saying how many sections moved, and by how much.
     """
     if cert.status != "folded":
         return samples, solid, cert, []
@@ -597,7 +598,11 @@ def untangle_folded(fit: Fit, samples: np.ndarray, solid: BSplineSolid, cert, ax
     grid = moved_samples.reshape(*fit.shape, 3)
     record = [{"at_mm": float(grid[0, 0, m["index"], axis]), "moved_mm": m["moved_mm"],
                "jacobian_share_before": m["before"], "jacobian_share_after": m["after"]} for m in moved]
-    return moved_samples, solid, solid.jacobian_certificate(), record
+    cert = solid.jacobian_certificate()
+    if say is not None:
+        say(f"fit: {len(record)} plane sections folded; their interior samples moved in the plane "
+            f"(at most {max(r['moved_mm'] for r in record):.2f} mm), det J {cert.status}")
+    return moved_samples, solid, cert, record
 
 
 def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *, multi_loop: str = "largest",
@@ -629,10 +634,7 @@ def _fit_chosen(mesh, stack: ContourStack, choice: LatticeChoice, degree, say, *
         cert = solid.jacobian_certificate()
         choice.untangled = []
         if untangle:
-            samples, solid, cert, choice.untangled = untangle_folded(fit, samples, solid, cert, a)
-        if choice.untangled:
-            say(f"fit: {len(choice.untangled)} plane sections folded; their interior samples moved in the plane "
-                f"(at most {max(r['moved_mm'] for r in choice.untangled):.2f} mm), det J {cert.status}")
+            samples, solid, cert, choice.untangled = untangle_folded(fit, samples, solid, cert, a, say)
         if cert.status != "folded" or len(tries) >= repairs:
             return solid, fit, samples, cvsf, cert, tries
         h = float(solid.evaluate(np.array([cert.where]))[0, a])
@@ -757,6 +759,8 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
         solid, fit, samples = fit_solid(cvsf, shape=shape, degree=degree, topology="cylinder")
         cert = solid.jacobian_certificate()
         tries = []
+        # a fixed lattice is untangled too (its planes stay: no contour plane is inserted)
+        samples, solid, cert, untangled = untangle_folded(fit, samples, solid, cert, stack.axis, say)
     bad = np.flatnonzero(cvsf.star_margins < 0)
     how = "linear radial blend from an axis through kernel centres" if cvsf.radial == "linear" else (
         f"harmonic radial map ({bad.size} crescent contours, at {axis} = "
@@ -776,7 +780,7 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
             "try --multi-loop refuse to see split levels, another lattice (--tolerance, --shape), or a mesh "
             "smoothed of such a feature", code="RECONSTRUCT_FOLDED")
     return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries,
-                    choice.untangled if choice is not None else [])
+                    choice.untangled if choice is not None else untangled)
 
 
 @one_blas_thread()
