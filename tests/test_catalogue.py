@@ -163,6 +163,23 @@ class TestCatalogue:
 
 class TestEntryClaims:
     @pytest.mark.parametrize("entry", ENTRIES)
+    def test_readme_layers_are_the_documents_solids(self, entry):
+        """The fibre layers the README names per sector are the compartment solids the document holds, counted
+        from the solids' ids and from their nesting links' radial extent (layers split the sector in u)."""
+        import re
+        m = ms.load(MUSCLES / entry / f"{entry}.myosolid.json")
+        readme = (MUSCLES / entry / "README.md").read_text()
+        said = re.search(r"fibre layers between the septum and the surface \(([^)]*)\)", readme.replace("\n", " "))
+        layers = {name: int(n) for name, n in re.findall(r"`([a-z_0-9]+)` (\d+)", said.group(1))}
+        links = {link.child: link for link in m.nesting}
+        sectors = [sid for sid in m.solids if sid not in ("whole", "septum")]
+        assert sum(layers.values()) == len(sectors)
+        for name, n in layers.items():
+            mine = [sid for sid in sectors if sid == name or re.fullmatch(rf"{name}_\d+", sid)]
+            assert len(mine) == n, name
+            radii = sorted({round(float(links[sid].parameters[:, 0].min()), 6) for sid in mine})
+            assert len(radii) == n        # each layer starts at its own radius
+    @pytest.mark.parametrize("entry", ENTRIES)
     def test_septum_is_the_whole_muscles_cylinder(self, entry):
         """The septum is fitted on the whole muscle's own knot lines: it is the whole's map on U <= u_septum exactly,
         at points no sample was placed on."""

@@ -29,7 +29,8 @@ from . import solvers
 
 ROOT = Path(__file__).resolve().parents[1]
 NESTED = ROOT / "tests" / "conformance" / "valid" / "nested.myosolid.json"
-CATALOGUE = {e: ROOT / "muscles" / e / f"{e}.myosolid.json" for e in ("vhf-right-soleus", "vhm-right-soleus")}
+CATALOGUE = {e: ROOT / "muscles" / e / f"{e}.myosolid.json"
+             for e in ("vhf-right-soleus", "vhm-right-soleus", "bodyparts3d-right-soleus")}
 SOURCE = ROOT / "muscles" / "sources" / "visible-human-du-soleus" / "VHF_Right_Muscle_Soleus_smooth.stl.xz"
 FRAME = {"description": "Visible Human Female frame as released by the University of Denver (mm)",
          "axes": {"x": "right", "y": "anterior", "z": "superior"}, "handedness": "right"}
@@ -37,7 +38,7 @@ FRAME = {"description": "Visible Human Female frame as released by the Universit
 
 @pytest.fixture(scope="module")
 def muscles():
-    """The two catalogue entries and a fresh reconstruction (one solid, no compartments) of the VHF soleus."""
+    """The catalogue entries and a fresh reconstruction (one solid, no compartments) of the VHF soleus."""
     out = {e: ms.load(p) for e, p in CATALOGUE.items()}
     from myosolid._reconstruct import reconstruct_mesh, reconstruction_muscle
     rec = reconstruct_mesh(SOURCE, spacing=10.0, frame=FRAME, origin="proximal")
@@ -343,7 +344,7 @@ def _osim_run(osim, path, excitation, t_end=0.3):
 
 
 class TestOpenSim:
-    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "bodyparts3d-right-soleus", "fresh"])
     def test_excitation_moves_the_ankle(self, muscles, tmp_path, name):
         osim = solvers.module("opensim")
         m = muscles[name]
@@ -437,7 +438,7 @@ class TestOpenSim:
 
 
 class TestMuJoCo:
-    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
+    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "bodyparts3d-right-soleus", "fresh"])
     def test_full_control_moves_the_joint(self, muscles, tmp_path, name):
         mujoco = solvers.module("mujoco")
         res = E.export(muscles[name], "mjcf", tmp_path / "m.xml")
@@ -564,3 +565,35 @@ class TestCli:
             out = subprocess.run([str(exe), *args[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=300)
             assert out.returncode == 0, (ln, out.stderr)
             assert (tmp_path / args[args.index("-o") + 1]).exists()
+
+
+class TestLicenceTravels:
+    """A share-alike source's licence and attribution go into every file made from it (BodyParts3D: CC BY-SA)."""
+
+    def test_every_export_names_the_licence(self, muscles, tmp_path):
+        import struct
+        m = muscles["bodyparts3d-right-soleus"]
+        lic = m.provenance["license"]
+        assert lic == "CC-BY-SA-2.1-JP"
+        glb = E.export(m, "glb", tmp_path / "m.glb").path.read_bytes()
+        n = struct.unpack_from("<I", glb, 12)[0]
+        asset = json.loads(glb[20:20 + n])["asset"]
+        assert lic in asset["copyright"] and "Database Center for Life Science" in asset["copyright"]
+        assert struct.unpack_from("<I", glb, 8)[0] == len(glb) and n % 4 == 0     # the GLB header still adds up
+        for fmt in ("osim", "mjcf"):
+            text = E.export(m, fmt, tmp_path / f"m.{fmt}").path.read_text()
+            assert lic in text and "Moerman" in text, fmt
+        side = tmp_path / "v.vtu.json"
+        E.export_volume(muscles["vhf-right-soleus"], tmp_path / "v.vtu")
+        assert json.loads(side.read_text())["license"] == "CC-BY-4.0"
+
+    def test_volumetric_export_of_bodyparts3d_is_refused_as_its_readme_says(self, muscles, tmp_path):
+        """Its README says volumetric exports are refused (EXPORT_VOLUME_UNRESOLVED) and nothing is written: this
+        fails once they are not, so that the README is corrected."""
+        m = muscles["bodyparts3d-right-soleus"]
+        with pytest.raises(ms.MyosolidError) as info:
+            E.export_volume(m, tmp_path / "m.vtu")
+        assert info.value.code == "EXPORT_VOLUME_UNRESOLVED"
+        assert list(tmp_path.iterdir()) == []
+        readme = (ROOT / "muscles" / "bodyparts3d-right-soleus" / "README.md").read_text()
+        assert "`EXPORT_VOLUME_UNRESOLVED`" in readme

@@ -193,7 +193,8 @@ def _round(obj, digits: int = 10):
 
 
 def _layers_text(calib: dict) -> str:
-    return ", ".join(f"{g} {v['layers']}" for g, v in calib["layers"].items())
+    """The fibre layers of each sector (set per sector, from its own depth), in layout order."""
+    return ", ".join(f"`{s}` {n}" for s, n in calib["sector_layers"].items())
 
 
 def _depths_text(calib: dict) -> str:
@@ -205,7 +206,7 @@ def _untangled_row(fit_report: dict) -> str:
     if not moved:
         return ""
     heights = ", ".join(f"{m['at_mm']:.0f}" for m in moved)
-    return (f"| plane sections untangled (folded as first fitted; interior samples moved in their plane) | "
+    return (f"| plane sections untangled (the fit folded; these sections' interior samples moved in their plane) | "
             f"{len(moved)}, at z = {heights} mm; largest move {max(m['moved_mm'] for m in moved):.2f} mm |\n")
 
 
@@ -339,6 +340,9 @@ USD: open `{rid}.usdc` in any USD runtime (previews need no plugin); for the typ
 `PXR_PLUGINPATH_NAME` to `myosolid.usd_plugin_path()`.
 Simulators: `myosolid export {rid}.myosolid.json --to feb -o {rid}.feb` (FEBio),
 `--to osim` (OpenSim), `--to mjcf` (MuJoCo), `--to vtu` (VTK with fibres).
+{recipe.get("export_note", "") + chr(10) if recipe.get("export_note") else ""}\
+Every export carries the licence and attribution above (glTF `asset.copyright`, the volumetric exports'
+JSON sidecar, the OpenSim model's credits, the MuJoCo model's text).
 """
 
 

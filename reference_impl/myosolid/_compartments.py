@@ -237,6 +237,8 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
         n = round(depth / (targets.fibre_length_mm * np.sin(np.radians(angles[group]))))
         return int(np.clip(n, 1, MAX_LAYERS)), depth
 
+    sector_layers: dict = {}   # the fibre layers of each sector of the last layout (layers are set per sector)
+
     def layout(half_ant, shifts):
         a0, a1 = va - half_ant, va + half_ant
         sectors = {
@@ -247,8 +249,10 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
             "marginal_2": ("marginal", a0 - margin, a0, 0.0),
         }
         out = {}
+        sector_layers.clear()
         for name, (group, v0, v1, conv) in sectors.items():
             layers, _ = layers_of(v0, v1, group)
+            sector_layers[name] = layers
             bounds = u0 + (1.0 - u0) * np.arange(layers + 1) / layers
             for k in range(layers):
                 cid = name if layers == 1 else f"{name}_{k + 1}"
@@ -290,7 +294,8 @@ def soleus_compartments(parent: BSplineSolid, frame: dict, *, targets: SoleusTar
     per_group = {"anterior": (a0, a1), "marginal": (a1, a1 + margin), "posterior": (a1 + margin, a0 - margin + 1.0)}
     layering = {g: dict(zip(("layers", "depth_mm"), layers_of(v0, v1, g), strict=True))
                 for g, (v0, v1) in per_group.items()}
-    calib = {"septum_u": u0, "layers": layering, "anterior_half_width_v": half_ant, "marginal_width_v": margin,
+    calib = {"septum_u": u0, "layers": layering, "sector_layers": dict(sector_layers),
+             "anterior_half_width_v": half_ant, "marginal_width_v": margin,
              "distal_shift_w": shifts, "anterior_v": va,
              "reached": {"posterior_share": (vol["posterior"] + vol["marginal"]) / sum(vol.values()),
                          "fibre_length_mm": {g: a["fibre_length_mm"] for g, a in arch.items()},

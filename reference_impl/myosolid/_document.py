@@ -135,6 +135,12 @@ class Muscle:
     def __getitem__(self, solid_id: str) -> BSplineSolid:
         return self.solids[solid_id].solid
 
+    def licence(self) -> dict[str, str]:
+        """The provenance's ``license`` and ``attribution`` (those present): what every derived file carries, so
+        that a share-alike licence travels with an export."""
+        prov = self.provenance or {}
+        return {k: str(prov[k]) for k in ("license", "attribution") if prov.get(k)}
+
     def fibre_groups(self) -> dict[str, list[str]]:
         """Solid ids by fibre group (solids without a group are left out)."""
         out: dict[str, list[str]] = {}

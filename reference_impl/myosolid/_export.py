@@ -186,8 +186,11 @@ def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None
             gm.visual = trimesh.visual.TextureVisuals(material=materials[g])
             scene.add_geometry(gm, geom_name=sid, node_name=sid)
         scene.metadata["myosolid"] = {"units": "m (document mm x 0.001)", "up": "+Y superior",
-                                      "forward": "+Z anterior", "frame": how, "generator": f"myosolid {__version__}"}
+                                      "forward": "+Z anterior", "frame": how, "generator": f"myosolid {__version__}",
+                                      **muscle.licence()}
         data = scene.export(file_type="glb", include_normals=True)
+        assert isinstance(data, bytes)  # a GLB export is bytes (typed as any export's)
+        data = _glb_copyright(data, muscle.licence())
         summary.append(f"glTF: metres, +Y superior, +Z anterior, frame {how}; materials: {', '.join(materials)}")
         details.update({"frame": how, "materials": list(materials)})
     elif fmt == "obj":
@@ -241,8 +244,24 @@ def _check_read_back(points, cells: dict, fmt: str, summary: MeshSummary, path: 
                             code="EXPORT_ELEMENT_INVERTED")
 
 
+def _glb_copyright(glb: bytes, licence: dict) -> bytes:
+    """A GLB with glTF's own ``asset.copyright`` set to the document's licence and attribution."""
+    if not licence:
+        return glb
+    import struct
+    length = struct.unpack_from("<I", glb, 12)[0]
+    gltf = json.loads(glb[20:20 + length])
+    gltf["asset"]["copyright"] = " ".join(licence[k] for k in ("license", "attribution") if k in licence)
+    chunk = json.dumps(gltf, separators=(",", ":")).encode()
+    chunk += b" " * (-len(chunk) % 4)                       # JSON chunks are padded with spaces to 4 bytes
+    rest = glb[20 + length:]
+    return struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(chunk) + len(rest)) + struct.pack("<I4s", len(chunk),
+                                                                                         b"JSON") + chunk + rest
+
+
 def _sidecar(muscle: Muscle, vm: VolumeMesh, summary: MeshSummary, kind: str, resolution, fmt: str) -> dict:
-    return {"generator": f"myosolid {__version__}", "units": "mm", "frame": muscle.frame, "node_order": fmt,
+    return {"generator": f"myosolid {__version__}", **muscle.licence(), "units": "mm", "frame": muscle.frame,
+            "node_order": fmt,
             "fibre_groups": vm.groups, "solids": vm.solids, "bodies": vm.bodies, "kind": kind,
             "resolution": list(resolution), "mesh": summary.as_dict(),
             "cell_data": {"fiber": "unit fibre direction of the region's solid at the cell's centre",

@@ -600,8 +600,8 @@ def untangle_folded(fit: Fit, samples: np.ndarray, solid: BSplineSolid, cert, ax
                "jacobian_share_before": m["before"], "jacobian_share_after": m["after"]} for m in moved]
     cert = solid.jacobian_certificate()
     if say is not None:
-        say(f"fit: {len(record)} plane sections folded; their interior samples moved in the plane "
-            f"(at most {max(r['moved_mm'] for r in record):.2f} mm), det J {cert.status}")
+        say(f"fit: det J folded; {len(record)} plane sections untangled, their interior samples moved in the "
+            f"plane (at most {max(r['moved_mm'] for r in record):.2f} mm), det J {cert.status}")
     return moved_samples, solid, cert, record
 
 

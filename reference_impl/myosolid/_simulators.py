@@ -89,6 +89,7 @@ class AnkleModel:
     mtu_length_m: float
     actuators: list = field(default_factory=list)
     frame: str = "declared"
+    licence: dict = field(default_factory=dict)   # the document's licence and attribution (Muscle.licence)
 
     def description(self) -> str:
         return (f"Myosolid {__version__} ankle model of '{self.name}': metres, the document's frame x 0.001; "
@@ -96,7 +97,8 @@ class AnkleModel:
                 f"heel {MOMENT_ARM_M} m posterior of the axis; muscle-tendon length {self.mtu_length_m:.4f} m "
                 f"(belly {self.belly_length_m:.4f} m); superior/anterior {self.frame}; passive ankle "
                 f"{ANKLE_STIFFNESS_NM_PER_RAD} Nm/rad, {ANKLE_DAMPING_NMS_PER_RAD} Nm s/rad; maximum force = PCSA x "
-                f"{SPECIFIC_TENSION_PA / 1e4:.0f} N/cm^2")
+                f"{SPECIFIC_TENSION_PA / 1e4:.0f} N/cm^2"
+                + "".join(f"; geometry {k}: {v}" for k, v in self.licence.items()))
 
 
 def _v(x) -> str:
@@ -164,7 +166,7 @@ def ankle_model(muscle: Muscle, *, mtu_length_m: float | None = None, actuators:
     heel = c1 - (mtu - belly_length) * S
     ankle = heel + MOMENT_ARM_M * A
     name = identifier(muscle.muscle.get("name"), fallback="muscle")
-    model = AnkleModel(name, S, A, axis, heel, ankle, belly_length, mtu, frame=how)
+    model = AnkleModel(name, S, A, axis, heel, ankle, belly_length, mtu, frame=how, licence=muscle.licence())
 
     arch = architecture(muscle, n_fibres=n_fibres)
     groups = {g: ids for g, ids in muscle.fibre_groups().items() if g not in CONTRACTILE_EXCLUDED}
