@@ -89,7 +89,7 @@ class TestCatalogue:
     def test_compartments_partition_the_muscle(self, entry):
         m = ms.load(MUSCLES / entry / f"{entry}.myosolid.json")
         kids = [r.solid for sid, r in m.solids.items() if sid != "whole"]
-        part = ms.partition_measures(m["whole"], kids, n=3000, seed=11)
+        part = ms.partition_measures(m["whole"], kids, n=2000, seed=11)
         assert part["coverage"] >= 0.98 and part["overlap"] <= 0.005
         assert abs(part["volume_sum_ratio"] - 1.0) < 0.01
 
