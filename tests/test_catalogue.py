@@ -218,3 +218,9 @@ class TestEntryClaims:
             assert said[z][0] == pytest.approx(kept, abs=0.06) and said[z][1] == pytest.approx(left, abs=0.006)
         moved = m.solids["whole"].fit_report["parameters"]["untangled_sections"]
         assert f"| {len(moved)}, at z = " in readme and m["whole"].jacobian_certificate().positive
+        # the project README and the catalogue README say the same of it
+        assert (f"the BodyParts3D soleus included ({len(moved)} sections untangled, at most "
+                f"{max(x['moved_mm'] for x in moved):.2f} mm)") in " ".join((ROOT / "README.md").read_text().split())
+        catalogue = " ".join((MUSCLES / "README.md").read_text().split())
+        assert f"needs this at {len(moved)} sections" in catalogue
+        assert f"(at most {max(left for _, left in multi.values()):.1f} mm^2 beside the kept section)" in catalogue
