@@ -224,3 +224,15 @@ class TestEntryClaims:
         catalogue = " ".join((MUSCLES / "README.md").read_text().split())
         assert f"needs this at {len(moved)} sections" in catalogue
         assert f"(at most {max(left for _, left in multi.values()):.1f} mm^2 beside the kept section)" in catalogue
+
+
+def test_compartment_refinement_is_bounded_before_work(monkeypatch):
+    """A parent whose compartments would need ever finer lattices is refused before the lattice is fitted."""
+    import myosolid._compartments as C
+    m = ms.load(MUSCLES / "vhf-right-soleus" / "vhf-right-soleus.myosolid.json")
+    fitted = []
+    monkeypatch.setattr(C, "MAX_COMPARTMENT_POINTS", 10)
+    monkeypatch.setattr(C, "_fit_region", lambda *a: fitted.append(a) or (_ for _ in ()).throw(AssertionError))
+    with pytest.raises(ms.ParameterError, match="within 10 control points"):
+        C._fit_positive(m["whole"], C._Septum(0.1), "cylinder")
+    assert fitted == []

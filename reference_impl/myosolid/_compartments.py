@@ -175,6 +175,7 @@ def _fit_region(parent: BSplineSolid, region, bases, topology):
 
 
 REFINE_TRIES = 6
+MAX_COMPARTMENT_POINTS = 200_000   # a refinement that would pass this is refused before it is fitted
 
 
 def _fit_positive(parent: BSplineSolid, region, topology, *, certify: bool = True):
@@ -186,6 +187,10 @@ def _fit_positive(parent: BSplineSolid, region, topology, *, certify: bool = Tru
     (the calibration's trial layouts)."""
     bases = _region_bases(parent, region)
     for _ in range(REFINE_TRIES):
+        size = int(np.prod([b.n for b in bases]))
+        if size > MAX_COMPARTMENT_POINTS:
+            raise ParameterError(f"the compartment lattice could not be made fold-free within "
+                                 f"{MAX_COMPARTMENT_POINTS} control points (the next would have {size})")
         solid, params = _fit_region(parent, region, bases, topology)
         if not certify or solid.jacobian_certificate().positive:
             return solid, params
