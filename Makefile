@@ -18,7 +18,7 @@ demo: $(STAMP)
 	@$(VENV)/bin/myosolid catalogue build
 
 test: $(STAMP)
-	@$(PY) -m pytest -q -rs tests reference_impl/myosolid
+	@$(PY) -m pytest -q -rs -n 2 --dist loadfile tests reference_impl/myosolid
 
 lint: $(STAMP)
 	@$(PY) -m ruff check reference_impl tests benchmarks spec

@@ -10,7 +10,8 @@ at equal accuracy, fewer control points than that loft has points. The loft (``t
 built here from scipy; "equal accuracy" is the fewest ring points on the same contour planes whose solid
 is at least as close to the mesh as the loft, mean and p95 both, measured by the same routine. The
 solid's surface is its outer shell (``n_v x n_w`` control points, the loft's counterpart); the whole
-lattice is printed beside it. The BodyParts3D soleus is reported (it is refused: see the closing table).
+lattice is printed beside it. Without a frame the origin is the low end (w = 0 at the bottom), which gives
+the same solid as the high end, reversed.
 
 Two rows are timed against splipy, which rebuilds and inverts its collocation matrices on every call:
 re-fit with a pre-built factorised `Fit` (direct manipulation and simulation, the paper's interactive

@@ -126,6 +126,43 @@ class TestBSplineBasis:
         assert info.value.code == "TRANSFER_NOT_EXACT"
 
 
+class TestReversed:
+    @pytest.mark.parametrize("p", [1, 2, 3, 4])
+    @pytest.mark.parametrize("periodic", [True, False])
+    def test_reversed_basis_is_this_one_run_the_other_way(self, p, periodic):
+        """Function j of the reversed basis at 1 - x is function order[j] of this one at x, against the textbook
+        recursion on the original knots (non-uniform, any domain)."""
+        rng = np.random.default_rng(20 + p)
+        n = p + 6
+        if periodic:
+            t = np.concatenate([[0.0], np.sort(rng.random(n - 1)), [1.0]]) * 2 + 3
+        else:
+            t = _open_knots(rng, n, p) * 4.0 - 1.0
+        b = ms.BSplineBasis(p, t, periodic=periodic)
+        rev, order = b.reversed()
+        assert sorted(order.tolist()) == list(range(n)) and rev.n == n and rev.periodic == periodic
+        x = np.concatenate([rng.random(80), [0.0, 0.5]])
+        ref = np.array([naive_basis_row(t, p, periodic, xi) for xi in x])
+        assert np.abs(rev.dense(1.0 - x) - ref[:, order]).max() < 1e-12
+
+    def test_reversed_solid_is_the_same_solid(self):
+        cyl = ms.cylinder(10.0, 50.0, shape=(4, 9, 7), degree=(2, 3, 3))
+        rng = np.random.default_rng(4)
+        noise = rng.normal(scale=0.3, size=cyl.control_points.shape)
+        noise[0] = 0.0                                  # the axis stays one point a w
+        bent = cyl.with_control_points(cyl.control_points + noise)
+        assert bent.jacobian_certificate().status == "positive"
+        pts = rng.random((500, 3))
+        for axes, sign in (((1, 2), "positive"), ((2,), "negative")):
+            rev, orders = bent.reversed(axes)
+            q = pts.copy()
+            for a in axes:
+                q[:, a] = (1.0 - q[:, a]) % 1.0 if bent.periodic[a] else 1.0 - q[:, a]
+            assert np.abs(rev.evaluate(q) - bent.evaluate(pts)).max() < 1e-12
+            assert orders[0] is None and all((orders[a] is None) == (a not in axes) for a in range(3))
+            assert rev.jacobian_certificate().status == sign     # one reversed parameter turns det J's sign
+
+
 class TestBasisErrors:
     def test_degree_zero(self):
         with pytest.raises(ms.ParameterError, match=r"degree in w\b") as info:

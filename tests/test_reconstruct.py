@@ -17,7 +17,7 @@ from myosolid._reconstruct import closest_points, reconstruct_mesh
 from myosolid.cli import main
 
 from .loft_oracle import loft_mesh
-from .tubes import zigzag_tube
+from .tubes import capped_loft, zigzag_tube
 
 SOURCES = Path(__file__).resolve().parents[1] / "muscles" / "sources"
 MESHES = {
@@ -505,7 +505,8 @@ class TestLatticeByTolerance:
         # the mesh's volume by revolution of the profile (trapezoidal frusta), independent of the report
         frusta = np.pi / 3 * np.diff(z) * (r[:-1] ** 2 + r[:-1] * r[1:] + r[1:] ** 2) * 0.7
         assert rec.solid.volume() == pytest.approx(frusta.sum(), rel=0.01)
-        assert lat["met"] and lat["met_in_planes"] and lat["stopped"] == "the targets are met"
+        # met; the contour planes stay a little over the ring's 35 % share, where more ring points no longer paid
+        assert lat["met"] and lat["met_in_planes"] and lat["stopped"].startswith("the targets are met")
         assert lat["rounds"][-1]["at_contours"]["p95_mm"] <= 0.4 * 0.3
         for bad in (-1.0, 0.0, 0.001, float("nan"), "abc"):
             with pytest.raises(ms.ParameterError) as info:
@@ -595,6 +596,46 @@ class TestLatticeByTolerance:
         assert not lat["met_in_planes"] and not lat["met"]
         assert lat["stopped"].startswith("not met: more planes would pass 1200 control points")
         assert 5 * rec.solid.shape[1] * rec.solid.shape[2] <= 1200
+
+
+class TestOrigin:
+    def test_either_origin_gives_one_solid_run_the_other_way(self):
+        """The fit runs from the high end down whichever end is the origin: a low origin gets the same solid with w
+        (and v, to stay right-handed) reversed. Checked by evaluating both solids and CVSFs at mirrored parameters,
+        on a twisted, tapering elliptic tube (each contour is aligned with the one before it)."""
+        def ring(z):
+            t, a = 2 * np.pi * np.arange(48) / 48, 0.02 * z          # the ellipse turns 0.02 rad a mm
+            x, y = (9.0 - 0.05 * z) * np.cos(t), 5.0 * np.sin(t)
+            return np.stack([x * np.cos(a) - y * np.sin(a), x * np.sin(a) + y * np.cos(a), np.full_like(t, z)], -1)
+
+        mesh = capped_loft([ring(z) for z in np.arange(0.0, 81.0, 2.0)])
+        low = reconstruct_mesh(mesh, spacing=10.0, origin="low")
+        high = reconstruct_mesh(mesh, spacing=10.0, origin="high")
+        assert low.solid.shape == high.solid.shape
+        p = np.random.default_rng(3).uniform(0.0, 1.0, (4000, 3))
+        q = np.stack([p[:, 0], (1.0 - p[:, 1]) % 1.0, 1.0 - p[:, 2]], -1)
+        assert np.abs(low.solid.evaluate(p) - high.solid.evaluate(q)).max() <= 1e-9
+        assert np.abs(low.cvsf(p) - high.cvsf(q)).max() <= 1e-9
+        assert np.allclose(low.cvsf.direction, -np.asarray(high.cvsf.direction))
+        # w = 0 is the origin asked for, both solids are right-handed and pass through their own samples
+        ends = [s.evaluate(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))[:, 2] for s in (low.solid, high.solid)]
+        assert ends[0][0] < ends[0][1] and ends[1][0] > ends[1][1]
+        for rec in (low, high):
+            assert rec.report["jacobian"]["status"] == "positive"
+            assert rec.solid.jacobian_certificate().status == "positive"
+            assert np.abs(rec.solid.evaluate(rec.fit.sample_parameters) - rec.samples).max() <= 1e-9
+            heights = rec.stack.heights
+            assert np.all(np.diff(heights) > 0) if rec is low else np.all(np.diff(heights) < 0)
+        assert low.report["parameters"]["origin_end"] == "low" and high.report["parameters"]["origin_end"] == "high"
+        assert np.array_equal(np.sort(low.stack.heights), np.sort(high.stack.heights))
+        # with a frame whose +z is inferior the fit runs from the proximal (low) end: the proximal origin is that
+        # fit as it is, the distal one mirrored, and the two are one solid again
+        frame = {"axes": {"x": "left", "y": "anterior", "z": "inferior"}, "handedness": "right"}
+        prox = reconstruct_mesh(mesh, spacing=10.0, origin="proximal", frame=frame, report=False)
+        dist = reconstruct_mesh(mesh, spacing=10.0, origin="distal", frame=frame, report=False)
+        assert isinstance(prox.cvsf, ContourCVSF) and not isinstance(dist.cvsf, ContourCVSF)
+        assert np.abs(prox.solid.evaluate(p) - dist.solid.evaluate(q)).max() <= 1e-9
+        assert prox.solid.evaluate(np.zeros((1, 3)))[0, 2] < dist.solid.evaluate(np.zeros((1, 3)))[0, 2]
 
 
 class TestRealData:
@@ -707,14 +748,17 @@ class TestRealData:
         assert len(moved) > 30 and all(m["jacobian_share_after"] > 0 for m in moved)
         assert any(m["jacobian_share_before"] < 0 for m in moved)
         assert all(0 < m["moved_mm"] < 5.0 for m in moved)
+        assert rec.report["parameters"]["lattice"]["fold_repairs"] == []    # one fit round: no plane for a fold
         # a fixed lattice is untangled too: the one the catalogue uses folds as first fitted, and comes out
         # positive (sections by finite differences again) with its surface samples where they were
-        fixed = reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False)
+        # (origin high: the fit's own orientation, so that its CVSF is compared bit for bit, not mirrored)
+        fixed = reconstruct_mesh(MESHES["BodyParts3D soleus"], spacing=10.0, shape=(5, 24, 29), report=False,
+                                 origin="high")
         assert fixed.solid.shape == (5, 24, 29)
         plain, _, first = fit_solid(fixed.cvsf, shape=(5, 24, 29), degree=fixed.solid.degree, topology="cylinder")
         assert plain.jacobian_certificate().status == "folded"
-        for w in np.linspace(0.0, 1.0, 121):
-            assert _section_det(fixed.solid, u, v, w).min() > 0, w
+        for w in np.linspace(0.0, 1.0, 121):     # w runs down (-z): a right-handed section turns the other way
+            assert _section_det(fixed.solid, u, v, w).max() < 0, w
         grid, moved_grid = first.reshape(5, 24, 29, 3), fixed.samples.reshape(5, 24, 29, 3)
         assert np.array_equal(grid[[0, -1]], moved_grid[[0, -1]])          # the axis and the rim stay
         assert not np.array_equal(grid, moved_grid)

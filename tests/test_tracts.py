@@ -9,6 +9,7 @@ fitted tracts at the same points; and against the exact field.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -432,6 +433,27 @@ class TestFibreField:
                 ms.fibre_field(muscle, np.zeros((1, 3)), solids=["inner"])
         finally:
             muscle.solids["inner"].fibre_group = "posterior"
+
+    def test_span_boxes_keep_every_point_of_the_solid(self):
+        """The prefilter before inversion keeps every point of a solid (its own points, and points within the
+        inversion tolerance of them) and drops only points that inversion finds outside: a compartment of the
+        catalogue (periodic v, non-uniform w) against plain inversion of the same points."""
+        from myosolid._fibres import _in_span_boxes
+        from myosolid._nesting import invert
+
+        m = ms.load(Path(__file__).resolve().parents[1] / "muscles/vhm-right-soleus/vhm-right-soleus.myosolid.json")
+        comp = next(r.solid for i, r in m.solids.items() if r.fibre_group == "posterior")
+        rng = np.random.default_rng(5)
+        inside = comp.evaluate(rng.uniform(0.0, 1.0, (3000, 3)))
+        nudge = rng.normal(size=inside.shape)
+        nudge *= 0.9 * comp.tolerances.inversion / np.linalg.norm(nudge, axis=1, keepdims=True)
+        assert _in_span_boxes(comp, inside).all() and _in_span_boxes(comp, inside + nudge).all()
+        lo, hi = m["whole"].bounding_box()
+        pts = rng.uniform(lo, hi, (3000, 3))
+        keep = _in_span_boxes(comp, pts)
+        _, found = invert(comp, pts)
+        assert not np.any(found & ~keep) and 0 < keep.sum() < len(pts)
+        assert (~keep).sum() > 0.5 * len(pts)      # most of the muscle's box is outside this compartment's boxes
 
     def test_exports_use_the_same_field(self, muscle):
         from myosolid._volmesh import muscle_mesh

@@ -450,6 +450,26 @@ class BSplineBasis:
         return hit
 
     # -------------------------------------------------------------- refinement
+    def reversed(self) -> tuple[BSplineBasis, IntArray]:
+        """The basis of the reversed parameter, and how its functions map onto these.
+
+        Returns ``(basis, order)``: function ``j`` of ``basis`` at ``1 - x`` (normalised) is function ``order[j]``
+        of this one at ``x``. Open: ``order`` is ``n - 1 .. 0``; periodic: the permutation of the wrapped
+        functions, found by comparing the two design matrices (exact up to rounding). A spline with control
+        points ``c`` is the spline of ``basis`` with control points ``c[order]``, run the other way.
+        """
+        a, b = self.domain
+        rev = BSplineBasis(self.degree, (a + b) - self.knots[::-1], self.periodic, axis=self.axis,
+                           tolerances=self.tolerances)
+        if not self.periodic:
+            return rev, np.arange(self.n - 1, -1, -1, dtype=np.int64)
+        x = (np.arange(8 * self.n) + 0.5) / (8 * self.n)
+        mine, theirs = self.dense(x), rev.dense(1.0 - x)
+        order = np.argmax(np.abs(mine.T @ theirs), axis=0)
+        if not np.allclose(mine[:, order], theirs, rtol=0.0, atol=1e-9):
+            raise RuntimeError(f"knots in {self.axis}: the reversed periodic basis is no permutation of this one")
+        return rev, order.astype(np.int64)
+
     def with_knots_inserted(self, new_knots: ArrayLike) -> BSplineBasis:
         """The basis with extra knots (normalised parameters in the domain) inserted."""
         x = np.atleast_1d(np.asarray(new_knots, dtype=np.float64))

@@ -497,6 +497,41 @@ class ContourCVSF:
         return (1.0 - u) * ax[None, None] + u * lat[None]
 
 
+class MirroredCVSF:
+    """A contour CVSF seen from its other end: its value at ``(u, 1 - v, 1 - w)``.
+
+    What a reconstruction fitted from one end of its stack gives when the origin (w = 0) is the other end;
+    v runs the other way too, so that the map stays right-handed. It keeps the stack's measures in the new
+    w order (``w_params``, ``star_margins``, ``centroids``, ``axis_points``) and the direction of increasing
+    w (``direction``); the rings and surfaces of the CVSF it mirrors stay on ``base``.
+    """
+
+    def __init__(self, base: ContourCVSF) -> None:
+        self.base = base
+        self.direction = -np.asarray(base.direction)
+        self.radial, self.ring_points, self.degree = base.radial, base.ring_points, base.degree
+        self.w_params = 1.0 - base.w_params[::-1]
+        self.star_margins = base.star_margins[::-1].copy()
+        self.centroids = np.asarray(base.centroids)[::-1].copy()
+        self.axis_points = base.axis_points[::-1].copy()
+
+    @property
+    def n_contours(self) -> int:
+        return self.base.n_contours
+
+    def __call__(self, params: ArrayLike) -> FloatArray:
+        x = np.array(params, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ShapeError(f"params: got shape {x.shape}; need (N, 3)")
+        x[:, 1], x[:, 2] = (1.0 - x[:, 1]) % 1.0, 1.0 - x[:, 2]
+        return self.base(x)
+
+    def on_grid(self, u: FloatArray, v: FloatArray, w: FloatArray) -> FloatArray:
+        """The CVSF on a tensor grid, shape (len(u), len(v), len(w), 3)."""
+        return self.base.on_grid(u, (1.0 - np.asarray(v, dtype=np.float64)) % 1.0,
+                                 1.0 - np.asarray(w, dtype=np.float64))
+
+
 @dataclass
 class Bundle:
     """One digitised fibre bundle: its group and its points from origin (start) to insertion (end)."""

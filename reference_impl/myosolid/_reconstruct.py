@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from ._basis import BSplineBasis, uniform_knots
 from ._contours import ContourStack, SectionAreas, loop_area, loops_at, read_mesh, slice_mesh
-from ._cvsf import ContourCVSF
+from ._cvsf import ContourCVSF, MirroredCVSF
 from ._document import Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._fit import Fit, fit_solid
@@ -33,7 +33,7 @@ from ._version import __version__
 __all__ = ["reconstruct_mesh", "fit_report", "fit_contour_sets", "Reconstruction", "closest_points", "DEFAULT_SHAPE_V",
            "DEFAULT_DEGREE", "DEFAULT_TOLERANCE_MM", "choose_lattice", "LatticeChoice", "contour_knots",
            "plane_distances", "fit_stack", "StackFit", "untangle_folded", "origin_end", "lattice_record",
-           "sample_solid_surface", "sample_mesh", "check_tolerance", "contour_muscle"]
+           "sample_solid_surface", "sample_mesh", "check_tolerance", "contour_muscle", "mirrored", "fit_start"]
 
 DEFAULT_SHAPE_V = 24
 DEFAULT_DEGREE = (2, 3, 3)
@@ -276,7 +276,7 @@ DEFAULT_TOLERANCE_MM = 0.3
 LATERAL_POINTS = 64          # ring resolution of the CVSF's lateral surface when the lattice is chosen
 CURVATURE_SPACING = 0.8      # how far the ring points follow the contours' bends (0: arc length)
 RING_START, RING_STEP, RING_MAX = 16, 4, 64
-RING_SHARE = 0.4            # share of the tolerance the error at the contour planes may take
+RING_SHARE = 0.35           # share of the tolerance the error at the contour planes may take
 MIN_PLANE_GAP_MM = 1.25      # planes are inserted only into gaps at least twice this
 SATURATION = 0.05            # a refinement that improves the p95 by less than this share is not pursued
 MIN_TOLERANCE_MM = 0.01      # finer than any mesh's own faceting: refused before work
@@ -674,7 +674,7 @@ class Reconstruction:
     solid: BSplineSolid
     fit: Fit
     samples: np.ndarray
-    cvsf: ContourCVSF
+    cvsf: ContourCVSF | MirroredCVSF   # mirrored where the origin is the low end (see :func:`mirrored`)
     stack: ContourStack
     report: dict
     mesh: object
@@ -718,6 +718,20 @@ def origin_end(origin: str, frame: dict | None, axis: str) -> tuple[str, str, st
     return end, f"{want} origin from the frame (+{axis} {sense}): the {end} end of {axis}", want
 
 
+def fit_start(frame: dict | None, axis: str) -> tuple[str, str]:
+    """The end of the slice axis a contour fit runs from, whichever end is the origin: ``("low" | "high", how)``.
+
+    The proximal (superior) end where the frame says which way the axis points, else the high end; the
+    origin is then put at either end by :func:`mirrored`, so that both give one solid.
+    """
+    sup = frame_direction(frame, "superior")
+    along = None if sup is None else float(sup["xyz".index(axis)])
+    if not along:
+        return "high", f"the high end of {axis}"
+    end = "high" if along > 0 else "low"
+    return end, f"the proximal end (the {end} end of {axis})"
+
+
 @dataclass
 class StackFit:
     """One solid fitted through a contour stack (:func:`fit_stack`)."""
@@ -725,7 +739,7 @@ class StackFit:
     solid: BSplineSolid
     fit: Fit
     samples: np.ndarray
-    cvsf: ContourCVSF
+    cvsf: ContourCVSF | MirroredCVSF
     stack: ContourStack      # with the planes the lattice search inserted
     cert: JacobianCertificate
     choice: LatticeChoice | None
@@ -783,6 +797,30 @@ def fit_stack(mesh, stack: ContourStack, *, shape=None, tolerance: float | None 
                     choice.untangled if choice is not None else untangled)
 
 
+def mirrored(sf: StackFit) -> StackFit:
+    """A stack fit seen from the other end of its stack: the solid ``V'(u, v, w) = V(u, 1 - v, 1 - w)``, exactly.
+
+    The control points and samples are permuted (none moves: the same solid, run the other way along w, and
+    along v so that it stays right-handed); the fit is the factorisation of the reversed bases, the stack and
+    the planes chosen run the other way, and the certificate and fold repairs name the mirrored parameters.
+    """
+    solid, orders = sf.solid.reversed((1, 2))
+    fit = Fit(solid.bases, sf.fit.topology, tolerances=sf.fit.tolerances)
+    grid = sf.samples.reshape(*sf.fit.shape, 3)
+    samples = np.ascontiguousarray(grid[:, orders[1]][:, :, orders[2]].reshape(-1, 3))
+
+    def flip(where):
+        return (float(where[0]), float((1.0 - where[1]) % 1.0), float(1.0 - where[2]))
+
+    cert = replace(sf.cert, where=flip(sf.cert.where))
+    stack = ContourStack(sf.stack.contours[::-1], sf.stack.heights[::-1].copy(), sf.stack.axis, sf.stack.events)
+    choice = None if sf.choice is None else replace(sf.choice, heights=sf.choice.heights[::-1],
+                                                    contours=sf.choice.contours[::-1])
+    tries = [{**t, "where": list(flip(t["where"]))} for t in sf.tries]
+    cvsf = sf.cvsf.base if isinstance(sf.cvsf, MirroredCVSF) else MirroredCVSF(sf.cvsf)
+    return StackFit(solid, fit, samples, cvsf, stack, cert, choice, tries, sf.untangled)
+
+
 @one_blas_thread()
 def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", shape=None, degree=DEFAULT_DEGREE,
                      tolerance: float | None = None, multi_loop: str = "largest", report: bool = True,
@@ -837,12 +875,18 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
     end, how_origin, anatomical = origin_end(origin, frame, axis)
     if stack is None:
         stack = slice_mesh(mesh, spacing, axis=axis, multi_loop=multi_loop)
-    if end == "high":  # w runs from the origin: the contours from the high end down
+    # The fit runs from one end whichever end is the origin (the CVSF aligns each contour with the one before
+    # it), so that both origins give the same solid: the other origin gets it mirrored, w and v reversed.
+    start, how_start = fit_start(frame, axis)
+    if start == "high":
         stack = ContourStack(stack.contours[::-1], stack.heights[::-1].copy(), stack.axis, stack.events)
-    say(f"orientation: {how_origin} (w = 0)")
+    say(f"orientation: {how_origin} (w = 0)" + (f"; fitted from {how_start}, then w and v reversed"
+                                                 if end != start else ""))
     say(f"contours: {len(stack.contours)} planes every {spacing:g} mm along {axis}"
         + (f"; {len(stack.events)} multi-loop levels kept their largest loop" if stack.events else ""))
     sf = fit_stack(mesh, stack, shape=shape, tolerance=tolerance, degree=degree, multi_loop=multi_loop, say=say)
+    if end != start:
+        sf = mirrored(sf)
     solid, fit, samples, cvsf, stack, cert, choice, tries = (sf.solid, sf.fit, sf.samples, sf.cvsf, sf.stack, sf.cert,
                                                              sf.choice, sf.tries)
     rep = {}

@@ -403,6 +403,24 @@ class BSplineSolid:
         cp = self._check_control_points(control_points, self.bases)
         return BSplineSolid.from_bases(self.bases, cp, self.topology, self.tolerances)
 
+    def reversed(self, axes) -> tuple[BSplineSolid, tuple]:
+        """The same solid with the parameters of ``axes`` (indices 0 to 2) run the other way.
+
+        Returns ``(solid, orders)``: ``solid(u', v', w')`` equals this solid where each reversed parameter is
+        ``1 - x`` (normalised), exactly (the control points are permuted, none moves); ``orders[a]`` is the
+        permutation of axis ``a``'s control points (:meth:`BSplineBasis.reversed`), ``None`` where kept.
+        Reversing one or three parameters turns det J's sign: reverse two to stay right-handed.
+        """
+        bases, cp = list(self.bases), self._cp
+        orders: list = [None, None, None]
+        for a in sorted(set(int(a) for a in axes)):
+            if a not in (0, 1, 2):
+                raise ParameterError(f"axes: got {a}; need 0, 1 or 2")
+            bases[a], order = self.bases[a].reversed()
+            orders[a] = order
+            cp = np.take(cp, order, axis=a)
+        return BSplineSolid.from_bases(bases, cp, self.topology, self.tolerances), tuple(orders)
+
     # ---------------------------------------------------------------- accessors
     @property
     def control_points(self) -> FloatArray:
