@@ -627,6 +627,18 @@ class TestOrigin:
             heights = rec.stack.heights
             assert np.all(np.diff(heights) > 0) if rec is low else np.all(np.diff(heights) < 0)
         assert low.report["parameters"]["origin_end"] == "low" and high.report["parameters"]["origin_end"] == "high"
+        assert (low.report["parameters"]["fit_start"], low.report["parameters"]["mirrored"]) == ("high", True)
+        assert (high.report["parameters"]["fit_start"], high.report["parameters"]["mirrored"]) == ("high", False)
+        # the mirrored CVSF's parts are the CVSF's own in the mirrored parameters
+        assert isinstance(low.cvsf, ms.MirroredCVSF) and isinstance(high.cvsf, ContourCVSF)
+        vw = p[:, 1:]
+        assert np.abs(low.cvsf.lateral.evaluate(vw) - high.cvsf.lateral.evaluate(q[:, 1:])).max() <= 1e-9
+        assert np.abs(low.cvsf.axis.evaluate(p[:, 2]) - high.cvsf.axis.evaluate(q[:, 2])).max() <= 1e-9
+        for c in (low.cvsf, high.cvsf):    # the lateral surface passes through the rings at its v maxima and w_params
+            lat = c.lateral
+            on = lat.evaluate_grid(lat.bases[0].maxima(), c.w_params).transpose(1, 0, 2)
+            assert np.abs(on - c.rings).max() <= 1e-9
+        assert np.allclose(low.cvsf.arc_of_v(p[:, 1]), (1.0 - high.cvsf.arc_of_v(q[:, 1])) % 1.0)
         assert np.array_equal(np.sort(low.stack.heights), np.sort(high.stack.heights))
         # with a frame whose +z is inferior the fit runs from the proximal (low) end: the proximal origin is that
         # fit as it is, the distal one mirrored, and the two are one solid again

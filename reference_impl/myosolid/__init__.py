@@ -21,7 +21,7 @@ Format 1.0
     :class:`Issue`, :data:`CODES`, :data:`FORMAT_VERSION`.
 Reconstruction
     :func:`read_mesh`, :func:`slice_mesh`, :class:`ContourStack`,
-    :class:`ContourCVSF`, :class:`BundleCVSF`, :class:`Bundle`,
+    :class:`ContourCVSF` (:class:`MirroredCVSF` seen from its other end), :class:`BundleCVSF`, :class:`Bundle`,
     :func:`read_bundles`, :class:`Fit`, :func:`fit_solid`,
     :func:`reconstruct_mesh`, :class:`Reconstruction`; measured fibres:
     :func:`read_tracts`, :class:`Tracts`, :func:`clean_tracts`,
@@ -55,7 +55,7 @@ from ._branches import BranchedReconstruction, branched_muscle, reconstruct_musc
 from ._codes import CODES
 from ._compartments import partition_measures, soleus_compartments
 from ._contours import BranchedStack, ContourStack, read_mesh, slice_branches, slice_mesh
-from ._cvsf import Bundle, BundleCVSF, ContourCVSF, TractCVSF, read_bundles
+from ._cvsf import Bundle, BundleCVSF, ContourCVSF, MirroredCVSF, TractCVSF, read_bundles
 from ._deform import ViscoelasticNetwork, VolumeProjection, preserve_volume
 from ._document import CommonPointsLink, DocumentError, Muscle, NestingLink, SolidRecord, from_document, load, save
 from ._errors import KnotError, MyosolidError, ParameterError, ReconstructionError, ShapeError, TopologyError
@@ -97,7 +97,8 @@ __all__ = [
     "nested_solid", "preserve_volume", "seed_fibres", "update_nested",
     "TRACT_LIMITS", "CleanedTracts", "FibreField", "TractCVSF", "Tracts", "add_fibre_solids", "clean_tracts",
     "fibre_field", "fibre_solids", "read_tracts", "reconstruct_tracts", "tract_architecture",
-    "Bundle", "BundleCVSF", "ContourCVSF", "ContourStack", "Fit", "ReconstructionError", "Reconstruction",
+    "Bundle", "BundleCVSF", "ContourCVSF", "MirroredCVSF", "ContourStack", "Fit", "ReconstructionError",
+    "Reconstruction",
     "fit_contour_sets", "fit_solid", "DEFAULT_TOLERANCE_MM", "choose_lattice", "read_bundles", "read_mesh",
     "reconstruct_mesh", "slice_mesh", "BranchedReconstruction", "BranchedStack", "branched_muscle",
     "reconstruct_muscle", "slice_branches",

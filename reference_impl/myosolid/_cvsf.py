@@ -501,19 +501,34 @@ class MirroredCVSF:
     """A contour CVSF seen from its other end: its value at ``(u, 1 - v, 1 - w)``.
 
     What a reconstruction fitted from one end of its stack gives when the origin (w = 0) is the other end;
-    v runs the other way too, so that the map stays right-handed. It keeps the stack's measures in the new
-    w order (``w_params``, ``star_margins``, ``centroids``, ``axis_points``) and the direction of increasing
-    w (``direction``); the rings and surfaces of the CVSF it mirrors stay on ``base``.
+    v runs the other way too, so that the map stays right-handed. Everything a :class:`ContourCVSF` exposes
+    is here in the mirrored parameters: the lateral surface, the axis and the volume map run the other way
+    (their control points permuted, none moved), the rings and the stack's measures are in the new w order
+    and v direction, and ``direction`` is that of increasing w. ``base`` is the CVSF it mirrors.
     """
 
     def __init__(self, base: ContourCVSF) -> None:
         self.base = base
         self.direction = -np.asarray(base.direction)
         self.radial, self.ring_points, self.degree = base.radial, base.ring_points, base.degree
+        self.ring_spacing = base.ring_spacing
         self.w_params = 1.0 - base.w_params[::-1]
         self.star_margins = base.star_margins[::-1].copy()
         self.centroids = np.asarray(base.centroids)[::-1].copy()
         self.axis_points = base.axis_points[::-1].copy()
+        (bv, ov), (bw, ow) = (b.reversed() for b in base.lateral.bases)
+        self.lateral = BSplineSurface((bv, bw), base.lateral.control_points[ov][:, ow])
+        ba, oa = base.axis.basis.reversed()
+        self.axis = BSplineCurve(ba, base.axis.control_points[oa])
+        self.volume_map = None if base.volume_map is None else base.volume_map.reversed((1, 2))[0]
+        # ring point j sits at the maximum of ring basis function j: mirrored, at that of the reversed basis
+        _, order = BSplineBasis(base.degree, uniform_knots(base.ring_points, base.degree, periodic=True),
+                                periodic=True, axis="v").reversed()
+        self.rings = base.rings[::-1][:, order].copy()
+
+    def arc_of_v(self, v: ArrayLike) -> FloatArray:
+        """The arc-length fraction of the ring point at ``v``, along the mirrored (reversed) ring."""
+        return (1.0 - self.base.arc_of_v((1.0 - np.asarray(v, dtype=np.float64)) % 1.0)) % 1.0
 
     @property
     def n_contours(self) -> int:

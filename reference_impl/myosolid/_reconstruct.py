@@ -674,7 +674,7 @@ class Reconstruction:
     solid: BSplineSolid
     fit: Fit
     samples: np.ndarray
-    cvsf: ContourCVSF | MirroredCVSF   # mirrored where the origin is the low end (see :func:`mirrored`)
+    cvsf: ContourCVSF | MirroredCVSF   # mirrored where the origin is not the end the fit ran from (:func:`fit_start`)
     stack: ContourStack
     report: dict
     mesh: object
@@ -901,7 +901,8 @@ def reconstruct_mesh(mesh_or_path, *, spacing: float = 10.0, axis: str = "z", sh
                if rep["jacobian"]["status"] == "undecided" else ""))
     rep_params: dict = {"spacing_mm": float(spacing), "axis": axis, "shape": list(solid.shape),
                         "degree": list(solid.degree),
-                  "multi_loop": multi_loop, "radial": cvsf.radial, "origin_end": end, "origin_decided": how_origin}
+                  "multi_loop": multi_loop, "radial": cvsf.radial, "origin_end": end, "origin_decided": how_origin,
+                  "fit_start": start, "mirrored": end != start}
     if choice is not None:
         rep_params["lattice"] = lattice_record(choice, tol, solid, tries)
         if report:
