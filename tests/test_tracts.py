@@ -437,9 +437,8 @@ class TestFibreField:
     def test_span_boxes_keep_every_point_of_the_solid(self):
         """The prefilter before inversion keeps every point of a solid (its own points, and points within the
         inversion tolerance of them) and drops only points that inversion finds outside: a compartment of the
-        catalogue (periodic v, non-uniform w) against plain inversion of the same points."""
-        from myosolid._fibres import _in_span_boxes
-        from myosolid._nesting import invert
+        catalogue against plain inversion of the same points, and the whole muscle's rim across the seam of v."""
+        from myosolid._nesting import invert, may_contain
 
         m = ms.load(Path(__file__).resolve().parents[1] / "muscles/vhm-right-soleus/vhm-right-soleus.myosolid.json")
         comp = next(r.solid for i, r in m.solids.items() if r.fibre_group == "posterior")
@@ -447,13 +446,19 @@ class TestFibreField:
         inside = comp.evaluate(rng.uniform(0.0, 1.0, (3000, 3)))
         nudge = rng.normal(size=inside.shape)
         nudge *= 0.9 * comp.tolerances.inversion / np.linalg.norm(nudge, axis=1, keepdims=True)
-        assert _in_span_boxes(comp, inside).all() and _in_span_boxes(comp, inside + nudge).all()
+        assert may_contain(comp, inside).all() and may_contain(comp, inside + nudge).all()
         lo, hi = m["whole"].bounding_box()
         pts = rng.uniform(lo, hi, (3000, 3))
-        keep = _in_span_boxes(comp, pts)
+        keep = may_contain(comp, pts)
         _, found = invert(comp, pts)
         assert not np.any(found & ~keep) and 0 < keep.sum() < len(pts)
         assert (~keep).sum() > 0.5 * len(pts)      # most of the muscle's box is outside this compartment's boxes
+        # the periodic whole: its rim across the seam of v, where the spans' control points wrap round
+        whole = m["whole"]
+        assert whole.periodic[1]
+        v = np.concatenate([rng.uniform(0.0, 2.0, 1000), rng.uniform(-2.0, 0.0, 1000)]) / whole.shape[1] % 1.0
+        rim = whole.evaluate(np.stack([np.ones_like(v), v, rng.uniform(0.0, 1.0, v.size)], -1))
+        assert may_contain(whole, rim).all()
 
     def test_exports_use_the_same_field(self, muscle):
         from myosolid._volmesh import muscle_mesh

@@ -521,10 +521,8 @@ class MirroredCVSF:
         ba, oa = base.axis.basis.reversed()
         self.axis = BSplineCurve(ba, base.axis.control_points[oa])
         self.volume_map = None if base.volume_map is None else base.volume_map.reversed((1, 2))[0]
-        # ring point j sits at the maximum of ring basis function j: mirrored, at that of the reversed basis
-        _, order = BSplineBasis(base.degree, uniform_knots(base.ring_points, base.degree, periodic=True),
-                                periodic=True, axis="v").reversed()
-        self.rings = base.rings[::-1][:, order].copy()
+        # ring point j sits at the maximum of the lateral's v function j: mirrored, at that of the reversed one
+        self.rings = base.rings[::-1][:, ov].copy()
 
     def arc_of_v(self, v: ArrayLike) -> FloatArray:
         """The arc-length fraction of the ring point at ``v``, along the mirrored (reversed) ring."""

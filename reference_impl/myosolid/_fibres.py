@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._errors import ParameterError, ShapeError
-from ._nesting import invert
+from ._nesting import invert, may_contain
 from ._solid import BSplineSolid
 from ._typing import ArrayLike, FloatArray
 
@@ -161,27 +161,6 @@ def fibre_solid_order(muscle, solids=None) -> list:
     return sorted(ids, key=lambda i: (-depth[i], -muscle.solids[i].solid.volume()))
 
 
-def _in_span_boxes(solid, x: FloatArray, *, chunk: int = 2048) -> np.ndarray:
-    """Points that may lie in the solid: within its inversion tolerance of the bounding box of some window of
-    consecutive control points along v and w (all of u). Each span of a B-spline solid lies in the convex hull
-    of its control points, and those lie in such a window, so a point outside every box is outside the solid."""
-    c = solid.control_points
-    lo, hi = c.min(axis=0), c.max(axis=0)                     # (n_v, n_w, 3): all of u
-    for ax, (b, deg) in enumerate(zip(solid.bases[1:], solid.degree[1:], strict=True)):
-        n = lo.shape[ax]
-        starts = range(n) if b.periodic else range(max(n - deg, 1))
-        idx = [np.arange(s, s + deg + 1) % n if b.periodic else np.arange(s, min(s + deg + 1, n)) for s in starts]
-        lo = np.stack([np.take(lo, i, axis=ax).min(axis=ax) for i in idx], axis=ax)
-        hi = np.stack([np.take(hi, i, axis=ax).max(axis=ax) for i in idx], axis=ax)
-    tol = solid.tolerances.inversion
-    lo, hi = lo.reshape(-1, 3) - tol, hi.reshape(-1, 3) + tol
-    out = np.zeros(len(x), dtype=bool)
-    for s in range(0, len(x), chunk):
-        q = x[s:s + chunk, None, :]
-        out[s:s + chunk] = np.any(np.all((q >= lo) & (q <= hi), axis=2), axis=1)
-    return out
-
-
 def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.0, candidates: int = 8,
                 max_iter: int = 60) -> FibreField:
     """The fibre direction at points, from the innermost fibre-carrying solid that holds each.
@@ -237,7 +216,7 @@ def fibre_field(muscle, points: ArrayLike, *, solids=None, reach_mm: float = 10.
             if not todo.size:
                 return
             solid = muscle.solids[order[k]].solid
-            todo = todo[_in_span_boxes(solid, x[todo])]   # outside every span's box: outside the solid
+            todo = todo[may_contain(solid, x[todo])]   # outside every span's box: outside the solid
             if not todo.size:
                 continue
             p, ok = invert(solid, x[todo], candidates=candidates, max_iter=max_iter)

@@ -47,6 +47,40 @@ def _start_tree(solid: BSplineSolid, per_span: int = 3):
     return tree
 
 
+def _span_boxes(solid: BSplineSolid) -> tuple[FloatArray, FloatArray]:
+    """Bounding boxes (lo, hi), each (B, 3), of every window of consecutive control points along v and w (all of
+    u), widened by the inversion tolerance; kept with the solid (its control points never change)."""
+    boxes = solid.derived.get("span_boxes")
+    if boxes is not None:
+        return boxes
+    c = solid.control_points
+    lo, hi = c.min(axis=0), c.max(axis=0)                     # (n_v, n_w, 3): all of u
+    for ax, (b, deg) in enumerate(zip(solid.bases[1:], solid.degree[1:], strict=True)):
+        n = lo.shape[ax]
+        starts = range(n) if b.periodic else range(max(n - deg, 1))
+        idx = [np.arange(s, s + deg + 1) % n if b.periodic else np.arange(s, min(s + deg + 1, n)) for s in starts]
+        lo = np.stack([np.take(lo, i, axis=ax).min(axis=ax) for i in idx], axis=ax)
+        hi = np.stack([np.take(hi, i, axis=ax).max(axis=ax) for i in idx], axis=ax)
+    tol = solid.tolerances.inversion
+    boxes = solid.derived["span_boxes"] = (lo.reshape(-1, 3) - tol, hi.reshape(-1, 3) + tol)
+    return boxes
+
+
+def may_contain(solid: BSplineSolid, points: ArrayLike) -> np.ndarray:
+    """Points that :func:`invert` may find inside the solid: within its inversion tolerance of the box of some
+    window of consecutive control points along v and w. Each span of a B-spline solid lies in the convex hull
+    of its control points, and those lie in such a window, so a point outside every box is outside the solid
+    (and is not worth inverting)."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = _span_boxes(solid)
+    chunk = max(1, 4_000_000 // len(lo))                      # at most about 12 MB of comparisons at a time
+    out = np.zeros(len(x), dtype=bool)
+    for s in range(0, len(x), chunk):
+        q = x[s:s + chunk, None, :]
+        out[s:s + chunk] = np.any(np.all((q >= lo) & (q <= hi), axis=2), axis=1)
+    return out
+
+
 def invert(solid: BSplineSolid, points: ArrayLike, *, tol: float | None = None, max_iter: int = 60,
            candidates: int = 8) -> tuple[FloatArray, np.ndarray]:
     """Parameters (u, v, w) of points inside a solid.

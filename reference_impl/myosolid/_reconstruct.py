@@ -689,6 +689,13 @@ class Reconstruction:
 ORIGIN_CHOICES = ("auto", "proximal", "distal", "low", "high")
 
 
+def _superior_along(frame: dict | None, axis: str) -> float | None:
+    """The superior direction's component along the slice axis (its sign says which end is proximal); None or
+    0 where the frame does not say."""
+    sup = frame_direction(frame, "superior")
+    return None if sup is None else float(sup["xyz".index(axis)])
+
+
 def origin_end(origin: str, frame: dict | None, axis: str) -> tuple[str, str, str | None]:
     """Which end of the slice axis is the origin (w = 0): ``("low" | "high", how it was decided, anatomical)``.
 
@@ -702,8 +709,7 @@ def origin_end(origin: str, frame: dict | None, axis: str) -> tuple[str, str, st
         raise ParameterError(f"origin: got {origin!r}; need one of {', '.join(ORIGIN_CHOICES)}")
     if origin in ("low", "high"):
         return origin, f"given: origin at the {origin} end of {axis}", None
-    sup = frame_direction(frame, "superior")
-    along = None if sup is None else float(sup["xyz".index(axis)])
+    along = _superior_along(frame, axis)
     if not along:
         if origin == "auto":
             return "low", (f"no frame axis for {axis} declared superior or inferior: origin at the low end of "
@@ -724,8 +730,7 @@ def fit_start(frame: dict | None, axis: str) -> tuple[str, str]:
     The proximal (superior) end where the frame says which way the axis points, else the high end; the
     origin is then put at either end by :func:`mirrored`, so that both give one solid.
     """
-    sup = frame_direction(frame, "superior")
-    along = None if sup is None else float(sup["xyz".index(axis)])
+    along = _superior_along(frame, axis)
     if not along:
         return "high", f"the high end of {axis}"
     end = "high" if along > 0 else "low"
