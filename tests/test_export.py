@@ -181,6 +181,76 @@ class TestWholeMuscleMesh:
         assert "'b'" in str(info.value) and "grid cell" in str(info.value)
 
 
+@pytest.fixture(scope="module")
+def msh(muscles, tmp_path_factory):
+    """The BodyParts3D soleus exported at the default tolerance (Gmsh) and its export result."""
+    path = tmp_path_factory.mktemp("graded") / "m.msh"
+    return E.export_volume(muscles["bodyparts3d-right-soleus"], path), path
+
+
+class TestGradedMesh:
+    """The BodyParts3D soleus: linear elements on uniform grids invert at its hooked proximal tip and at the spike of
+    its crescent sections, so the exporter bisects the grid there (its README says so)."""
+
+    def test_uniform_grids_invert_it(self, muscles):
+        whole = muscles["bodyparts3d-right-soleus"]["whole"]
+        for r in [(4, 24, 16), (9, 54, 36), (12, 72, 48)]:
+            vm = volume_mesh(whole, r)
+            assert not element_quality(vm.points, vm.cells, "gmsh").positive, r
+
+    def test_gmsh_finds_every_jacobian_positive_and_the_volume(self, muscles, msh):
+        gmsh = solvers.gmsh()
+        gmsh.initialize(["-noenv"])
+        try:
+            gmsh.option.setNumber("General.Terminal", 0)
+            gmsh.open(str(msh[1]))
+            volume = 0.0
+            for et in gmsh.model.mesh.getElementTypes(3):
+                pts, w = gmsh.model.mesh.getIntegrationPoints(et, "Gauss2")
+                _, det, _ = gmsh.model.mesh.getJacobians(et, pts)
+                det = np.asarray(det).reshape(-1, len(w))
+                assert det.min() > 0
+                volume += float((det @ np.asarray(w)).sum())          # gmsh's own integral of det J
+        finally:
+            gmsh.finalize()
+        assert abs(volume / muscles["bodyparts3d-right-soleus"]["whole"].volume() - 1) <= 0.005
+
+    def test_the_added_lines_are_counted_and_the_grid_is_in_the_sidecar(self, msh):
+        res, path = msh
+        side = json.loads(path.with_name(path.name + ".json").read_text())
+        body = side["mesh"]["bodies"][0]
+        assert min(body["graded_lines"][:2]) > 0 and body["refined"]
+        grid = side["grid_lines"]["whole"]
+        u, v, w = (np.asarray(grid[a]) for a in "uvw")
+        assert [len(u) - 1, len(v) - 1, len(w) - 1] == body["resolution"]     # v closes at 1
+        assert u[0] == v[0] == w[0] == 0.0 and u[-1] == v[-1] == w[-1] == 1.0
+        assert np.all(np.diff(u) > 0) and np.all(np.diff(v) > 0) and np.all(np.diff(w) > 0)
+        assert np.ptp(np.diff(u)) > 1e-6 and np.ptp(np.diff(v)) > 1e-6        # not uniform: graded
+        assert any("refined" in line for line in res.summary)
+
+    def test_a_coarser_tolerance_gives_a_lighter_mesh(self, muscles, msh):
+        m = muscles["bodyparts3d-right-soleus"]
+        vm, summary = muscle_mesh(m, tol=0.02)
+        q = element_quality(vm.points, vm.cells, "gmsh")
+        assert q.positive and abs(q.volume / m["whole"].volume() - 1) <= 0.02
+        assert summary.bodies[0]["cells"] < msh[0].details["bodies"][0]["cells"] / 4
+
+    def test_readme_says_volumetric_meshes_are_graded(self):
+        readme = (ROOT / "muscles" / "bodyparts3d-right-soleus" / "README.md").read_text()
+        assert "Volumetric meshes are graded" in readme and "EXPORT_VOLUME_UNRESOLVED" not in readme
+
+    def test_bisection_adds_the_middles_of_the_named_intervals(self):
+        from myosolid._volmesh import _bisected
+        assert np.allclose(_bisected(np.array([0, 0.25, 0.5, 1.0]), [0, 2, 2], False), [0, 0.125, 0.25, 0.5, 0.75, 1])
+        assert np.allclose(_bisected(np.array([0, 0.5]), [1], True), [0, 0.5, 0.75])   # periodic: wraps to 1
+
+    @pytest.mark.parametrize("tol", [0.0, -0.01, 0.2, float("nan"), True])
+    def test_a_volume_tolerance_out_of_range_is_refused_before_work(self, nested, tol):
+        with pytest.raises(ms.ParameterError, match=r"^volume tolerance\b") as info:
+            muscle_mesh(nested, tol=tol)
+        assert info.value.code == "PARAMETER_INVALID"
+
+
 # --------------------------------------------------------------- FE formats
 class TestFEFormats:
     @pytest.mark.parametrize("ext,fmt", [("vtu", "vtk"), ("msh", "gmsh"), ("inp", "abaqus")])
@@ -222,11 +292,13 @@ class TestFEFormats:
                   "*ORIENTATION", "*DISTRIBUTION", "ORIENTATION=FIBRE"):
             assert s in text
 
-    @pytest.mark.parametrize("name", ["vhf-right-soleus", "vhm-right-soleus", "fresh"])
-    def test_calculix_solves_a_pull_on_the_insertion(self, muscles, tmp_path, name):
+    # the BodyParts3D soleus at 2 %: its 0.5 % mesh (about 65,000 graded hexahedra) solves too, in minutes
+    @pytest.mark.parametrize("name,tol", [("vhf-right-soleus", 0.005), ("vhm-right-soleus", 0.005), ("fresh", 0.005),
+                                          ("bodyparts3d-right-soleus", 0.02)])
+    def test_calculix_solves_a_pull_on_the_insertion(self, muscles, tmp_path, name, tol):
         exe = solvers.ccx()
         m = muscles[name]
-        E.export_volume(m, tmp_path / "muscle.inp")
+        E.export_volume(m, tmp_path / "muscle.inp", volume_tolerance=tol)
         from myosolid._fibres import line_of_action
         line = line_of_action([m["whole"]])
         n = len(re.findall(r"^\d+", (tmp_path / "muscle.inp").read_text().split("*NSET, NSET=INSERTION")[1]
@@ -249,14 +321,15 @@ class TestFEFormats:
 
 
 class TestFEBio:
-    @pytest.mark.parametrize("name", ["vhf-right-soleus", "fresh"])
-    def test_febio_conventions_and_axes(self, muscles, tmp_path, name):
+    @pytest.mark.parametrize("name,tol", [("vhf-right-soleus", 0.005), ("fresh", 0.005),
+                                          ("bodyparts3d-right-soleus", 0.02)])
+    def test_febio_conventions_and_axes(self, muscles, tmp_path, name, tol):
         from febio_python.feb import Feb
         m = muscles[name]
-        res = E.export_febio(m, tmp_path / "m.feb")
+        res = E.export_febio(m, tmp_path / "m.feb", volume_tolerance=tol)
         pts, cells, axes = E.read_febio_mesh(res.path)
         q = element_quality(pts, cells, "febio")
-        assert q.positive and abs(q.volume / m["whole"].volume() - 1) <= 0.005
+        assert q.positive and abs(q.volume / m["whole"].volume() - 1) <= tol
         for a, d in axes.values():
             assert np.allclose(np.linalg.norm(a, axis=1), 1, atol=1e-12)
             assert np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-12)
@@ -531,6 +604,8 @@ class TestCli:
 
     @pytest.mark.parametrize("extra", [["--to", "mjcf", "-o", "m.xml", "--into", "x.osim"],
                                        ["--to", "glb", "-o", "m.glb", "--kind", "tet"],
+                                       ["--to", "glb", "-o", "m.glb", "--volume-tolerance", "0.02"],
+                                       ["--to", "vtu", "-o", "m.vtu", "--volume-tolerance", "nan"],
                                        ["--to", "osim", "-o", "m.osim", "--solids", "whole"],
                                        ["--to", "osim", "-o", "m.osim", "--origin-body", "tibia"],
                                        ["--to", "vtu", "-o", "m.vtu", "--solids", "whole,whole"],
@@ -584,16 +659,6 @@ class TestLicenceTravels:
             text = E.export(m, fmt, tmp_path / f"m.{fmt}").path.read_text()
             assert lic in text and "Moerman" in text, fmt
         side = tmp_path / "v.vtu.json"
-        E.export_volume(muscles["vhf-right-soleus"], tmp_path / "v.vtu")
-        assert json.loads(side.read_text())["license"] == "CC-BY-4.0"
-
-    def test_volumetric_export_of_bodyparts3d_is_refused_as_its_readme_says(self, muscles, tmp_path):
-        """Its README says volumetric exports are refused (EXPORT_VOLUME_UNRESOLVED) and nothing is written: this
-        fails once they are not, so that the README is corrected."""
-        m = muscles["bodyparts3d-right-soleus"]
-        with pytest.raises(ms.MyosolidError) as info:
-            E.export_volume(m, tmp_path / "m.vtu")
-        assert info.value.code == "EXPORT_VOLUME_UNRESOLVED"
-        assert list(tmp_path.iterdir()) == []
-        readme = (ROOT / "muscles" / "bodyparts3d-right-soleus" / "README.md").read_text()
-        assert "`EXPORT_VOLUME_UNRESOLVED`" in readme
+        E.export_volume(m, tmp_path / "v.vtu", volume_tolerance=0.02)
+        meta = json.loads(side.read_text())
+        assert meta["license"] == lic and "Moerman" in meta["attribution"]

@@ -347,8 +347,9 @@ _ENTRIES = [
          "finest grid allowed, or in the file as read back; the solid probably folds there: validate it",
          "exports"),
     Code("EXPORT_VOLUME_UNRESOLVED", "library", "error",
-         "the exported mesh's volume stays off the solid's exact volume by more than the tolerance (0.5 %) at "
-         "the largest mesh allowed; start from a finer resolution or allow more cells or faces", "exports"),
+         "the exported mesh's volume stays off the solid's exact volume by more than the tolerance (default "
+         "0.5 %) at the largest mesh allowed; start from a finer resolution, allow more cells or faces, or "
+         "accept a larger --volume-tolerance", "exports"),
     Code("EXPORT_AXES", "library", "error",
          "the material axes (fibre and cross-fibre) read back from the written FEBio file are not unit and "
          "orthogonal, e.g. where a compartment's fibre direction vanishes; nothing was written: check "

@@ -22,7 +22,7 @@ node orders live in ``_volmesh`` and are checked against it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -116,6 +116,7 @@ class ElementQuality:
     min_det: float
     min_scaled_jacobian: float          # det J / (|J_1| |J_2| |J_3|), minimum over corners and integration points
     volume: float                       # sum of w det J over the integration points
+    nonpositive: dict = field(default_factory=dict)   # cell type -> indices of the cells with a non-positive det J
 
     @property
     def positive(self) -> bool:
@@ -128,6 +129,7 @@ def element_quality(points: np.ndarray, cells: dict, fmt: str) -> ElementQuality
     first = None
     min_det = min_sj = np.inf
     vol = 0.0
+    which = {}
     for t, c in cells.items():
         c = np.asarray(c)
         if not len(c):
@@ -143,8 +145,9 @@ def element_quality(points: np.ndarray, cells: dict, fmt: str) -> ElementQuality
         if b.size and first is None:
             first = (t, int(b[0]))
         bad += int(b.size)
+        which[t] = b
         n += len(c)
         min_det = min(min_det, float(worst.min()))
         min_sj = min(min_sj, float(sj.min()))
         vol += float(np.einsum("mq,q->", np.linalg.det(Jg), wts))
-    return ElementQuality(n, bad, first, float(min_det), float(min_sj), vol)
+    return ElementQuality(n, bad, first, float(min_det), float(min_sj), vol, which)

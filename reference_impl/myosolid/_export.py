@@ -264,11 +264,13 @@ def _sidecar(muscle: Muscle, vm: VolumeMesh, summary: MeshSummary, kind: str, re
             "node_order": fmt,
             "fibre_groups": vm.groups, "solids": vm.solids, "bodies": vm.bodies, "kind": kind,
             "resolution": list(resolution), "mesh": summary.as_dict(),
+            "grid_lines": {b: {"u": [float(x) for x in g[0]], "v": [float(x) for x in g[1]],
+                               "w": [float(x) for x in g[2]]} for b, g in zip(vm.bodies, vm.grids, strict=True)},
             "cell_data": {"fiber": "unit fibre direction of the region's solid at the cell's centre",
                           "cross_fiber": "unit, the region's dV/du made orthogonal to the fibre",
                           "fibre_group": "index in fibre_groups", "solid_id": "index in solids (the region's solid)",
-                          "body": "index in bodies", "grid_cell": "index of the (i, j, k) grid cell of the body, "
-                          "k slowest"},
+                          "body": "index in bodies", "grid_cell": "index i + n_u (j + n_v k) of the grid cell "
+                          "(i, j, k) of the body, between the grid_lines i and i + 1 along u (j, k along v, w)"},
             "point_data": {"uvw": "parameters of the node in its body", "fiber": "unit dV/dw of the body at the node"},
             "point_sets": {k: len(v) for k, v in vm.point_sets.items()},
             **({"link_node_sets": {k: [int(i) for i in v] for k, v in vm.point_sets.items() if k.startswith("link")},
@@ -290,8 +292,9 @@ def _summary_lines(summary: MeshSummary, vm: VolumeMesh, fmt: str = "") -> list[
     worst = min(b["min_scaled_jacobian"] for b in summary.bodies)
     if worst < POOR_SCALED_JACOBIAN:
         lines.append(f"warning: the worst element has a scaled Jacobian of {worst:.2g} (positive, but poorly shaped: "
-                     "the thin wedges around the axis, and for tetrahedra the slivers of their split; hexahedra "
-                     "are the better choice for analysis)")
+                     "thin wedges around the axis, the slivers of a tetrahedral split, or cells where the solid "
+                     "itself is thin and slanted, as at a tapering tip; hexahedra are the better choice for "
+                     "analysis)")
     if summary.separate_bodies and len(vm.bodies) > 1:
         lines.append("separate bodies, as asked: " + ", ".join(vm.bodies) + " (they may overlap)")
     return lines
@@ -444,7 +447,7 @@ def _write_abaqus(muscle: Muscle, vm: VolumeMesh, tmp: Path, elastic: dict) -> N
 
 
 def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: str = "hex", solids=None,
-                  elastic: dict | None = None) -> ExportResult:
+                  elastic: dict | None = None, volume_tolerance: float = VOLUME_TOLERANCE) -> ExportResult:
     """Volumetric mesh with fibres: ``.vtu`` (VTK), ``.msh`` (Gmsh 4.1) or ``.inp`` (Abaqus / CalculiX).
 
     One conforming body with fibre-group regions by default (``solids`` for separate bodies). Gmsh: a
@@ -452,12 +455,14 @@ def export_volume(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: 
     sets per group, ``ORIGIN`` and ``INSERTION`` node sets, fibre axes per element and a linear
     transversely isotropic material per group (:data:`ELASTIC_DEFAULTS`, MPa). A JSON sidecar
     ``<file>.json`` names the groups and solids of the integer cell data and gives the mesh summary.
+    ``volume_tolerance``: how far the mesh volume may be from the solid's exact one (a fraction).
     """
     import meshio
 
     path = Path(path)
     fmt = {"vtu": "vtk", "msh": "gmsh", "inp": "abaqus"}[format_of(path, ("vtu", "msh", "inp"))]
-    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None)
+    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None,
+                              tol=volume_tolerance)
     with replacing(path) as tmp:
         if fmt == "gmsh":
             _write_gmsh(vm, tmp)
@@ -531,12 +536,13 @@ def read_febio_mesh(path) -> tuple[np.ndarray, dict, dict]:
 
 
 def export_febio(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, kind: str = "hex", solids=None,
-                 material: dict | None = None) -> ExportResult:
+                 material: dict | None = None, volume_tolerance: float = VOLUME_TOLERANCE) -> ExportResult:
     """FEBio 4.0 model: nodes, one ``Elements`` part per fibre group and cell type, solid domains,
     per-element ``mat_axis`` (a = fibre, d = cross-fibre), origin and insertion node sets, a ``muscle
     material`` per group (mm, MPa). Built as an XML tree; read back and checked before it takes its name."""
     path = Path(path)
-    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None)
+    vm, summary = muscle_mesh(muscle, resolution, kind=kind, solids=_bodies(muscle, solids) if solids else None,
+                              tol=volume_tolerance)
     mat = dict(MUSCLE_MATERIAL_DEFAULTS, **(material or {}))
     cells = in_format(vm.cells, "febio")
     root = ET.Element("febio_spec", version="4.0")
@@ -635,14 +641,16 @@ def export_exr(muscle: Muscle, path, *, resolution=(9, 32, 17), solids=None) -> 
 
 
 # ------------------------------------------------------------------- USD tets
-def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, solids=None) -> ExportResult:
+def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, solids=None,
+                       volume_tolerance: float = VOLUME_TOLERANCE) -> ExportResult:
     """A USD stage with one ``TetMesh`` per body: a ``GeomSubset`` (family ``fibreGroup``) per fibre group,
     per-tet ``fiber`` and per-point ``fiberPoint`` primvars, ``solidId``; beside it a display ``Mesh`` of its
     surface; mm, metersPerUnit 0.001, the document's frame."""
     from pxr import Kind, Sdf, Usd, UsdGeom, Vt
 
     path = Path(path)
-    vm, summary = muscle_mesh(muscle, resolution, kind="tet", solids=_bodies(muscle, solids) if solids else None)
+    vm, summary = muscle_mesh(muscle, resolution, kind="tet", solids=_bodies(muscle, solids) if solids else None,
+                              tol=volume_tolerance)
     q = element_quality(vm.points, vm.cells, "gmsh")
     if not q.positive:  # USD tets have no convention of their own beyond the right-handed one checked here
         raise MyosolidError(f"{path}: {q.n_nonpositive} tetrahedra are not positive", code="EXPORT_ELEMENT_INVERTED")

@@ -11,12 +11,14 @@ FEBio; :data:`NODE_ORDER` gives the permutation into each format's own, VTK's
 wedge being the one that differs) and checked with :mod:`._elements`.
 
 :func:`muscle_mesh` is what exports write. By default it meshes each root solid
-(one that is nested in no other) as one conforming body, refined per solid and
-per direction until every element is positive and the mesh volume is within
-``tol`` of the solid's exact volume. Each element carries the fibre group and
-fibre direction of the nested compartment that holds its centre (found by
-inverting the centre into the compartments, deepest first); elements in no
-compartment carry the body's own direction and group (``whole`` if it has none).
+(one that is nested in no other) as one conforming body, refined per solid
+until every element is positive and the mesh volume is within ``tol`` of the
+solid's exact volume: the grid is bisected where elements invert (so its lines
+need not be uniform) and made finer along one direction where the volume is off.
+Each element carries the fibre group and fibre direction of the nested
+compartment that holds its centre (found by inverting the centre into the
+compartments, deepest first); elements in no compartment carry the body's own
+direction and group (``whole`` if it has none).
 With ``solids=[...]`` the named solids are meshed as separate bodies, each with
 its own group and direction (they may overlap: the caller asked for them).
 
@@ -43,7 +45,8 @@ __all__ = ["VolumeMesh", "volume_mesh", "muscle_mesh", "roots", "MeshSummary", "
            "DEFAULT_RESOLUTION", "VOLUME_TOLERANCE"]
 
 DEFAULT_RESOLUTION = (4, 24, 16)
-VOLUME_TOLERANCE = 0.005          # |mesh volume / exact volume - 1| an export accepts
+VOLUME_TOLERANCE = 0.005          # |mesh volume / exact volume - 1| an export accepts by default
+MAX_VOLUME_TOLERANCE = 0.1        # the most a caller may ask to accept
 MAX_CELLS = 400_000               # per body, while refining
 
 # Hexahedron: bottom quad at w_k counter-clockwise seen from +w, then the top one.
@@ -144,17 +147,21 @@ def _grids(res, periodic, u_lines=()) -> list[np.ndarray]:
 
 
 def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", solid_id: int = 0,
-                group_id: int = 0, u_lines=()) -> VolumeMesh:
+                group_id: int = 0, u_lines=(), grids=None) -> VolumeMesh:
     """The fibre-aligned volumetric mesh of one solid at one resolution (see the module notes).
 
     ``u_lines`` adds grid lines at those u (the radius of a nested solid around the axis, so that it gets
-    cells of its own).
+    cells of its own). ``grids`` (node parameters along u, v and w, increasing, from 0 to 1; a periodic
+    direction without its 1) replaces the uniform grid of ``resolution``: what :func:`adequate_mesh` grades.
     """
     if kind not in ("hex", "tet"):
         raise ParameterError(f"kind: got {kind!r}; need 'hex' or 'tet'")
     per = solid.periodic
-    res = _resolution(resolution, per)
-    grids = _grids(res, per, u_lines)
+    if grids is None:
+        grids = _grids(_resolution(resolution, per), per, u_lines)
+    else:
+        grids = [np.asarray(g, dtype=float) for g in grids]
+        _resolution([len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True)], per)
     # cells per direction (the extra u lines included)
     ru, rv, rw = (len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True))
     counts = [len(g) for g in grids]
@@ -253,13 +260,34 @@ def cell_centres(mesh: VolumeMesh, index, body: int = 0) -> np.ndarray:
     return np.stack([(e[0][i] + e[0][i + 1]) / 2, (e[1][j] + e[1][j + 1]) / 2, (e[2][k] + e[2][k + 1]) / 2], -1)
 
 
+def _bisected(grid: np.ndarray, intervals, periodic: bool) -> np.ndarray:
+    """``grid`` with a node added at the middle of each of its ``intervals`` (indices of cells along it)."""
+    ends = np.append(grid, 1.0) if periodic else grid
+    i = np.unique(np.asarray(intervals, dtype=np.int64))
+    return np.unique(np.concatenate([grid, (ends[i] + ends[i + 1]) / 2]))
+
+
+def _graded(base, extra, periodic, u_lines) -> list[np.ndarray]:
+    """The uniform grid of ``base`` cells with the septum radii and the ``extra`` (bisection) nodes added."""
+    grids = _grids(base, periodic, u_lines)
+    return [np.unique(np.concatenate([g, np.asarray(sorted(x), dtype=float)])) for g, x in
+            zip(grids, extra, strict=True)]
+
+
 def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex",
                   tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS, name: str = "solid", u_lines=()):
-    """The mesh of a solid at ``resolution``, refined per direction until every element is positive (at its
-    corners and integration points) and its volume is within ``tol`` of the exact one.
+    """The mesh of a solid from ``resolution``, refined until every element is positive (at its corners and
+    integration points) and its volume is within ``tol`` of the exact one.
 
-    Each step tries 1.5 times the cells along u, v and w and keeps the one with the fewest non-positive
-    elements, then the smallest volume error. Returns ``(mesh, info)``.
+    Two kinds of step, each trying u, v and w and keeping the best:
+
+    - while an element is not positive, the grid is graded where it is: the intervals (along one direction)
+      of the cells holding such elements are bisected. Keeps the fewest non-positive elements, then the
+      smallest volume error, then the fewest cells.
+    - while the volume is off, the uniform part of the grid gets 1.5 times the cells along one direction
+      (the bisection nodes stay). Keeps the smallest volume error, then the fewest non-positive elements.
+
+    Returns ``(mesh, info)``; ``info["graded_lines"]`` counts the nodes bisection added per direction.
 
     Raises
     ------
@@ -267,45 +295,71 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
         ``EXPORT_ELEMENT_INVERTED`` (naming the first bad element) or ``EXPORT_VOLUME_UNRESOLVED`` when
         ``max_cells`` is reached first.
     """
-    res: tuple[int, ...] = _resolution(resolution, solid.periodic)
+    per = solid.periodic
+    base: list[int] = list(_resolution(resolution, per))
+    extra: list[set] = [set(), set(), set()]
     exact = solid.volume()
 
-    def measure(r):
-        m = volume_mesh(solid, r, kind=kind, u_lines=u_lines)
+    def cells_of(grids) -> int:
+        n = [len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True)]
+        return _cell_count(n, kind)
+
+    def measure(grids):
+        m = volume_mesh(solid, kind=kind, grids=grids)
         q = element_quality(m.points, m.cells, "gmsh")
         return m, q, q.volume / exact - 1.0
 
-    mesh, q, err = measure(res)
-    start = res
+    grids = _graded(base, extra, per, u_lines)
+    mesh, q, err = measure(grids)
+    start = tuple(base)
     while not (q.positive and abs(err) <= tol):
         best = None
+        if not q.positive:
+            bad = [mesh.cell_data["grid_cell"][t][i] for t, i in q.nonpositive.items()]
+            ijk = grid_index(mesh, np.concatenate(bad))
         for a in range(3):
-            r = list(res)
-            r[a] = max(r[a] + 1, math.ceil(1.5 * r[a]))
-            if _cell_count(r, kind) > max_cells:
+            b, x = list(base), [set(e) for e in extra]
+            if not q.positive:
+                g = _bisected(grids[a], ijk[a], per[a])
+                x[a] |= set(np.setdiff1d(g, grids[a]).tolist())
+            else:
+                b[a] = max(b[a] + 1, math.ceil(1.5 * b[a]))
+            cand_grids = _graded(b, x, per, u_lines)
+            if cells_of(cand_grids) > max_cells or cells_of(cand_grids) == cells_of(grids):
                 continue
-            cand = measure(tuple(r))
-            key = (cand[1].n_nonpositive, abs(cand[2]), _cell_count(r, kind))
+            cand = measure(cand_grids)
+            n_bad, off, added = cand[1].n_nonpositive, abs(cand[2]), cells_of(cand_grids) - cells_of(grids)
+            key: tuple[float, ...]
+            if not q.positive:   # most inverted elements mended per cell added (none mended: fewest left)
+                key = (-(q.n_nonpositive - n_bad) / added, n_bad, off) if n_bad < q.n_nonpositive else \
+                    (math.inf, n_bad, off)
+            else:
+                key = (off, n_bad)
+            key += (cells_of(cand_grids),)
             if best is None or key < best[0]:
-                best = (key, tuple(r), cand)
+                best = (key, b, x, cand_grids, cand)
         if best is None:
+            at = tuple(len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True))
             if not q.positive:
                 t, i = q.first_nonpositive
                 g = mesh.cell_data["grid_cell"][t][i]
                 ijk = tuple(int(x) for x in grid_index(mesh, int(g)))
                 raise MyosolidError(
                     f"solid {name!r}: {q.n_nonpositive} elements stay inverted at {max_cells} cells; the first is "
-                    f"{t} {i} (grid cell i, j, k = {ijk} at resolution {res}); the solid may fold there "
+                    f"{t} {i} (grid cell i, j, k = {ijk} at resolution {at}); the solid may fold there "
                     "(run `myosolid validate`)", code="EXPORT_ELEMENT_INVERTED")
             raise MyosolidError(f"solid {name!r}: the mesh volume stays {100 * err:+.2f} % off the exact volume at "
                                 f"{max_cells} cells (need within {100 * tol:.2f} %)", code="EXPORT_VOLUME_UNRESOLVED")
-        res = best[1]
-        mesh, q, err = best[2]
-    info = {"solid": name, "resolution": list(res), "cells": int(sum(len(c) for c in mesh.cells.values())),
-            "u_lines": [float(x) for x in sorted(set(np.round(mesh.grids[0][0], 12))
-                                                - set(np.round(np.arange(res[0] + 1) / res[0], 12)))],
+        _, base, extra, grids, (mesh, q, err) = best
+    meshed = [len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True)]
+    info = {"solid": name, "resolution": meshed, "cells": int(sum(len(c) for c in mesh.cells.values())),
+            "u_lines": [float(x) for x in sorted(set(np.round(_grids(base, per, u_lines)[0], 12))
+                                                - set(np.round(np.arange(base[0] + 1) / base[0], 12)))],
+            "graded_lines": [len(set(np.round(g, 12)) - set(np.round(u, 12)))
+                             for g, u in zip(grids, _grids(base, per, u_lines), strict=True)],
             "exact_volume_mm3": float(exact), "mesh_volume_mm3": float(q.volume), "volume_error": float(err),
-            "min_scaled_jacobian": float(q.min_scaled_jacobian), "refined": res != start}
+            "min_scaled_jacobian": float(q.min_scaled_jacobian),
+            "refined": tuple(base) != start or any(any(x) for x in extra)}
     return mesh, info
 
 
@@ -391,6 +445,9 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
                 tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS):
     """The volumetric mesh an export writes: one body per root solid with compartments as regions, or the
     named ``solids`` as separate bodies (see the module notes). Returns ``(VolumeMesh, MeshSummary)``."""
+    if not (isinstance(tol, (int, float)) and 0 < tol <= MAX_VOLUME_TOLERANCE):
+        raise ParameterError(f"volume tolerance: got {tol!r}; need a fraction in (0, {MAX_VOLUME_TOLERANCE}] "
+                             f"(default {VOLUME_TOLERANCE}: the mesh volume within 0.5 % of the solid's)")
     separate = solids is not None
     ids = list(solids) if separate else roots(muscle)
     for i in ids:

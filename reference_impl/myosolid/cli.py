@@ -422,6 +422,7 @@ _EXPORT_OPTIONS = {
     "--solids": ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "exr", "usd-tetmesh"),
     "--resolution": ("obj", "stl", "ply", "glb", "vtu", "msh", "inp", "feb", "exr", "usd-tetmesh"),
     "--kind": ("vtu", "msh", "inp", "feb"),
+    "--volume-tolerance": ("vtu", "msh", "inp", "feb", "usd-tetmesh"),
     "--mtu-length": ("osim", "mjcf"),
     "--actuators": ("osim", "mjcf"),
     "--into": ("osim",),
@@ -429,7 +430,8 @@ _EXPORT_OPTIONS = {
     "--insertion-body": ("osim",),
 }
 _EXPORT_OPTION_DEFAULTS = {"--solids": ("solids", None), "--resolution": ("resolution", None),
-                           "--kind": ("kind", "hex"), "--mtu-length": ("mtu_length", None),
+                           "--kind": ("kind", "hex"), "--volume-tolerance": ("volume_tolerance", None),
+                           "--mtu-length": ("mtu_length", None),
                            "--actuators": ("actuators", "groups"), "--into": ("into", None),
                            "--origin-body": ("origin_body", "shank"), "--insertion-body": ("insertion_body", "foot")}
 
@@ -443,6 +445,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     The output's suffix must agree with --to."""
     from ._document import load
     from ._export import check_suffix, export
+    from ._volmesh import MAX_VOLUME_TOLERANCE
 
     _existing(args.file)
     _not_an_input(args.output, args.file, getattr(args, "into", None))
@@ -461,6 +464,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
         print("myosolid: error [PARAMETER_INVALID]: --origin-body and --insertion-body name bodies of the model given "
               "with --into", file=sys.stderr)
         return 2
+    vt = args.volume_tolerance
+    if vt is not None and not 0 < vt <= MAX_VOLUME_TOLERANCE:
+        print(f"myosolid: error [PARAMETER_INVALID]: --volume-tolerance {vt!r}: need a fraction in (0, "
+              f"{MAX_VOLUME_TOLERANCE}] (0.02 lets the mesh volume be 2 % off the solid's)", file=sys.stderr)
+        return 2
     solids = None
     if args.solids is not None:
         solids = [s.strip() for s in args.solids.split(",")]
@@ -474,6 +482,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         kw["kind"] = args.kind
     if args.resolution:
         kw["resolution"] = tuple(args.resolution)
+    if args.volume_tolerance is not None:
+        kw["volume_tolerance"] = args.volume_tolerance
     if solids is not None:
         kw["solids"] = solids
     if args.to in ("osim", "mjcf"):
@@ -689,6 +699,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cells (or segments) along u, v, w to start from (volumetric meshes refine until positive "
                         "and within 0.5 %% of the exact volume)")
     p.add_argument("--kind", choices=("hex", "tet"), default="hex", help="volumetric cells (default hex)")
+    p.add_argument("--volume-tolerance", type=float, metavar="FRACTION",
+                   help="volumetric meshes: how far the mesh volume may be from the solid's exact volume (default "
+                        "0.005, at most 0.1); a larger one gives a coarser mesh")
     p.add_argument("--mtu-length", type=float, metavar="M",
                    help="osim, mjcf: muscle-tendon length at the neutral ankle, in metres (default: the belly + "
                         "0.06 m); sets the tendon slack length")
