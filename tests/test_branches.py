@@ -141,6 +141,35 @@ def test_parts_coincide_at_the_common_points(y_rec):
         assert p.fitted.cert.status == "positive"
 
 
+def test_either_origin_gives_the_same_parts(y_mesh, y_rec):
+    """The parts are fitted from one end whichever end is the origin: with the origin at the other end they are the
+    same solids, ``V'(u, v, w) = V(u, 1 - v, 1 - w)``, joined at the same common points."""
+    high = reconstruct_muscle(y_mesh[1], spacing=10.0, n_surface=2000, origin="high", report=False)
+    assert y_rec.report["parameters"]["mirrored"] and not high.report["parameters"]["mirrored"]
+    rng = np.random.default_rng(7)
+    uvw = rng.random((3000, 3))
+    mirror = np.column_stack([uvw[:, 0], (1.0 - uvw[:, 1]) % 1.0, 1.0 - uvw[:, 2]])
+    low_parts, high_parts = {p.id: p for p in y_rec.parts}, {p.id: p for p in high.parts}
+    assert set(low_parts) == set(high_parts) == {"trunk", "branch-1", "branch-2"}
+    for pid, p in low_parts.items():
+        q = high_parts[pid]
+        assert p.fitted.solid.shape == q.fitted.solid.shape
+        assert np.abs(p.fitted.solid.evaluate(uvw) - q.fitted.solid.evaluate(mirror)).max() < 1e-9
+        assert p.cap_w == 1.0 - q.cap_w
+    # w = 0 at the end asked for: the trunk is the low part of this Y
+    z0 = {o: r.parts[0].fitted.solid.evaluate(np.array([[0.0, 0.0, 0.0]]))[0, 2] for o, r in
+          (("low", y_rec), ("high", high))}
+    assert z0["low"] < 10.0 < 60.0 < z0["high"]
+    for a, b in zip(y_rec.links, high.links, strict=True):
+        pa = y_rec.parts[0].fitted.solid.evaluate(a.a_parameters)
+        pb = high.parts[0].fitted.solid.evaluate(b.a_parameters)
+        assert (a.a, a.b) == (b.a, b.b) and len(pa) == len(pb)
+        assert np.abs(np.sort(pa, axis=0) - np.sort(pb, axis=0)).max() < 1e-9      # the same common points
+        # each link's b_parameters are samples of its branch, as the format requires
+        par = {p.id: p.fitted.fit.sample_parameters for p in y_rec.parts}[a.b]
+        assert all(np.any(np.all(par == row, axis=1)) for row in a.b_parameters)
+
+
 def test_the_union_matches_the_mesh(y_mesh, y_rec):
     """Volume against trimesh's exact mesh volume (0.5 %); surface distance both ways within the default
     tolerance (mean 0.1, p95 0.3 mm)."""

@@ -35,7 +35,9 @@ from ._reconstruct import (
     closest_points,
     contour_muscle,
     fit_stack,
+    fit_start,
     lattice_record,
+    mirrored,
     origin_end,
     reconstruct_mesh,
     sample_mesh,
@@ -217,6 +219,32 @@ def _picker(chain: ContourStack, split_h: float, axis: int):
     return pick
 
 
+def _flip(params: FloatArray) -> FloatArray:
+    """Parameters of the same points in a mirrored solid, ``(u, 1 - v, 1 - w)`` (v taken into [0, 1))."""
+    out = np.array(params, dtype=np.float64)
+    out[:, 1] = (1.0 - out[:, 1]) % 1.0
+    out[:, 2] = 1.0 - out[:, 2]
+    return out
+
+
+def _mirrored_parts(parts: list[Part], links: list[CommonPointsLink]):
+    """The parts seen from the other end of the stacks (each :func:`mirrored`): their caps at the split plane
+    and the links follow; a link's ``b_parameters`` are rows of the mirrored branch's sample parameters."""
+    from scipy.spatial import cKDTree
+
+    out = [Part(p.id, p.name, mirrored(p.fitted), 1.0 - p.cap_w) for p in parts]
+    fits = {p.id: p.fitted for p in out}
+    moved = []
+    for k in links:
+        par = fits[k.b].fit.sample_parameters
+        want = _flip(k.b_parameters)
+        d, rows = cKDTree(par, boxsize=[2.0, 1.0, 2.0]).query(want)   # v periodic
+        if d.max() > 1e-9:
+            raise RuntimeError(f"{k.b}: mirrored common points are not its samples ({d.max():.2g} off)")
+        moved.append(CommonPointsLink(k.a, k.b, _flip(k.a_parameters), par[rows].copy()))
+    return out, moved
+
+
 def _ordered(contours, heights, axis, events, end: str) -> ContourStack:
     hs = np.asarray(heights, dtype=np.float64)
     o = np.argsort(hs) if end == "low" else np.argsort(-hs)
@@ -234,10 +262,11 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     tol = check_tolerance(tolerance, None)
     a = branched.trunk.axis
     end, how_origin, anatomical = origin_end(origin, frame, axis)
+    start, how_start = fit_start(frame, axis)       # one fit whichever end is the origin; mirrored after
     split_h = branched.split_height
     say(f"branches: {len(branched.branches)} past {axis} = {split_h:.1f} mm (the trunk holds the "
-        f"{branched.trunk_end} end); orientation: {how_origin} (w = 0)")
-    trunk_stack = _ordered(branched.trunk.contours, branched.trunk.heights, a, branched.events, end)
+        f"{branched.trunk_end} end); orientation: {how_origin} (w = 0); fitted from {how_start}")
+    trunk_stack = _ordered(branched.trunk.contours, branched.trunk.heights, a, branched.events, start)
     trunk_fit = fit_stack(mesh, trunk_stack, tolerance=tolerance, degree=degree, label="trunk: ",
                           say=lambda m: say(f"trunk: {m}"))
     tstack = trunk_fit.stack
@@ -246,11 +275,10 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     pieces = split_contour(split_loop, [b.contours[0] for b in branched.branches], a)
     parts = [Part("trunk", "trunk", trunk_fit, trunk_cap_w)]
     links: list[CommonPointsLink] = []
-    samples = {"trunk": trunk_fit.samples}
     gaps = {}
     for i, (chain, piece) in enumerate(zip(branched.branches, pieces, strict=True), start=1):
         bid = f"branch-{i}"
-        st = _ordered([piece, *chain.contours], [split_h, *chain.heights], a, branched.events, end)
+        st = _ordered([piece, *chain.contours], [split_h, *chain.heights], a, branched.events, start)
         bf = fit_stack(mesh, st, tolerance=tolerance, degree=degree, pick=_picker(chain, split_h, a),
                        label=f"{bid}: ", say=lambda m, bid=bid: say(f"{bid}: {m}"))
         cap_w = 0.0 if bf.stack.heights[0] == split_h else 1.0
@@ -270,7 +298,18 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                                       code="RECONSTRUCT_FOLDED")
         parts.append(Part(bid, f"branch {i}", bf, cap_w))
         links.append(CommonPointsLink("trunk", bid, tp, bp))
-        samples[bid] = smp
+    if start != end:   # the origin at the other end: the same solids, w and v reversed
+        parts, links = _mirrored_parts(parts, links)
+        say(f"orientation: the parts mirrored (w and v reversed) so that w = 0 is at the {end} end")
+    trunk_fit = parts[0].fitted
+    for k in links:
+        b = next(p.fitted.solid for p in parts if p.id == k.b)
+        gaps[k.b] = float(np.linalg.norm(trunk_fit.solid.evaluate(k.a_parameters) - b.evaluate(k.b_parameters),
+                                         axis=1).max())
+        if gaps[k.b] > LINK_GAP_MM:
+            raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {gaps[k.b]:.2g} mm at the common "
+                                      f"points (over {LINK_GAP_MM:g} mm)", code="RECONSTRUCT_FOLDED")
+    samples = {p.id: p.fitted.samples for p in parts}
     union: dict = {}
     if report:
         say(f"report: measuring the {len(parts)} parts against the mesh ({n_surface} points on each surface)")
@@ -291,6 +330,7 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                      "parameters": {"spacing_mm": float(spacing), "axis": axis, "shape": list(f.solid.shape),
                                     "degree": list(f.solid.degree), "multi_loop": "branch", "radial": f.cvsf.radial,
                                     "origin_end": end, "origin_decided": how_origin,
+                                    "fit_start": start, "mirrored": start != end,
                                     "lattice": lattice_record(f.choice, tol, f.solid, f.tries)
                                     if f.choice is not None else {},
                                     **({"untangled_sections": f.untangled} if f.untangled else {})},
@@ -304,7 +344,8 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                                         "tolerance": union["tolerance"]}
     rep = {"generator": f"myosolid {__version__}",
            "parameters": {"spacing_mm": float(spacing), "axis": axis, "degree": list(degree), "multi_loop": "branch",
-                          "tolerance_mm": tol, "origin_end": end, "origin_decided": how_origin},
+                          "tolerance_mm": tol, "origin_end": end, "origin_decided": how_origin,
+                          "fit_start": start, "mirrored": start != end},
            "branches": len(parts) - 1, "split_height_mm": split_h,
            "trunk_end": branched.trunk_end, "multi_loop_events": branched.events,
            "link_gaps_mm": gaps, "parts": per, **union,
