@@ -226,7 +226,19 @@ class TestGradedMesh:
         assert u[0] == v[0] == w[0] == 0.0 and u[-1] == v[-1] == w[-1] == 1.0
         assert np.all(np.diff(u) > 0) and np.all(np.diff(v) > 0) and np.all(np.diff(w) > 0)
         assert np.ptp(np.diff(u)) > 1e-6 and np.ptp(np.diff(v)) > 1e-6        # not uniform: graded
-        assert any("refined" in line for line in res.summary)
+        assert any(f"graded: {', '.join(map(str, body['graded_lines']))} grid lines" in line for line in res.summary)
+        worst = [line for line in res.summary if line.startswith("warning: the worst element")]
+        assert len(worst) == 1 and "(u, v, w) = (" in worst[0] and "--kind hex" not in worst[0]   # it is hex
+
+    def test_its_tetrahedra_are_refused_as_its_readme_says(self, muscles, tmp_path):
+        """The six-way split of its sheared tip cells inverts within the cell budget: refused, pointing to the
+        hexahedra, nothing written; this fails once tetrahedra work, so that the README is corrected."""
+        with pytest.raises(ms.MyosolidError, match=r"--kind hex") as info:
+            E.export_volume(muscles["bodyparts3d-right-soleus"], tmp_path / "t.vtu", kind="tet")
+        assert info.value.code == "EXPORT_ELEMENT_INVERTED"
+        assert list(tmp_path.iterdir()) == []
+        readme = (ROOT / "muscles" / "bodyparts3d-right-soleus" / "README.md").read_text()
+        assert "**Not yet: tetrahedra**" in readme
 
     def test_a_coarser_tolerance_gives_a_lighter_mesh(self, muscles, msh):
         m = muscles["bodyparts3d-right-soleus"]
@@ -243,6 +255,13 @@ class TestGradedMesh:
         from myosolid._volmesh import _bisected
         assert np.allclose(_bisected(np.array([0, 0.25, 0.5, 1.0]), [0, 2, 2], False), [0, 0.125, 0.25, 0.5, 0.75, 1])
         assert np.allclose(_bisected(np.array([0, 0.5]), [1], True), [0, 0.5, 0.75])   # periodic: wraps to 1
+
+    def test_any_real_number_is_a_tolerance_and_options_of_other_formats_are_refused(self, nested, tmp_path):
+        vm, summary = muscle_mesh(nested, tol=np.float32(0.02))
+        assert element_quality(vm.points, vm.cells, "gmsh").positive
+        with pytest.raises(ms.ParameterError, match=r"^volume_tolerance: does not apply to glb") as info:
+            E.export(nested, "glb", tmp_path / "m.glb", volume_tolerance=0.02)
+        assert info.value.code == "PARAMETER_INVALID" and list(tmp_path.iterdir()) == []
 
     @pytest.mark.parametrize("tol", [0.0, -0.01, 0.2, float("nan"), True])
     def test_a_volume_tolerance_out_of_range_is_refused_before_work(self, nested, tol):

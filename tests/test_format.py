@@ -488,6 +488,23 @@ class TestValidatorRobustness:
         solids = doc.get("solids")
         assert len(certificates) <= (len(solids) if isinstance(solids, list) else 0)
         assert all(nodes <= V.CERTIFY_BUDGET and depth <= self.DEPTH for nodes, depth in certificates), certificates
+        assert sum(nodes for nodes, _ in certificates) <= V.CERTIFY_DOCUMENT_BUDGET
+
+    def test_the_document_budget_is_twice_a_solids(self, tmp_path):
+        """Three solids of N certificate nodes under auto:N: two are proven, the third is sampled and says why."""
+        base = ms.cylinder(10.0, 40.0)
+        solids = {f"s{i}": ms.SolidRecord(f"s{i}", base.with_control_points(base.control_points + [30.0 * i, 0, 0]))
+                  for i in range(3)}
+        path = ms.save(ms.Muscle(solids=solids), tmp_path / "three.myosolid.json")
+        nodes = int(np.prod([b.n_spans * 3 * b.degree for b in base.bases]))
+        rep = ms.validate_file(path, certify=f"auto:{nodes}")
+        got = [(i.code, i.pointer) for i in rep.issues if i.code.startswith("JACOBIAN")]
+        assert got == [("JACOBIAN_NOT_CERTIFIED", "/solids/2/control_points")]
+        assert f"0 left of the document's {2 * nodes}" in rep.issues[[i.code for i in rep.issues].index(
+            "JACOBIAN_NOT_CERTIFIED")].message
+        # with room for all three, none is sampled
+        assert not [i for i in ms.validate_file(path, certify=f"auto:{2 * nodes}").issues
+                    if i.code.startswith("JACOBIAN")]
 
     @settings(max_examples=60, deadline=None)
     @given(raw=st.binary(max_size=200))

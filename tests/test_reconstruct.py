@@ -674,6 +674,10 @@ class TestRealData:
         assert m_solid <= m_loft and p_solid <= p_loft
         assert abs(m_solid - d["mean_mm"]) <= 0.1 * d["mean_mm"] + 0.005   # the report agrees with trimesh
         assert rep["sample_residual_relative"] <= 1e-9
+        # the default validation proves det J > 0 of what the default reconstruction writes (within its budget)
+        from myosolid import _validate as V
+        nodes = int(np.prod([b.n_spans * 3 * b.degree for b in rec.solid.bases]))
+        assert nodes <= V.CERTIFY_BUDGET, nodes
         # the volume goal against the source file read here, not against the report's (or the fit's) own mesh
         mesh_mm3 = _source_mesh_volume(MESHES[name])
         assert abs(rec.solid.volume() / mesh_mm3 - 1.0) <= 0.01

@@ -119,7 +119,7 @@ _ENTRIES = [
          "jacobian"),
     Code("JACOBIAN_NOT_CERTIFIED", "semantic", "info",
          "det J was sampled at {samples} points (smallest {value:.3g} of the mean), not certified: the lattice "
-         "needs {nodes} certificate nodes, over the budget of {budget}; validate with --certify to prove it",
+         "needs {nodes} certificate nodes, over the budget ({budget}); validate with --certify all to prove it",
          "jacobian"),
     Code("INTERNAL_CHECK_ERROR", "semantic", "error", "a check could not run: {reason}", "reports"),
     Code("FIBRE_GROUP_UNKNOWN", "semantic", "warning",

@@ -117,6 +117,7 @@ class ElementQuality:
     min_scaled_jacobian: float          # det J / (|J_1| |J_2| |J_3|), minimum over corners and integration points
     volume: float                       # sum of w det J over the integration points
     nonpositive: dict = field(default_factory=dict)   # cell type -> indices of the cells with a non-positive det J
+    worst: tuple | None = None          # (cell type, index) of the cell with the smallest scaled Jacobian
 
     @property
     def positive(self) -> bool:
@@ -130,6 +131,7 @@ def element_quality(points: np.ndarray, cells: dict, fmt: str) -> ElementQuality
     min_det = min_sj = np.inf
     vol = 0.0
     which = {}
+    worst_cell = None
     for t, c in cells.items():
         c = np.asarray(c)
         if not len(c):
@@ -148,6 +150,9 @@ def element_quality(points: np.ndarray, cells: dict, fmt: str) -> ElementQuality
         which[t] = b
         n += len(c)
         min_det = min(min_det, float(worst.min()))
-        min_sj = min(min_sj, float(sj.min()))
+        per_cell = sj.min(axis=1)
+        if float(per_cell.min()) < min_sj:
+            min_sj = float(per_cell.min())
+            worst_cell = (t, int(np.argmin(per_cell)))
         vol += float(np.einsum("mq,q->", np.linalg.det(Jg), wts))
-    return ElementQuality(n, bad, first, float(min_det), float(min_sj), vol, which)
+    return ElementQuality(n, bad, first, float(min_det), float(min_sj), vol, which, worst_cell)

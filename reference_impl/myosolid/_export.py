@@ -25,7 +25,9 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -289,12 +291,16 @@ def _summary_lines(summary: MeshSummary, vm: VolumeMesh, fmt: str = "") -> list[
                      "warning: linked parts (one body) are written as separate meshes whose joined caps lie in one "
                      "plane but are not tied in this format (the node sets link<i>_a and link<i>_b are in the "
                      "sidecar); the Abaqus / CalculiX export (.inp) ties them")
-    worst = min(b["min_scaled_jacobian"] for b in summary.bodies)
+    b = min(summary.bodies, key=lambda b: b["min_scaled_jacobian"])
+    worst = b["min_scaled_jacobian"]
     if worst < POOR_SCALED_JACOBIAN:
-        lines.append(f"warning: the worst element has a scaled Jacobian of {worst:.2g} (positive, but poorly shaped: "
-                     "thin wedges around the axis, the slivers of a tetrahedral split, or cells where the solid "
-                     "itself is thin and slanted, as at a tapering tip; hexahedra are the better choice for "
-                     "analysis)")
+        where = (f" in body {b['solid']}, at (u, v, w) = ({', '.join(f'{x:.3g}' for x in b['worst_at_uvw'])}),"
+                 if b.get("worst_at_uvw") else "")
+        tets = "tetra" in vm.cells
+        lines.append(f"warning: the worst element{where} has a scaled Jacobian of {worst:.2g}: positive, but poorly "
+                     "shaped (a thin wedge at the axis, a cell where the solid itself is thin and sheared, as at a "
+                     "tapering tip" + (", or a sliver of the tetrahedral split; hexahedra (--kind hex) are better "
+                                       "shaped)" if tets else "); check that your solver accepts such elements"))
     if summary.separate_bodies and len(vm.bodies) > 1:
         lines.append("separate bodies, as asked: " + ", ".join(vm.bodies) + " (they may overlap)")
     return lines
@@ -704,16 +710,23 @@ def export_usd_tetmesh(muscle: Muscle, path, *, resolution=DEFAULT_RESOLUTION, s
 # -------------------------------------------------------------------- dispatch
 def export(muscle: Muscle, fmt: str, path, **kw) -> ExportResult:
     """Write ``muscle`` as format ``fmt`` (see :data:`EXPORT_FORMATS`) to ``path``, whose suffix must agree."""
+    import inspect
+
     check_suffix(fmt, path)
-    if fmt in ("obj", "stl", "ply", "glb"):
-        return export_boundary(muscle, path, **kw)
-    if fmt in ("vtu", "msh", "inp"):
-        return export_volume(muscle, path, **kw)
+    writers: dict[str, Callable[..., object]] = {
+        "obj": export_boundary, "stl": export_boundary, "ply": export_boundary, "glb": export_boundary,
+        "vtu": export_volume, "msh": export_volume, "inp": export_volume, "usd": export_usd,
+        "osim": export_opensim, "mjcf": export_mujoco, "feb": export_febio, "exr": export_exr,
+        "usd-tetmesh": export_usd_tetmesh}
+    writer = writers[fmt]
+    takes = inspect.signature(writer).parameters
+    wrong = sorted(k for k in kw if k not in takes)
+    if wrong:     # before any work, not a bare TypeError from the writer
+        raise ParameterError(f"{', '.join(wrong)}: does not apply to {fmt} exports (they take "
+                             f"{', '.join(k for k in takes if k not in ('muscle', 'path')) or 'no options'})")
     if fmt == "usd":
         register()
         out = Path(export_usd(muscle, path, **kw))
         return ExportResult(out, [f"wrote {out.name}: the muscle's solids as a Myosolid USD stage (lossless)"],
                             {"solids": list(muscle.solids)})
-    if fmt in ("osim", "mjcf"):
-        return (export_opensim if fmt == "osim" else export_mujoco)(muscle, path, **kw)
-    return {"feb": export_febio, "exr": export_exr, "usd-tetmesh": export_usd_tetmesh}[fmt](muscle, path, **kw)
+    return cast(ExportResult, writer(muscle, path, **kw))

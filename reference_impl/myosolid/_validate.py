@@ -30,7 +30,7 @@ from ._tolerances import DEFAULT_TOLERANCES
 from ._versions import FORMAT_VERSION, SUPPORTED_EXTENSIONS, migrate, parse_version
 
 __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_document", "schema_path",
-           "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "register_document_check"]
+           "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "CERTIFY_DOCUMENT_BUDGET", "register_document_check"]
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
 
@@ -53,7 +53,8 @@ LIMITS: _Limits = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_0
                    "number_digits": 400, "list_items": 100_000, "list_containers": 1_000, "solids": 256,
                    "values": 3_000_000, "coordinate_mm": 1e9}
 SAMPLE_RESIDUAL_RELATIVE = 1e-6   # of the control lattice's bounding-box diagonal (spec #samples)
-CERTIFY_BUDGET = 2_000_000  # det J nodes the default validation may spend per solid
+CERTIFY_BUDGET = 6_000_000  # det J nodes the default validation may spend per solid
+CERTIFY_DOCUMENT_BUDGET = 2 * CERTIFY_BUDGET   # and on all the solids of one document together
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
     "MIT", "BSD-3-Clause", "Apache-2.0", "ODbL-1.0", "PDDL-1.0", "LicenseRef-proprietary",
@@ -590,7 +591,7 @@ def _array_ok(arr: dict, ptr: str, col: Collector, need_ndim: int | None = None,
     return out.reshape(shape)
 
 
-def _check_solid(i: int, s: dict, col: Collector, certify: str):
+def _check_solid(i: int, s: dict, col: Collector, certify: str, spent: list[int]):
     ptr = f"/solids/{i}"
     cp = _array_ok(s["control_points"], f"{ptr}/control_points", col, 4, 3)
     if cp is not None and not _coordinates_ok(cp, f"{ptr}/control_points", col):
@@ -629,7 +630,7 @@ def _check_solid(i: int, s: dict, col: Collector, certify: str):
             return None
     solid = BSplineSolid.from_bases(bases, cp, topo)
     _check_samples(ptr, s, solid, col)
-    _check_jacobian(ptr, solid, col, certify)
+    _check_jacobian(ptr, solid, col, certify, spent)
     group = (s.get("fibres") or {}).get("group")
     if group is not None and group not in KNOWN_FIBRE_GROUPS:
         col.add("FIBRE_GROUP_UNKNOWN", f"{ptr}/fibres/group", group=group, known=", ".join(KNOWN_FIBRE_GROUPS))
@@ -682,12 +683,15 @@ def _check_samples(ptr: str, s: dict, solid, col: Collector) -> None:
             col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=relative)
 
 
-def _check_jacobian(ptr: str, solid, col: Collector, certify: str) -> None:
+def _check_jacobian(ptr: str, solid, col: Collector, certify: str, spent: list[int]) -> None:
+    """Certify det J within the budget (per solid, and per document: ``spent`` holds the nodes used so far)."""
     nodes = int(np.prod([b.n_spans * 3 * b.degree for b in solid.bases]))
     budget = CERTIFY_BUDGET
     if certify.startswith("auto:"):
         certify, budget = "auto", int(certify[5:])
-    if certify == "all" or (certify == "auto" and nodes <= budget):
+    left = 2 * budget - spent[0]          # the document's budget is twice a solid's
+    if certify == "all" or (certify == "auto" and nodes <= min(budget, left)):
+        spent[0] += nodes
         cert = solid.jacobian_certificate()
         where = [round(x, 6) for x in cert.where]
         if cert.status == "negative":
@@ -714,7 +718,8 @@ def _check_jacobian(ptr: str, solid, col: Collector, certify: str) -> None:
         col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=float(rel[idx]), where=where)
     else:
         col.add("JACOBIAN_NOT_CERTIFIED", f"{ptr}/control_points", samples=int(rel.size), value=float(rel[idx]),
-                nodes=nodes, budget=budget)
+                nodes=nodes, budget=f"{budget} per solid" if nodes > budget else
+                f"{max(left, 0)} left of the document's {2 * budget}")
 
 
 LINK_GAP_LIMIT_MM = 1e-6   # common points must coincide this closely (#links); writers reach rounding
@@ -847,6 +852,7 @@ def _check_nesting(doc: dict, shapes: dict, solids: dict, col: Collector) -> Non
 
 def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
     solids: dict = {}
+    spent = [0]                           # certificate nodes used on this document
     shapes: dict = {}
     first_index: dict[str, int] = {}
     for i, s in enumerate(doc.get("solids", [])):
@@ -864,7 +870,7 @@ def _check_semantics(doc: dict, col: Collector, certify: str) -> dict:
         lattice = cp_shape[:3] if len(cp_shape) == 4 else None
         shapes[sid] = (lattice, s["topology"])
         try:
-            solid = _check_solid(i, s, col, certify)
+            solid = _check_solid(i, s, col, certify, spent)
         except Exception as exc:  # never raise on a document
             col.add("INTERNAL_CHECK_ERROR", f"/solids/{i}", reason=f"{type(exc).__name__}: {exc}")
             solid = None
@@ -992,8 +998,9 @@ def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issu
                   return_document: bool = False):
     """Validate a document file. Never raises on bad input: an unreadable file is a FILE_UNREADABLE issue.
 
-    ``certify`` is ``"auto"`` (prove det J > 0 within the default budget of 2,000,000 certificate nodes
-    per solid, sample beyond it), ``"auto:N"`` (a budget of N nodes), ``"all"`` or ``"none"``.
+    ``certify`` is ``"auto"`` (prove det J > 0 within the default budget of 6,000,000 certificate nodes
+    per solid and twice that per document, sample beyond it), ``"auto:N"`` (a budget of N nodes per solid,
+    2N per document), ``"all"`` or ``"none"``.
     """
     p = Path(path)
     try:

@@ -27,12 +27,13 @@ Cell data: ``fiber`` (unit), ``cross_fiber`` (unit, orthogonal to the fibre),
 ``solid_id`` is the region's solid), ``body`` (index in ``bodies``) and
 ``grid_cell``. Point data: ``uvw`` and ``fiber`` (of the body). Node sets
 ``origin`` (w = 0) and ``insertion`` (w = 1), and ``<body>_origin``,
-``<body>_insertion``. Cells are ordered body by body, then k, j, i (w slowest).
+``<body>_insertion``. Cells are grouped by type, then ordered body by body, then k, j, i (w slowest).
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -107,8 +108,9 @@ class VolumeMesh:
 class MeshSummary:
     """What an export's mesh is: per body its resolution, volume error and worst element."""
 
-    bodies: list                      # dicts: solid, resolution, cells, exact_volume_mm3, mesh_volume_mm3,
-    #                                   volume_error, min_scaled_jacobian, refined
+    bodies: list                      # dicts: solid, resolution (cells meshed along u, v, w), start_resolution,
+    #                                   cells, graded_lines, exact_volume_mm3, mesh_volume_mm3, volume_error,
+    #                                   min_scaled_jacobian, worst_at_uvw, refined
     regions: dict                     # fibre group -> number of cells
     separate_bodies: bool             # True when solids were asked for by name (they may overlap)
 
@@ -118,8 +120,15 @@ class MeshSummary:
     def lines(self) -> list[str]:
         out = []
         for b in self.bodies:
+            how = ""
+            if b["refined"]:
+                how = f" (refined from {'x'.join(map(str, b['start_resolution']))}"
+                if any(b["graded_lines"]):
+                    how += (f"; graded: {', '.join(map(str, b['graded_lines']))} grid lines bisected in along u, v, "
+                            "w where elements inverted")
+                how += ")"
             out.append(f"body {b['solid']}: {b['cells']} cells at {'x'.join(map(str, b['resolution']))}"
-                       f"{' (refined)' if b['refined'] else ''}, volume {b['mesh_volume_mm3']:.1f} mm^3 "
+                       f"{how}, volume {b['mesh_volume_mm3']:.1f} mm^3 "
                        f"({100 * b['volume_error']:+.2f} % of exact), min scaled Jacobian "
                        f"{b['min_scaled_jacobian']:.3f}")
         if self.regions:
@@ -344,10 +353,13 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
                 t, i = q.first_nonpositive
                 g = mesh.cell_data["grid_cell"][t][i]
                 ijk = tuple(int(x) for x in grid_index(mesh, int(g)))
+                why = ("the six-way split of a strongly sheared cell inverts before the cell itself does, so the "
+                       "hexahedral mesh (--kind hex) may be positive; if it is not either, the solid may fold there "
+                       "(run `myosolid validate`)" if kind == "tet" else
+                       "the solid may fold there (run `myosolid validate`)")
                 raise MyosolidError(
                     f"solid {name!r}: {q.n_nonpositive} elements stay inverted at {max_cells} cells; the first is "
-                    f"{t} {i} (grid cell i, j, k = {ijk} at resolution {at}); the solid may fold there "
-                    "(run `myosolid validate`)", code="EXPORT_ELEMENT_INVERTED")
+                    f"{t} {i} (grid cell i, j, k = {ijk} at resolution {at}); {why}", code="EXPORT_ELEMENT_INVERTED")
             raise MyosolidError(f"solid {name!r}: the mesh volume stays {100 * err:+.2f} % off the exact volume at "
                                 f"{max_cells} cells (need within {100 * tol:.2f} %)", code="EXPORT_VOLUME_UNRESOLVED")
         _, base, extra, grids, (mesh, q, err) = best
@@ -359,6 +371,10 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
                              for g, u in zip(grids, _grids(base, per, u_lines), strict=True)],
             "exact_volume_mm3": float(exact), "mesh_volume_mm3": float(q.volume), "volume_error": float(err),
             "min_scaled_jacobian": float(q.min_scaled_jacobian),
+            "worst_at_uvw": [round(float(x), 4) for x in
+                             cell_centres(mesh, [int(mesh.cell_data["grid_cell"][q.worst[0]][q.worst[1]])])[0]]
+            if q.worst else None,
+            "start_resolution": list(start),
             "refined": tuple(base) != start or any(any(x) for x in extra)}
     return mesh, info
 
@@ -445,9 +461,10 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
                 tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS):
     """The volumetric mesh an export writes: one body per root solid with compartments as regions, or the
     named ``solids`` as separate bodies (see the module notes). Returns ``(VolumeMesh, MeshSummary)``."""
-    if not (isinstance(tol, (int, float)) and 0 < tol <= MAX_VOLUME_TOLERANCE):
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not 0 < float(tol) <= MAX_VOLUME_TOLERANCE:
         raise ParameterError(f"volume tolerance: got {tol!r}; need a fraction in (0, {MAX_VOLUME_TOLERANCE}] "
                              f"(default {VOLUME_TOLERANCE}: the mesh volume within 0.5 % of the solid's)")
+    tol = float(tol)
     separate = solids is not None
     ids = list(solids) if separate else roots(muscle)
     for i in ids:

@@ -618,8 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="report format (default: text)")
     p.add_argument("--strict", action="store_true", help="apply the strict profile and fail on warnings")
     p.add_argument("--certify", type=_certify_mode, default="auto", metavar="{auto,all,none,auto:N}",
-                   help="det J certificate: within the default work budget of 2,000,000 nodes per solid (auto), "
-                        "within N nodes (auto:N), always (all) or never (none)")
+                   help="det J certificate: within the default work budget of 6,000,000 nodes per solid and "
+                        "12,000,000 per document (auto), within N per solid and 2N per document (auto:N), always "
+                        "(all) or never (none)")
     p.add_argument("--max-issues", type=int, default=100, help="most issues listed per file (counts stay exact)")
     p.add_argument("-o", "--output", help="write the report to this file (a text summary still goes to stdout)")
     p.set_defaults(func=_cmd_validate)
@@ -696,8 +697,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solids", metavar="ID,...", help="export these solids as separate bodies instead of the whole "
                    "muscle (meshes, FE, EXR, usd-tetmesh)")
     p.add_argument("--resolution", type=int, nargs=3, metavar=("RU", "RV", "RW"),
-                   help="cells (or segments) along u, v, w to start from (volumetric meshes refine until positive "
-                        "and within 0.5 %% of the exact volume)")
+                   help="cells (or segments) along u, v, w to start from (volumetric meshes refine, grading the grid "
+                        "where elements invert, until positive and within --volume-tolerance of the exact volume)")
     p.add_argument("--kind", choices=("hex", "tet"), default="hex", help="volumetric cells (default hex)")
     p.add_argument("--volume-tolerance", type=float, metavar="FRACTION",
                    help="volumetric meshes: how far the mesh volume may be from the solid's exact volume (default "
