@@ -490,6 +490,19 @@ class TestValidatorRobustness:
         assert all(nodes <= V.CERTIFY_BUDGET and depth <= self.DEPTH for nodes, depth in certificates), certificates
         assert sum(nodes for nodes, _ in certificates) <= V.CERTIFY_DOCUMENT_BUDGET
 
+    @pytest.mark.parametrize("mode", ["bogus", "auto:abc", "auto:", "auto:-5", "auto:\u00b2", "auto:1e6", None])
+    def test_a_bad_certify_mode_is_refused_before_work(self, mode, tmp_path, capsys):
+        path = CORPUS / "valid" / "nested.myosolid.json"
+        for call in (lambda: ms.validate_file(path, certify=mode), lambda: V.validate_bytes(b"{}", certify=mode),
+                     lambda: V.validate_document({}, certify=mode)):
+            with pytest.raises(ms.ParameterError, match=r"^certify\b") as info:
+                call()
+            assert info.value.code == "PARAMETER_INVALID"
+        if mode is not None:
+            with pytest.raises(SystemExit) as exit_info:
+                main(["validate", str(path), "--certify", mode])
+            assert exit_info.value.code == 2 and "need auto, all, none or auto:N" in capsys.readouterr().err
+
     def test_the_document_budget_is_twice_a_solids(self, tmp_path):
         """Three solids of N certificate nodes under auto:N: two are proven, the third is sampled and says why."""
         base = ms.cylinder(10.0, 40.0)
@@ -500,8 +513,9 @@ class TestValidatorRobustness:
         rep = ms.validate_file(path, certify=f"auto:{nodes}")
         got = [(i.code, i.pointer) for i in rep.issues if i.code.startswith("JACOBIAN")]
         assert got == [("JACOBIAN_NOT_CERTIFIED", "/solids/2/control_points")]
-        assert f"0 left of the document's {2 * nodes}" in rep.issues[[i.code for i in rep.issues].index(
+        assert f"0 left of the document's {2 * nodes:,}" in rep.issues[[i.code for i in rep.issues].index(
             "JACOBIAN_NOT_CERTIFIED")].message
+        assert V.CERTIFY_DOCUMENT_BUDGET == V.DOCUMENT_BUDGET_SOLIDS * V.CERTIFY_BUDGET
         # with room for all three, none is sampled
         assert not [i for i in ms.validate_file(path, certify=f"auto:{2 * nodes}").issues
                     if i.code.startswith("JACOBIAN")]

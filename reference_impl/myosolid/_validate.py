@@ -24,13 +24,14 @@ import numpy as np
 
 from ._basis import BSplineBasis
 from ._codes import CODES, SEVERITIES
-from ._errors import KnotError, MyosolidError
+from ._errors import KnotError, MyosolidError, ParameterError
 from ._solid import TOPOLOGY_PERIODIC, BSplineSolid, axis_spread, lattice_mismatch, sample_residual
 from ._tolerances import DEFAULT_TOLERANCES
 from ._versions import FORMAT_VERSION, SUPPORTED_EXTENSIONS, migrate, parse_version
 
 __all__ = ["Issue", "Report", "validate_bytes", "validate_file", "validate_document", "schema_path",
-           "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "CERTIFY_DOCUMENT_BUDGET", "register_document_check"]
+           "KNOWN_FIBRE_GROUPS", "LIMITS", "CERTIFY_BUDGET", "CERTIFY_DOCUMENT_BUDGET", "certify_mode",
+           "register_document_check"]
 
 KNOWN_FIBRE_GROUPS = ("whole", "aponeurosis", "marginal", "posterior", "anterior")
 
@@ -54,7 +55,8 @@ LIMITS: _Limits = {"document_bytes": 256 * 1024 * 1024, "array_values": 50_000_0
                    "values": 3_000_000, "coordinate_mm": 1e9}
 SAMPLE_RESIDUAL_RELATIVE = 1e-6   # of the control lattice's bounding-box diagonal (spec #samples)
 CERTIFY_BUDGET = 6_000_000  # det J nodes the default validation may spend per solid
-CERTIFY_DOCUMENT_BUDGET = 2 * CERTIFY_BUDGET   # and on all the solids of one document together
+DOCUMENT_BUDGET_SOLIDS = 2  # and on all the solids of one document together, in solids' budgets
+CERTIFY_DOCUMENT_BUDGET = DOCUMENT_BUDGET_SOLIDS * CERTIFY_BUDGET
 SPDX_KNOWN = {
     "CC-BY-4.0", "CC-BY-SA-4.0", "CC-BY-SA-2.1-JP", "CC0-1.0", "CC-BY-3.0", "CC-BY-SA-3.0", "CC-BY-NC-4.0",
     "MIT", "BSD-3-Clause", "Apache-2.0", "ODbL-1.0", "PDDL-1.0", "LicenseRef-proprietary",
@@ -683,13 +685,24 @@ def _check_samples(ptr: str, s: dict, solid, col: Collector) -> None:
             col.add("SAMPLE_RESIDUAL", f"{ptr}/samples/points", residual=res, relative=relative)
 
 
+def certify_mode(mode) -> tuple[str, int]:
+    """``(how, nodes a solid)`` of a ``certify`` argument: ``auto`` (the default budget), ``auto:N`` (N nodes a
+    solid, a whole number in ASCII digits; ``auto:0`` samples every solid), ``all`` or ``none``; a document may spend
+    ``DOCUMENT_BUDGET_SOLIDS`` solids' budgets. Raises ``ParameterError`` (before any work) for anything else."""
+    if mode in ("auto", "all", "none"):
+        return mode, CERTIFY_BUDGET
+    if isinstance(mode, str) and mode.startswith("auto:"):
+        n = mode[5:]
+        if n.isascii() and n.isdigit():
+            return "auto", int(n)
+    raise ParameterError(f"certify: got {mode!r}; need auto, all, none or auto:N (N a whole number of nodes)")
+
+
 def _check_jacobian(ptr: str, solid, col: Collector, certify: str, spent: list[int]) -> None:
     """Certify det J within the budget (per solid, and per document: ``spent`` holds the nodes used so far)."""
     nodes = int(np.prod([b.n_spans * 3 * b.degree for b in solid.bases]))
-    budget = CERTIFY_BUDGET
-    if certify.startswith("auto:"):
-        certify, budget = "auto", int(certify[5:])
-    left = 2 * budget - spent[0]          # the document's budget is twice a solid's
+    certify, budget = certify_mode(certify)
+    left = DOCUMENT_BUDGET_SOLIDS * budget - spent[0]
     if certify == "all" or (certify == "auto" and nodes <= min(budget, left)):
         spent[0] += nodes
         cert = solid.jacobian_certificate()
@@ -718,8 +731,9 @@ def _check_jacobian(ptr: str, solid, col: Collector, certify: str, spent: list[i
         col.add("JACOBIAN_FOLDED", f"{ptr}/control_points", value=float(rel[idx]), where=where)
     else:
         col.add("JACOBIAN_NOT_CERTIFIED", f"{ptr}/control_points", samples=int(rel.size), value=float(rel[idx]),
-                nodes=nodes, budget=f"{budget} per solid" if nodes > budget else
-                f"{max(left, 0)} left of the document's {2 * budget}")
+                nodes=nodes, budget=f"{budget:,} a solid" if nodes > budget else
+                f"{max(left, 0):,} left of the document's {DOCUMENT_BUDGET_SOLIDS * budget:,}, after the solids "
+                "certified before it")
 
 
 LINK_GAP_LIMIT_MM = 1e-6   # common points must coincide this closely (#links); writers reach rounding
@@ -939,6 +953,7 @@ def validate_document(doc, *, path: str = "<document>", strict: bool = False, ce
     """Validate a parsed document (a dict, as ``json.load`` gives). Returns a :class:`Report`; with
     ``return_document``, ``(report, migrated document or None)`` (None when the report has an error), like
     :func:`validate_bytes` and :func:`validate_file`."""
+    certify_mode(certify)
     report, migrated = _validate_parsed(doc, Collector(), path=path, strict=strict, certify=certify,
                                         max_issues=max_issues)
     return (report, migrated) if return_document else report
@@ -985,6 +1000,7 @@ def _schema_blocks(col: Collector, *, nesting: bool = False) -> bool:
 def validate_bytes(data: bytes, *, path: str = "<bytes>", strict: bool = False, certify: str = "auto",
                    max_issues: int = 100, return_document: bool = False):
     """Validate raw bytes of a document. Returns a :class:`Report` (and the migrated document if asked)."""
+    certify_mode(certify)
     col = Collector()
     doc = parse_bytes(data, col)
     if doc is None:
@@ -1002,6 +1018,7 @@ def validate_file(path, *, strict: bool = False, certify: str = "auto", max_issu
     per solid and twice that per document, sample beyond it), ``"auto:N"`` (a budget of N nodes per solid,
     2N per document), ``"all"`` or ``"none"``.
     """
+    certify_mode(certify)
     p = Path(path)
     try:
         if p.exists() and not p.is_file():

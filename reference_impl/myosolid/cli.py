@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import MyosolidError
+from ._errors import MyosolidError, ParameterError
 
 __all__ = ["main", "build_parser"]
 
@@ -139,9 +139,13 @@ def _document_paths(paths: list[str]) -> list[Path]:
 
 
 def _certify_mode(text: str) -> str:
-    if text in ("auto", "all", "none") or (text.startswith("auto:") and text[5:].isdigit()):
-        return text
-    raise argparse.ArgumentTypeError(f"got {text!r}; need auto, all, none or auto:N (N a whole number)")
+    from ._validate import certify_mode
+
+    try:
+        certify_mode(text)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[1]) from None
+    return text
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
