@@ -263,6 +263,14 @@ class TestGradedMesh:
             E.export(nested, "glb", tmp_path / "m.glb", volume_tolerance=0.02)
         assert info.value.code == "PARAMETER_INVALID" and list(tmp_path.iterdir()) == []
 
+    @pytest.mark.parametrize("u", [[0.0, 0.6, 0.4, 1.0], [0.1, 0.5, 1.0], [0.0, 0.5, 0.9], [0.0, 0.5, 1.5]])
+    def test_grids_must_increase_from_0_to_1(self, nested, u):
+        whole = nested["whole"]
+        v = np.arange(6) / 6 if whole.periodic[1] else np.linspace(0, 1, 4)
+        assert volume_mesh(whole, grids=[[0.0, 0.5, 1.0], v, [0.0, 0.5, 1.0]]).cells    # a valid grid meshes
+        with pytest.raises(ms.ParameterError, match=r"^grids: the nodes along u\b"):
+            volume_mesh(whole, grids=[u, v, [0.0, 0.5, 1.0]])
+
     @pytest.mark.parametrize("tol", [0.0, -0.01, 0.2, float("nan"), True])
     def test_a_volume_tolerance_out_of_range_is_refused_before_work(self, nested, tol):
         with pytest.raises(ms.ParameterError, match=r"^volume tolerance\b") as info:

@@ -301,14 +301,14 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     if start != end:   # the origin at the other end: the same solids, w and v reversed
         parts, links = _mirrored_parts(parts, links)
         say(f"orientation: the parts mirrored (w and v reversed) so that w = 0 is at the {end} end")
-    trunk_fit = parts[0].fitted
-    for k in links:
-        b = next(p.fitted.solid for p in parts if p.id == k.b)
-        gaps[k.b] = float(np.linalg.norm(trunk_fit.solid.evaluate(k.a_parameters) - b.evaluate(k.b_parameters),
-                                         axis=1).max())
-        if gaps[k.b] > LINK_GAP_MM:
-            raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {gaps[k.b]:.2g} mm at the common "
-                                      f"points (over {LINK_GAP_MM:g} mm)", code="RECONSTRUCT_FOLDED")
+        trunk = parts[0].fitted.solid
+        for k in links:
+            b = next(p.fitted.solid for p in parts if p.id == k.b)
+            gaps[k.b] = float(np.linalg.norm(trunk.evaluate(k.a_parameters) - b.evaluate(k.b_parameters),
+                                             axis=1).max())
+            if gaps[k.b] > LINK_GAP_MM:
+                raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {gaps[k.b]:.2g} mm at the "
+                                          f"common points (over {LINK_GAP_MM:g} mm)", code="RECONSTRUCT_FOLDED")
     samples = {p.id: p.fitted.samples for p in parts}
     union: dict = {}
     if report:

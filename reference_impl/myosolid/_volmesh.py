@@ -43,7 +43,7 @@ from ._errors import MyosolidError, ParameterError
 from ._solid import BSplineSolid
 
 __all__ = ["VolumeMesh", "volume_mesh", "muscle_mesh", "roots", "MeshSummary", "NODE_ORDER", "in_format",
-           "DEFAULT_RESOLUTION", "VOLUME_TOLERANCE"]
+           "DEFAULT_RESOLUTION", "VOLUME_TOLERANCE", "check_volume_tolerance"]
 
 DEFAULT_RESOLUTION = (4, 24, 16)
 VOLUME_TOLERANCE = 0.005          # |mesh volume / exact volume - 1| an export accepts by default
@@ -171,6 +171,10 @@ def volume_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: str
     else:
         grids = [np.asarray(g, dtype=float) for g in grids]
         _resolution([len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True)], per)
+        for a, (g, p) in enumerate(zip(grids, per, strict=True)):
+            if g.ndim != 1 or g[0] != 0.0 or not np.all(np.diff(g) > 0) or g[-1] > 1.0 or (not p and g[-1] != 1.0):
+                raise ParameterError(f"grids: the nodes along {'uvw'[a]} must increase from 0 to 1 (a periodic "
+                                     "direction without its 1)")
     # cells per direction (the extra u lines included)
     ru, rv, rw = (len(g) - (0 if p else 1) for g, p in zip(grids, per, strict=True))
     counts = [len(g) for g in grids]
@@ -291,8 +295,8 @@ def adequate_mesh(solid: BSplineSolid, resolution=DEFAULT_RESOLUTION, *, kind: s
     Two kinds of step, each trying u, v and w and keeping the best:
 
     - while an element is not positive, the grid is graded where it is: the intervals (along one direction)
-      of the cells holding such elements are bisected. Keeps the fewest non-positive elements, then the
-      smallest volume error, then the fewest cells.
+      of the cells holding such elements are bisected. Keeps the direction that mends the most of them per
+      cell added (where none mends any: the fewest left), then the smallest volume error.
     - while the volume is off, the uniform part of the grid gets 1.5 times the cells along one direction
       (the bisection nodes stay). Keeps the smallest volume error, then the fewest non-positive elements.
 
@@ -457,14 +461,19 @@ def _assign_regions(muscle, mesh: VolumeMesh, body_solid: BSplineSolid, body_id:
         mesh.cell_data["cross_fiber"][t][sel] = cross[back][sel]
 
 
+def check_volume_tolerance(tol) -> float:
+    """``tol`` as a float, or ``ParameterError`` unless it is a real number in (0, MAX_VOLUME_TOLERANCE]."""
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not 0 < float(tol) <= MAX_VOLUME_TOLERANCE:
+        raise ParameterError(f"volume tolerance: got {tol!r}; need a fraction in (0, {MAX_VOLUME_TOLERANCE}] "
+                             f"(default {VOLUME_TOLERANCE}: the mesh volume within 0.5 % of the solid's)")
+    return float(tol)
+
+
 def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", solids=None,
                 tol: float = VOLUME_TOLERANCE, max_cells: int = MAX_CELLS):
     """The volumetric mesh an export writes: one body per root solid with compartments as regions, or the
     named ``solids`` as separate bodies (see the module notes). Returns ``(VolumeMesh, MeshSummary)``."""
-    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not 0 < float(tol) <= MAX_VOLUME_TOLERANCE:
-        raise ParameterError(f"volume tolerance: got {tol!r}; need a fraction in (0, {MAX_VOLUME_TOLERANCE}] "
-                             f"(default {VOLUME_TOLERANCE}: the mesh volume within 0.5 % of the solid's)")
-    tol = float(tol)
+    tol = check_volume_tolerance(tol)
     separate = solids is not None
     ids = list(solids) if separate else roots(muscle)
     for i in ids:

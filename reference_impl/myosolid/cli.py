@@ -449,7 +449,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     The output's suffix must agree with --to."""
     from ._document import load
     from ._export import check_suffix, export
-    from ._volmesh import MAX_VOLUME_TOLERANCE
+    from ._volmesh import check_volume_tolerance
 
     _existing(args.file)
     _not_an_input(args.output, args.file, getattr(args, "into", None))
@@ -468,11 +468,13 @@ def _cmd_export(args: argparse.Namespace) -> int:
         print("myosolid: error [PARAMETER_INVALID]: --origin-body and --insertion-body name bodies of the model given "
               "with --into", file=sys.stderr)
         return 2
-    vt = args.volume_tolerance
-    if vt is not None and not 0 < vt <= MAX_VOLUME_TOLERANCE:
-        print(f"myosolid: error [PARAMETER_INVALID]: --volume-tolerance {vt!r}: need a fraction in (0, "
-              f"{MAX_VOLUME_TOLERANCE}] (0.02 lets the mesh volume be 2 % off the solid's)", file=sys.stderr)
-        return 2
+    if args.volume_tolerance is not None:
+        try:
+            check_volume_tolerance(args.volume_tolerance)
+        except ParameterError as exc:
+            print(f"myosolid: error [{exc.code}]: --volume-tolerance {exc.args[0].split(': ', 1)[1]}",
+                  file=sys.stderr)
+            return 2
     solids = None
     if args.solids is not None:
         solids = [s.strip() for s in args.solids.split(",")]
