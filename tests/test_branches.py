@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import copy
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -338,13 +340,171 @@ def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
         assert np.abs(u[b][inside] - near[inside]).max() < 0.1 * scale
 
 
-def test_usd_keeps_the_links(y_mesh, y_rec, tmp_path):
-    """USD export and import are lossless for a branched muscle: the links travel with the document."""
+@pytest.fixture(scope="module")
+def y_usd(y_mesh, y_rec, tmp_path_factory):
     m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
-    ms.export_usd(m, tmp_path / "y.usda", lods={"low": (2, 12, 12)}, n_fibres=8)
-    back = ms.import_usd(tmp_path / "y.usda")
+    path = ms.export_usd(m, tmp_path_factory.mktemp("usd") / "y.usda", lods={"low": (2, 12, 12)}, n_fibres=8)
+    return m, path
+
+
+def test_usd_keeps_the_links(y_usd):
+    """USD export and import are lossless for a branched muscle: the links travel with the document."""
+    m, path = y_usd
+    back = ms.import_usd(path)
     assert dumps(to_document(back)) == dumps(to_document(m))
     assert len(back.links) == 2
+
+
+def test_usd_links_are_schema_prims_any_runtime_reads(y_usd):
+    """The links are USD-native: MyosolidLinkAPI:link<N> on solid a (the trunk), ``b`` a relationship to the
+    branch's prim, the parameters as double3 arrays, bit-exact; not in the root's JSON text. Read by a USD
+    runtime without the plugin, and the stage validates clean (USD's validators and the project's)."""
+    from pxr import Usd
+
+    m, path = y_usd
+    stage = Usd.Stage.Open(str(path))
+    trunk = stage.GetPrimAtPath("/y/trunk")
+    assert [s for s in trunk.GetAppliedSchemas() if s.startswith("MyosolidLinkAPI")] == [
+        "MyosolidLinkAPI:link1", "MyosolidLinkAPI:link2"]
+    header = json.loads(stage.GetPrimAtPath("/y").GetAttribute("myosolid:document").Get())
+    assert "links" not in header
+    for n, k in enumerate(m.links, start=1):
+        ns = f"myosolid:link:link{n}:"
+        (target,) = trunk.GetRelationship(ns + "b").GetTargets()
+        assert stage.GetPrimAtPath(target).GetAttribute("myosolid:id").Get() == k.b
+        for side, want in (("a", k.a_parameters), ("b", k.b_parameters)):
+            got = np.array(trunk.GetAttribute(f"{ns}{side}Parameters").Get())
+            assert got.shape == want.shape and np.array_equal(got, want)
+    # a bare USD runtime (no plugin registered, another process) sees the same properties
+    code = (f"from pxr import Usd; s = Usd.Stage.Open({str(path)!r}); p = s.GetPrimAtPath('/y/trunk'); "
+            "print(len(p.GetAttribute('myosolid:link:link2:bParameters').Get()), "
+            "p.GetRelationship('myosolid:link:link1:b').GetTargets()[0])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == [str(len(m.links[1].b_parameters)), "/y/branch__2d_1"]   # spec #usd-names: '-' is __2d_
+    assert ms.validate_usd(path).issues == []
+
+
+def _edited(path, tmp_path, name, edit):
+    from pxr import Usd
+
+    out = tmp_path / name
+    out.write_text(Path(path).read_text())
+    stage = Usd.Stage.Open(str(out))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return out
+
+
+def test_broken_usd_links_give_codes(y_usd, tmp_path):
+    """Every edit that would lose or misplace a link is named by the schema check and refused by import
+    (LINK_MALFORMED: USD_NOT_MYOSOLID), a b that is not one of the muscle's solids is LINK_TARGET_MISSING, and
+    USD's own per-property validators run (a parameter array authored as double[]); parameters of two
+    lengths: the document's LINK_SHAPE at the link."""
+    from pxr import Sdf, Vt
+
+    m, path = y_usd
+    trunk, ns = "/y/trunk", "myosolid:link:link2:"
+
+    def retarget(to):
+        return lambda st: st.GetPrimAtPath(trunk).GetRelationship("myosolid:link:link1:b").SetTargets(to)
+
+    def rename(old, new):
+        def edit(st):
+            p = st.GetPrimAtPath(trunk)
+            p.RemoveAppliedSchema(f"MyosolidLinkAPI:{old}")
+            if new:
+                p.AddAppliedSchema(f"MyosolidLinkAPI:{new}" if new != "-" else "MyosolidLinkAPI")
+        return edit
+
+    def on(prim):
+        return lambda st: st.GetPrimAtPath(prim).AddAppliedSchema("MyosolidLinkAPI:link3")
+
+    def stray(st):   # a solid outside the muscle, with a branch's id
+        src = st.GetPrimAtPath("/y/branch__2d_1")
+        Sdf.CopySpec(st.GetRootLayer(), src.GetPath(), st.GetRootLayer(), Sdf.Path("/Elsewhere"))
+        retarget([Sdf.Path("/Elsewhere")])(st)
+
+    def doubles(st):   # authored in the layer as USD would refuse to set through the schema's attribute
+        layer = st.GetRootLayer()
+        spec = layer.GetPrimAtPath(trunk)
+        flat = np.array(st.GetPrimAtPath(trunk).GetAttribute(ns + "aParameters").Get()).ravel()
+        spec.RemoveProperty(spec.attributes[ns + "aParameters"])
+        Sdf.AttributeSpec(spec, ns + "aParameters", Sdf.ValueTypeNames.DoubleArray).default = \
+            Vt.DoubleArray(flat.tolist())
+
+    def b_attribute(st):
+        spec = st.GetRootLayer().GetPrimAtPath(trunk)
+        spec.RemoveProperty(spec.relationships[ns + "b"])
+        Sdf.AttributeSpec(spec, ns + "b", Sdf.ValueTypeNames.String).default = "branch-2"
+
+    cases = {
+        "to_preview": (retarget([Sdf.Path(trunk + "/Preview")]), "LINK_TARGET_MISSING"),
+        "to_nothing": (retarget([]), "LINK_TARGET_MISSING"),
+        "to_outside": (stray, "LINK_TARGET_MISSING"),
+        "named_second": (rename("link2", "second"), "LINK_MALFORMED"),
+        "named_link01": (rename("link2", "link02"), "LINK_MALFORMED"),
+        "no_instance": (rename("link2", "-"), "LINK_MALFORMED"),
+        "numbers_gap": (rename("link2", "link3"), "LINK_MALFORMED"),
+        "schema_gone": (rename("link2", ""), "LINK_MALFORMED"),      # its properties stay
+        "twice": (lambda st: st.GetPrimAtPath("/y/branch__2d_1").AddAppliedSchema("MyosolidLinkAPI:link1"),
+                  "LINK_MALFORMED"),
+        "on_root": (on("/y"), "LINK_MALFORMED"),
+        "on_preview": (on(trunk + "/Preview"), "LINK_MALFORMED"),
+        "b_attribute": (b_attribute, "LINK_MALFORMED"),
+        "doubles": (doubles, "LINK_MALFORMED"),
+    }
+    for name, (edit, check) in cases.items():
+        bad = _edited(path, tmp_path, f"{name}.usda", edit)
+        report = ms.validate_usd(bad)
+        got = {(i.code, i.args.get("check")) for i in report.issues}
+        assert ("USD_SCHEMA_CHECK", check) in got and not report.valid, (name, got)
+        if name == "doubles":   # USD's own validator sees the type too
+            assert any(i.code == "USD_VALIDATOR" and "double3[]" in i.message for i in report.issues), name
+        with pytest.raises(ms.MyosolidError) as exc:
+            ms.import_usd(bad)
+        assert exc.value.code in ("USD_NOT_MYOSOLID", "DOCUMENT_INVALID", "LINK_TARGET_MISSING"), (name, exc.value)
+
+    def shape(stage):
+        a = stage.GetPrimAtPath(trunk).GetAttribute(ns + "aParameters")
+        a.Set(Vt.Vec3dArray.FromNumpy(np.array(a.Get())[:-1]))
+
+    report = ms.validate_usd(_edited(path, tmp_path, "shape.usda", shape))
+    assert [(i.code, i.pointer) for i in report.issues] == [("LINK_SHAPE", "/y#/links/1/b_parameters/shape")]
+
+
+def test_usd_links_import_without_the_plugin(y_usd):
+    """A script that never registers the schema (or opened a stage first) still gets every link: the applied
+    schemas are read from the layer, not from USD's registry."""
+    m, path = y_usd
+    code = (f"import myosolid as ms; from pxr import Usd; Usd.Stage.Open({str(path)!r}); "
+            f"print(len(ms.import_usd({str(path)!r}).links))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == [str(len(m.links))]
+
+
+def test_usd_written_with_links_in_the_document_text_still_imports(y_usd, tmp_path):
+    """A stage whose links travel in the root's myosolid:document text (as written before the schema held
+    them) imports to the same document; links in both places are refused."""
+    m, path = y_usd
+    doc = to_document(m)
+
+    def old(stage, keep=False):
+        root = stage.GetPrimAtPath("/y")
+        header = json.loads(root.GetAttribute("myosolid:document").Get())
+        header["links"] = doc["links"]
+        root.GetAttribute("myosolid:document").Set(json.dumps(header))
+        if not keep:
+            trunk = stage.GetPrimAtPath("/y/trunk")
+            for n in (1, 2):
+                trunk.RemoveAppliedSchema(f"MyosolidLinkAPI:link{n}")
+                for prop in ("b", "aParameters", "bParameters"):
+                    trunk.RemoveProperty(f"myosolid:link:link{n}:{prop}")
+
+    back = ms.import_usd(_edited(path, tmp_path, "old.usda", old))
+    assert dumps(to_document(back)) == dumps(doc)
+    with pytest.raises(ms.MyosolidError) as exc:
+        ms.import_usd(_edited(path, tmp_path, "both.usda", lambda s: old(s, keep=True)))
+    assert exc.value.code == "USD_NOT_MYOSOLID"
 
 
 def test_fibres_run_through_the_join(y_mesh, y_rec):

@@ -43,6 +43,10 @@ SCHEMA_FILES = (
     "usd/1.0/generatedSchema.usda",
     "usd/1.0/schema.usda",
     "usd/1.0/README.md",
+    "usd/1.1/plugInfo.json",
+    "usd/1.1/generatedSchema.usda",
+    "usd/1.1/schema.usda",
+    "usd/1.1/README.md",
 )
 DIST_INFO_FILES = ("METADATA", "WHEEL", "RECORD", "entry_points.txt", "licenses/LICENSE")
 SDIST_FILES = (

@@ -42,6 +42,27 @@ class TestSchema:
         for name in ("plugInfo.json", "generatedSchema.usda"):
             assert (tmp_path / name).read_text() == (_usd.plugin_path() / name).read_text(), name
 
+    def test_1_1_keeps_the_1_0_types(self):
+        """Schema 1.1 (the plugin's) holds 1.0's solid and nesting API property for property, so stages written
+        for 1.0 read the same; it adds the multiple-apply link API."""
+        from pxr import Sdf
+
+        def props(folder):
+            layer = Sdf.Layer.FindOrOpen(str(folder / "generatedSchema.usda"))
+            out = {}
+            for prim in layer.rootPrims:
+                out[prim.name] = {p.name: (str(getattr(p, "typeName", "rel")), getattr(p, "default", None),
+                                           str(p.variability), tuple(p.GetInfo("allowedTokens") or ()))
+                                  for p in prim.properties}
+            return out
+
+        old, new = props(ROOT / "schema" / "usd" / "1.0"), props(_usd.plugin_path())
+        assert _usd.plugin_path().name == "1.1"
+        assert {k: new[k] for k in old} == old
+        assert set(new) - set(old) == {"MyosolidLinkAPI"}
+        assert set(new["MyosolidLinkAPI"]) == {f"myosolid:link:__INSTANCE_NAME__:{p}"
+                                               for p in ("b", "aParameters", "bParameters")}
+
     def test_plugin_path_imports_no_pxr(self):
         code = "import sys, myosolid; p = myosolid.usd_plugin_path(); print('pxr' in sys.modules, p.is_dir())"
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

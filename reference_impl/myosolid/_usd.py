@@ -1,8 +1,9 @@
 """USD: the Myosolid schema, export with previews, lossless import, and validation of USD stages.
 
-The schema (``schema/usd/1.0``) is codeless: a typed ``MyosolidBSplineSolid``
-prim (a ``Boundable``; TfType ``MyosolidSchemaBSplineSolid``) and a
-single-apply ``MyosolidNestingAPI``. Hosts find the plugin folder with the
+The schema (``schema/usd/1.1``) is codeless: a typed ``MyosolidBSplineSolid``
+prim (a ``Boundable``; TfType ``MyosolidSchemaBSplineSolid``), a
+single-apply ``MyosolidNestingAPI`` and a multiple-apply ``MyosolidLinkAPI``
+(format 1.1 links, instance ``link<N>`` on solid a). Hosts find the plugin folder with the
 pxr-free :func:`plugin_path`; scripts call :func:`register` before any stage is
 used. An exported file reads in any USD runtime: every attribute is authored,
 the solid falls back to ``Xform``, and preview geometry (a boundary ``Mesh``
@@ -39,13 +40,14 @@ __all__ = ["plugin_path", "register", "export_usd", "import_usd", "time_samples"
 
 USD_PRIM_TYPE = "MyosolidBSplineSolid"
 NESTING_API = "MyosolidNestingAPI"
+LINK_API = "MyosolidLinkAPI"      # multiple-apply on solid a, instance link<N> (N: 1-based place in the links)
 _NS = "myosolid:"
 _state = {"registered": False}
 
 
 def plugin_path() -> Path:
     """The folder holding the schema's ``plugInfo.json`` (for ``PXR_PLUGINPATH_NAME``); imports no pxr."""
-    return Path(__file__).resolve().parent / "schemas" / "usd" / "1.0"
+    return Path(__file__).resolve().parent / "schemas" / "usd" / "1.1"
 
 
 def register() -> None:
@@ -187,7 +189,7 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
         root = UsdGeom.Xform.Define(stage, f"/{identifier(doc['muscle'].get('name'), fallback='Muscle')}")
         stage.SetDefaultPrim(root.GetPrim())
         Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
-        header = {k: v for k, v in doc.items() if k not in ("solids", "nesting")}
+        header = {k: v for k, v in doc.items() if k not in ("solids", "nesting", "links")}
         _attr(root.GetPrim(), _NS + "document", Sdf.ValueTypeNames.String, _canonical(header), uniform=True)
         frames = sequence or {}
         times = sorted(frames.keys())
@@ -223,6 +225,14 @@ def export_usd(muscle: Muscle, path, *, sequence: dict | None = None, lods=None,
             _attr(child, _NS + "nesting:parameters", Sdf.ValueTypeNames.Double3Array, _vec3d(par))
             _attr(child, _NS + "nesting:shape", Sdf.ValueTypeNames.IntArray,
                   Vt.IntArray(list(n["parameters"]["shape"])), uniform=True)
+        for i, k in enumerate(doc.get("links", []), start=1):
+            a = stage.GetPrimAtPath(paths[k["a"]])
+            ns = f"{_NS}link:link{i}:"
+            a.AddAppliedSchema(f"{LINK_API}:link{i}")
+            a.CreateRelationship(ns + "b", False).SetTargets([paths[k["b"]]])
+            for side in "ab":
+                par = np.asarray(k[f"{side}_parameters"]["data"], dtype=np.float64)
+                _attr(a, f"{ns}{side}Parameters", Sdf.ValueTypeNames.Double3Array, _vec3d(par))
         stage.GetRootLayer().pseudoRoot.SetInfo("fallbackPrimTypes", {USD_PRIM_TYPE: Vt.TokenArray(["Xform"])})
         if _state["registered"]:
             stage.WriteFallbackPrimTypes()
@@ -503,7 +513,7 @@ def _stage_to_document(stage, time: float | None = None) -> dict:
         raise MyosolidError("the stage holds no Myosolid muscle (no default prim with myosolid:document)",
                             code="USD_NOT_MYOSOLID")
     doc = _embedded_json(root.GetAttribute(_NS + "document").Get(), f"{root.GetPath()}.myosolid:document")
-    solids, nesting = [], []
+    solids, nesting, links = [], [], {}
     for prim in root.GetChildren():
         if prim.GetTypeName() != USD_PRIM_TYPE:
             continue
@@ -534,7 +544,7 @@ def _stage_to_document(stage, time: float | None = None) -> dict:
             if text:
                 entry[key] = _embedded_json(text, f"{prim.GetPath()}.myosolid:{attr}")
         solids.append(canonical_order(entry, "solid"))
-        if NESTING_API in prim.GetAppliedSchemas():
+        if NESTING_API in _applied(prim):
             targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
             parent = stage.GetPrimAtPath(targets[0]) if targets else None
             par = np.asarray(g(_NS + "nesting:parameters").Get(), dtype=np.float64)
@@ -543,11 +553,119 @@ def _stage_to_document(stage, time: float | None = None) -> dict:
                             "parent": parent.GetAttribute(_NS + "id").Get() if parent else "",
                             "stores": str(g(_NS + "nesting:stores").Get()),
                             "parameters": {"shape": shape, "data": par.ravel().tolist()}})
+        for n, link in _links_of(prim):
+            links[n] = {"a": entry["id"], **link}
     out = dict(doc)
     out["solids"] = solids
     if nesting:
         out["nesting"] = nesting
+    bad = next((m for _, check, m in _link_problems(stage) if check == "LINK_MALFORMED"), None)
+    if bad is not None:    # what a reader cannot take as links without losing one
+        raise MyosolidError(bad, code="USD_NOT_MYOSOLID")
+    if links:
+        if "links" in doc:
+            raise MyosolidError(f"{root.GetPath()}: links both in myosolid:document and as {LINK_API}",
+                                code="USD_NOT_MYOSOLID")
+        out["links"] = [links[n] for n in sorted(links)]
     return canonical_order(out)
+
+
+def _applied(prim) -> list[str]:
+    """The API schemas applied to a prim as its layer says (``apiSchemas``), whether or not the plugin is
+    registered (USD leaves schemas it does not know out of ``GetAppliedSchemas``)."""
+    op = prim.GetMetadata("apiSchemas")
+    return [str(x) for x in op.ApplyOperations([])] if op else []
+
+
+def _link_instances(prim) -> list[tuple[int, str]]:
+    """``(N, "link<N>")`` of each well-named ``MyosolidLinkAPI:link<N>`` applied to a prim."""
+    out = []
+    for s in _applied(prim):
+        inst = s[len(LINK_API) + 1:] if s.startswith(LINK_API + ":") else ""
+        digits = inst[4:]
+        if inst.startswith("link") and digits.isascii() and digits.isdigit() and digits[0] != "0" and len(digits) <= 9:
+            out.append((int(digits), inst))
+    return out
+
+
+def _link_target(prim, inst: str):
+    """``(the solid prim that link instance ``inst``'s b names, or None, its targets)``: one relationship
+    target, a Myosolid solid among the muscle's solids (a child of the default prim)."""
+    from pxr import Usd
+
+    rel = prim.GetProperty(f"{_NS}link:{inst}:b")
+    try:   # authored as something else than the relationship the schema declares: USD raises
+        targets = list(rel.GetTargets()) if isinstance(rel, Usd.Relationship) else []
+    except Exception:
+        targets = []
+    b = prim.GetStage().GetPrimAtPath(targets[0]) if len(targets) == 1 else None
+    ok = (b and b.GetTypeName() == USD_PRIM_TYPE and b.GetParent() == prim.GetStage().GetDefaultPrim())
+    return (b if ok else None), targets
+
+
+def _link_problems(stage):
+    """Every way the stage's links go wrong, as ``(prim, check, message)``: ``LINK_MALFORMED`` (an instance not
+    named link<N>, on a prim that is not one of the muscle's solids, N used twice or not 1 ... L, link
+    properties without their applied instance, a parameter array that is not double3[], b not a relationship)
+    and ``LINK_TARGET_MISSING`` (b not one of the muscle's solids)."""
+    from pxr import Sdf
+
+    root = stage.GetDefaultPrim()
+    seen: dict[int, str] = {}
+    for prim in stage.Traverse():
+        applied = [x for x in _applied(prim) if x == LINK_API or x.startswith(LINK_API + ":")]
+        props = [p for p in prim.GetPropertyNames() if p.startswith(f"{_NS}link:")]
+        if not applied and not props:
+            continue
+        where = str(prim.GetPath())
+        if prim.GetTypeName() != USD_PRIM_TYPE or prim.GetParent() != root:
+            yield prim, "LINK_MALFORMED", (f"{where}: link schemas or properties ({', '.join(applied + props)}) "
+                                           "on a prim that is not one of the muscle's solids")
+            continue
+        good = _link_instances(prim)
+        for x in applied:
+            if x not in {f"{LINK_API}:{i}" for _, i in good}:
+                yield prim, "LINK_MALFORMED", f"{where}: {x}: the instance name must be link<N>, N = 1, 2, ..."
+        names = {i for _, i in good}
+        for p in props:
+            inst, _, leaf = p[len(f"{_NS}link:"):].partition(":")
+            if inst not in names or leaf not in ("b", "aParameters", "bParameters"):
+                yield prim, "LINK_MALFORMED", f"{where}.{p}: no applied {LINK_API}:{inst} has this property"
+        for n, inst in good:
+            if n in seen:
+                yield prim, "LINK_MALFORMED", f"{where}: {LINK_API}:{inst} is also applied to {seen[n]}"
+            seen.setdefault(n, where)
+            layer = stage.GetRootLayer()   # as authored (the registered schema would show its own types)
+            for side in "ab":
+                name = f"{_NS}link:{inst}:{side}Parameters"
+                spec = layer.GetPropertyAtPath(prim.GetPath().AppendProperty(name))
+                if spec is not None and (not isinstance(spec, Sdf.AttributeSpec) or str(spec.typeName) != "double3[]"):
+                    got = spec.typeName if isinstance(spec, Sdf.AttributeSpec) else "a relationship"
+                    yield prim, "LINK_MALFORMED", f"{where}.{name}: need double3[], got {got}"
+            spec = layer.GetPropertyAtPath(prim.GetPath().AppendProperty(f"{_NS}link:{inst}:b"))
+            if spec is not None and not isinstance(spec, Sdf.RelationshipSpec):
+                yield prim, "LINK_MALFORMED", f"{where}.{_NS}link:{inst}:b: need a relationship, got an attribute"
+                continue
+            b, targets = _link_target(prim, inst)
+            if b is None:
+                yield (prim, "LINK_TARGET_MISSING", f"{where}: {_NS}link:{inst}:b targets "
+                       f"{[str(t) for t in targets]}, not one of the muscle's solids")
+    if seen and sorted(seen) != list(range(1, len(seen) + 1)):
+        yield (root, "LINK_MALFORMED", f"the link instances are link{', link'.join(map(str, sorted(seen)))}; need "
+               f"link1 ... link{len(seen)}, each once")
+
+
+def _links_of(prim):
+    """The links whose solid a is this prim: ``(N, {"b", "a_parameters", "b_parameters"})`` per instance."""
+    for n, inst in _link_instances(prim):
+        ns = f"{_NS}link:{inst}:"
+        b, _ = _link_target(prim, inst)   # none: "" (myosolid:LinkTarget reports it, as for nesting)
+        link = {"b": b.GetAttribute(_NS + "id").Get() if b is not None else ""}
+        for side in "ab":
+            attr = prim.GetAttribute(f"{ns}{side}Parameters")
+            par = np.asarray((attr.Get() if attr else None) or [], dtype=np.float64).reshape(-1, 3)
+            link[f"{side}_parameters"] = {"shape": [len(par), 3], "data": par.ravel().tolist()}
+        yield n, link
 
 
 def _open_checked(path):
@@ -609,7 +727,10 @@ def import_usd(path, *, strict: bool = False, time: float | None = None) -> Musc
 
 
 # ------------------------------------------------------------------ validation
-_VALIDATORS = ("myosolid:KnotCounts", "myosolid:LatticeSize", "myosolid:NestingTarget", "myosolid:CollapsedAxis")
+_VALIDATORS = ("myosolid:KnotCounts", "myosolid:LatticeSize", "myosolid:NestingTarget", "myosolid:CollapsedAxis",
+               "myosolid:LinkTarget")
+_CHECKS = ("KNOT_COUNT", "LATTICE_SHAPE", "AXIS_NOT_COLLAPSED", "NESTING_TARGET_MISSING", "LINK_TARGET_MISSING",
+           "LINK_MALFORMED")
 
 
 def _register_validators() -> None:
@@ -632,7 +753,8 @@ def _register_validators() -> None:
         if not reg.HasValidator(name):
             reg.RegisterStageValidator(md, task)
 
-    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis), strict=True):
+    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis, _check_links),
+                           strict=True):
         make(name, check)
 
 
@@ -666,12 +788,18 @@ def _check_lattice(stage):
 def _check_nesting(stage):
     """Nesting targets: the parent relationship names one Myosolid solid."""
     for prim in _solid_prims(stage):
-        if NESTING_API not in prim.GetAppliedSchemas():
+        if NESTING_API not in _applied(prim):
             continue
         targets = prim.GetRelationship(_NS + "nesting:parent").GetTargets()
         parent = stage.GetPrimAtPath(targets[0]) if len(targets) == 1 else None
         if not parent or parent.GetTypeName() != USD_PRIM_TYPE:
             yield prim, "NESTING_TARGET_MISSING", f"the nesting parent {list(targets)} is not a Myosolid solid"
+
+
+def _check_links(stage):
+    """Links: MyosolidLinkAPI:link1 ... linkL on the muscle's solids, each b one of its solids (see
+    _link_problems)."""
+    yield from _link_problems(stage)
 
 
 def _check_axis(stage):
@@ -681,7 +809,7 @@ def _check_axis(stage):
             continue
         n = [prim.GetAttribute(f"{_NS}{a}Count").Get() for a in "uvw"]
         cp = np.asarray(prim.GetAttribute(_NS + "controlPoints").Get() or [], dtype=np.float64)
-        if cp.size != 3 * n[0] * n[1] * n[2]:
+        if cp.size == 0 or cp.size != 3 * n[0] * n[1] * n[2]:
             continue
         cp = cp.reshape(*n, 3)
         spread, scale = axis_spread(cp)
@@ -725,8 +853,8 @@ def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_vali
     reg = UsdValidation.ValidationRegistry()
     for v in (reg.GetOrLoadAllValidators() if usd_validators else []):
         name = v.GetMetadata().name
-        try:
-            errors = v.Validate(stage)
+        try:   # a context runs a validator of any kind (stage, prim, schema type) over the whole stage
+            errors = UsdValidation.ValidationContext([v]).Validate(stage)
         except Exception as exc:  # pragma: no cover - a validator that cannot run on this stage
             col.add("USD_VALIDATOR", "", validator=name, message=f"could not run: {exc}")
             continue
@@ -734,10 +862,13 @@ def _validate_usd(path, *, strict: bool = False, max_issues: int = 100, usd_vali
             if e.HasNoError():
                 continue
             sites = e.GetSites()
-            where = str(sites[0].GetPrim().GetPath()) if sites and sites[0].IsPrim() else ""
+            where = ""
+            if sites and sites[0].IsProperty():
+                where = str(sites[0].GetProperty().GetPath())
+            elif sites and sites[0].IsPrim():
+                where = str(sites[0].GetPrim().GetPath())
             ident = str(e.GetName())
-            if name.startswith("myosolid:") and ident in ("KNOT_COUNT", "LATTICE_SHAPE", "AXIS_NOT_COLLAPSED",
-                                                          "NESTING_TARGET_MISSING"):
+            if name.startswith("myosolid:") and ident in _CHECKS:
                 col.add("USD_SCHEMA_CHECK", where, validator=name, check=ident, message=e.GetMessage())
             elif e.GetType() == UsdValidation.ValidationErrorType.Error:
                 col.add("USD_VALIDATOR", where, validator=name, message=e.GetMessage())
