@@ -13,6 +13,8 @@ import myosolid as ms
 from myosolid._catalogue import build_catalogue
 from myosolid._validate import schema_path
 
+from .rounding import differs
+
 ROOT = Path(__file__).resolve().parents[1]
 MUSCLES = ROOT / "muscles"
 ENTRIES = ["vhm-right-soleus", "vhf-right-soleus", "bodyparts3d-right-soleus"]
@@ -28,14 +30,40 @@ def rebuilt(tmp_path_factory):
 
 
 class TestCatalogue:
-    def test_rebuild_is_byte_for_byte(self, rebuilt):
+    def test_rebuild_reproduces_the_committed_files(self, rebuilt):
+        """Every file comes back: byte for byte on the machine that built it, and elsewhere up to the last bits
+        of floating point (see tests/rounding.py: text, README and pictures the same; numbers within 2.5e-7 relative);
+        the index's checksums are of files that may differ so, and are checked against the files below."""
         out, index = rebuilt
         committed = sorted(p.relative_to(MUSCLES) for p in MUSCLES.glob("*-*/*") if p.is_file())
         fresh = sorted(p.relative_to(out) for p in out.glob("*-*/*") if p.is_file())
         assert committed == fresh
         for rel in committed + [Path("index.json")]:
-            assert (MUSCLES / rel).read_bytes() == (out / rel).read_bytes(), \
-                f"{rel} differs: run myosolid catalogue build"
+            why = differs(MUSCLES / rel, out / rel, ignore=(rb'"[0-9a-f]{64}"',))
+            assert why is None, f"{rel} differs ({why}): run myosolid catalogue build"
+        for rel in committed:
+            if rel.suffix in (".md", ".png"):
+                assert (MUSCLES / rel).read_bytes() == (out / rel).read_bytes(), rel
+
+    def test_rounding_comparison_catches_real_changes(self, tmp_path):
+        """The comparison above passes the last bits and nothing more: a number off by more than 2.5e-7
+        (relative), a word, an integer in a glTF buffer are all caught."""
+        a, b = tmp_path / "a.json", tmp_path / "b.json"
+        a.write_text('{"x": 382.7349853515625, "n": 29, "g": "posterior"}')
+        for text, same in (('{"x": 382.73498535156244, "n": 29, "g": "posterior"}', True),
+                           ('{"x": 382.7353, "n": 29, "g": "posterior"}', False),
+                           ('{"x": 382.7349853515625, "n": 30, "g": "posterior"}', False),
+                           ('{"x": 382.7349853515625, "n": 29, "g": "anterior"}', False)):
+            b.write_text(text)
+            assert (differs(a, b) is None) == same, text
+        glb = MUSCLES / "vhf-right-soleus" / "vhf-right-soleus.glb"
+        data = bytearray(glb.read_bytes())
+        gltf = json.loads(data[20:20 + int.from_bytes(data[12:16], "little")])
+        view = gltf["bufferViews"][gltf["meshes"][0]["primitives"][0]["indices"]]
+        at = 20 + int.from_bytes(data[12:16], "little") + 8 + view.get("byteOffset", 0)
+        data[at] ^= 1                                    # one triangle index
+        (tmp_path / "x.glb").write_bytes(bytes(data))
+        assert differs(glb, tmp_path / "x.glb") == "accessor : integers differ"
 
     def test_index_validates_and_checksums_match(self):
         index = json.loads((MUSCLES / "index.json").read_text())

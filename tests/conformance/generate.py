@@ -578,6 +578,20 @@ def vectors(doc: dict) -> dict:
     return {"grid": list(VECTOR_GRID), "solids": out}
 
 
+def _same(path: Path, content: str, check: bool) -> bool:
+    """The file holds ``content``; when checking, up to the rounding another machine's arithmetic gives (the
+    inversion that finds nesting parameters stops at its tolerance: about 1e-8 apart between machines)."""
+    old = path.read_text(encoding="utf-8")
+    if old == content or not check:
+        return old == content
+    sys.path.insert(0, str(HERE.parent))
+    try:
+        from rounding import numbers_differ
+    finally:
+        sys.path.pop(0)
+    return numbers_differ(old.encode(), content.encode()) is None
+
+
 def write(check: bool = False) -> list[str]:
     stale = []
     seen = set()
@@ -592,7 +606,7 @@ def write(check: bool = False) -> list[str]:
             files.append((HERE / f"{name}.vectors.json", json.dumps(vectors(doc), separators=(",", ":")) + "\n"))
         for path, content in files:
             seen.add(path)
-            if not path.exists() or path.read_text(encoding="utf-8") != content:
+            if not path.exists() or not _same(path, content, check):
                 stale.append(str(path.relative_to(HERE)))
                 if not check:
                     path.parent.mkdir(parents=True, exist_ok=True)
