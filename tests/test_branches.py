@@ -86,15 +86,23 @@ def test_the_trunk_end_is_found_from_the_split():
     assert -95 < b.split_height < -80 and e is not None and v is not None and fe is None
 
 
-@pytest.mark.parametrize("shape", ["merges back", "three heads"])
+def _trident(angles=(0.0, 2.1, 4.2)):
+    """A trunk splitting into three heads at once (as the triceps does), around it or side by side."""
+    return trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 75), 13.0)] + [
+        _capsule((6 * np.cos(t), 6 * np.sin(t), 70), (20 * np.cos(t), 20 * np.sin(t), 130), 5.0)
+        for t in angles])
+
+
+@pytest.mark.parametrize("shape", ["merges back", "splits twice"])
 def test_unsupported_splits_are_refused(shape):
     if shape == "merges back":     # a hole: the sections split and join again
         mesh = trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0),
                                            trimesh.creation.box((6, 60, 40)).apply_translation((0, 0, 90))])
-    else:
-        mesh = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 75), 13.0)] + [
-            _capsule((6 * np.cos(t), 6 * np.sin(t), 70), (20 * np.cos(t), 20 * np.sin(t), 130), 5.0)
-            for t in (0.0, 2.1, 4.2)])
+    else:                          # a head that splits again
+        mesh = trimesh.boolean.union([
+            _capsule((0, 0, 0), (0, 0, 75), 13.0), _capsule((-5, 0, 70), (-20, 0, 150), 7.5),
+            _capsule((5, 0, 70), (19, 0, 110), 6.5), _capsule((19, 0, 105), (12, 0, 170), 4.0),
+            _capsule((19, 0, 105), (32, 0, 170), 4.0)])
     with pytest.raises(ms.ReconstructionError) as err:
         slice_branches(mesh, 10.0)
     assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
@@ -126,6 +134,86 @@ def test_split_pieces_partition_the_loop():
     total = sum(abs(loop_area(p, 2)) for p in pieces)
     assert total == pytest.approx(abs(loop_area(loop, 2)), rel=2e-3)
     assert tuple(pieces[0][0]) in {tuple(x) for x in pieces[1]}     # the shared chord end points
+
+
+def test_three_pieces_tile_the_loop_around_its_centroid():
+    """A circle divided among three circles 120 degrees apart: slices meeting at the centre (the area
+    centroid), their shoelace areas adding up to the circle's, each side shared by the two slices either
+    side of it, and the slices not overlapping (each child's centre in its own slice only)."""
+    from matplotlib.path import Path as MplPath
+
+    t = np.linspace(0, 2 * np.pi, 600, endpoint=False)
+    loop = np.c_[12 * np.cos(t), 12 * np.sin(t), np.zeros_like(t)]
+    centres = [np.array([7 * np.cos(a), 7 * np.sin(a)]) for a in (0.3, 2.4, 4.5)]
+    children = [np.c_[c + 4 * np.c_[np.cos(t), np.sin(t)], np.full(len(t), 5.0)] for c in centres]
+    pieces = split_contour(loop, children, axis=2, points=3000)
+    assert len(pieces) == 3
+    total = sum(abs(loop_area(p, 2)) for p in pieces)
+    assert total == pytest.approx(np.pi * 144, rel=2e-3)
+    for p in pieces:
+        assert np.min(np.linalg.norm(p[:, :2], axis=1)) < 1e-9          # the hub: the circle's centre
+    for i in range(3):
+        shared = {tuple(np.round(x, 9)) for x in pieces[i]} & {tuple(np.round(x, 9)) for x in pieces[(i + 1) % 3]}
+        assert len(shared) >= 4                                           # a side from an end to the hub
+        inside = [MplPath(p[:, :2]).contains_point(centres[i]) for p in pieces]
+        assert inside == [j == i for j in range(3)]
+
+
+def test_heads_in_a_row_cut_the_loop_by_chords():
+    """A stadium divided among three circles in a row: the heads at the ends are cut off by chords, and the
+    middle one keeps the band between them (its nearest points are two runs, one on each long side); the
+    areas add up and each centre lies in its own piece only."""
+    from matplotlib.path import Path as MplPath
+
+    t = np.linspace(0, 2 * np.pi, 800, endpoint=False)
+    x, y = 22 * np.cos(t), 8 * np.sin(t)
+    loop = np.c_[np.clip(x, -14, 14) + 8 * np.cos(t) * (np.abs(x) > 14), y, np.zeros_like(t)]
+    centres = [np.array([c, 0.0]) for c in (0.0, -15.0, 15.0)]       # the middle head first
+    children = [np.c_[c + 5 * np.c_[np.cos(t), np.sin(t)], np.full(len(t), 5.0)] for c in centres]
+    pieces = split_contour(loop, children, axis=2, points=3000)
+    total = sum(abs(loop_area(p, 2)) for p in pieces)
+    assert total == pytest.approx(abs(loop_area(loop, 2)), rel=2e-3)
+    for i, c in enumerate(centres):
+        assert [MplPath(p[:, :2]).contains_point(c) for p in pieces] == [j == i for j in range(3)]
+    # the ends are cut by straight chords across the stadium: their pieces lie beyond |x| > 7.5
+    assert pieces[1][:, 0].max() < -7.0 and pieces[2][:, 0].min() > 7.0
+
+
+def _three_heads(tmp_path_factory, angles):
+    mesh = _trident(angles)
+    path = tmp_path_factory.mktemp("trident") / "trident.stl"
+    mesh.export(path)
+    return mesh, path, reconstruct_muscle(path, spacing=10.0, n_surface=4000)
+
+
+@pytest.fixture(scope="module")
+def trident(tmp_path_factory):
+    return _three_heads(tmp_path_factory, (0.0, 2.1, 4.2))
+
+
+@pytest.fixture(scope="module")
+def heads_side_by_side(tmp_path_factory):
+    return _three_heads(tmp_path_factory, (-0.9, 0.0, 0.9))
+
+
+@pytest.mark.parametrize("shape", ["trident", "heads_side_by_side"])
+def test_three_heads_are_three_linked_branches(shape, request):
+    """A trunk splitting into three heads, around it or side by side on one side: three branches joined at
+    common points (coinciding to rounding, by evaluating both parts), their union as close to the mesh as
+    the Y's and its volume trimesh's within 0.5 %, and the document valid."""
+    mesh, path, rec = request.getfixturevalue(shape)
+    assert isinstance(rec, BranchedReconstruction) and len(rec.links) == 3
+    assert {k.b for k in rec.links} == {"branch-1", "branch-2", "branch-3"}
+    solids = {p.id: p.fitted.solid for p in rec.parts}
+    for k in rec.links:
+        gap = np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters), axis=1)
+        assert gap.max() < 1e-9
+        assert solids[k.b].jacobian_certificate().status == "positive"
+    assert sum(s.volume() for s in solids.values()) == pytest.approx(mesh.volume, rel=5e-3)
+    d = rec.report["surface_distance"]["both"]
+    assert d["mean_mm"] < 0.1 and d["p95_mm"] < 0.3
+    m = branched_muscle(rec, source_path=path, name="trident")
+    assert ms.validate_document(to_document(m)).issues == []
 
 
 def test_parts_coincide_at_the_common_points(y_rec):
@@ -297,10 +385,11 @@ def test_the_trunk_carries_its_branches(y_mesh, y_rec):
         assert np.abs(out["branch-1"].evaluate(k.b_parameters) - trunk_now.evaluate(k.a_parameters)).max() < 1e-9
 
 
-def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
+@pytest.mark.parametrize("shape", ["y", "trident"])
+def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     """The Abaqus export ties each branch's cap to the trunk's (*TIE): CalculiX solves a pull on the branch
     tips with only the trunk's origin fixed (untied, the branches would be free bodies and the system
-    singular), and across each tie the displacement is continuous."""
+    singular), and across each tie the displacement is continuous. Two heads and three."""
     import re
     import subprocess
 
@@ -310,14 +399,18 @@ def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
     from myosolid._volmesh import muscle_mesh
 
     exe = solvers.ccx()
-    m = branched_muscle(y_rec, source_path=y_mesh[1], name="y")
+    if shape == "y":
+        rec, source = request.getfixturevalue("y_rec"), request.getfixturevalue("y_mesh")[1]
+    else:
+        _, source, rec = request.getfixturevalue("trident")
+    m = branched_muscle(rec, source_path=source, name=shape)
     vm, _ = muscle_mesh(m)
     assert set(np.unique(np.concatenate(list(vm.cell_data["body"].values())))) == {0}    # one body
     z = vm.points[:, 2]
     assert z[vm.point_sets["origin"]].max() < 1.0 and z[vm.point_sets["insertion"]].min() > 100.0
     E.export_volume(m, tmp_path / "muscle.inp")
     text = (tmp_path / "muscle.inp").read_text()
-    assert text.count("*TIE") == 2
+    assert text.count("*TIE") == len(m.links) == (2 if shape == "y" else 3)
     n = len(vm.point_sets["insertion"])
     deck = ["*INCLUDE, INPUT=muscle.inp", "*BOUNDARY", "ORIGIN, 1, 3, 0.", "*STEP", "*STATIC", "*CLOAD"]
     deck += [f"INSERTION, 3, {10.0 / n:.9g}", "*NODE PRINT, NSET=NALL", "U", "*END STEP", ""]
@@ -331,7 +424,7 @@ def test_calculix_solves_the_linked_parts_as_one_body(y_mesh, y_rec, tmp_path):
         u[int(r[0]) - 1] = [float(x) for x in r[1:4]]
     assert u[vm.point_sets["insertion"], 2].mean() > 0 and np.all(np.isfinite(u))
     scale = np.abs(u).max()
-    for i in (1, 2):
+    for i in range(1, len(m.links) + 1):
         a, b = vm.point_sets[f"link{i}_a"], vm.point_sets[f"link{i}_b"]
         from scipy.spatial import cKDTree
         d, j = cKDTree(vm.points[a]).query(vm.points[b], k=3)

@@ -224,6 +224,16 @@ class TestRoundTrip:
         assert np.array_equal(ms.load(back)["whole"].control_points, ms.load(NESTED)["whole"].control_points)
         assert main(["validate", str(usd)]) == 0
         assert sorted(p.name for p in tmp_path.iterdir()) == ["back.myosolid.json", "m.usdc"]
+        # the commands that read a muscle take the stage as they take the document
+        capsys.readouterr()
+        for cmd in (["info", "--json"], ["architecture", "--json", "--fibres", "50"]):
+            outs = []
+            for src in (NESTED, usd):
+                assert main([*cmd, str(src)]) == 0
+                got = json.loads(capsys.readouterr().out)
+                got.pop("file", None)
+                outs.append(got)
+            assert outs[0] == outs[1], cmd
 
 
 def _broken(tmp_path, edit, name="b.usda"):

@@ -1,13 +1,15 @@
 """Branched muscles: a trunk solid and one solid per branch (head), joined at common points.
 
-A muscle whose sections split (two heads merging into one belly) is sliced by the ``branch`` policy
+A muscle whose sections split (two or more heads merging into one belly) is sliced by the ``branch`` policy
 (:func:`~myosolid._contours.slice_branches`): the single-loop levels make the trunk, each chain of loops
 past the last of them a branch. Each part is fitted as its own solid (the lattice chosen by tolerance,
 ``_reconstruct.fit_stack``), so each has its own fibre direction (w, from origin to insertion).
 
-The join: the trunk's cap at the split level is its last single loop. Each of its points goes to the
-branch whose first loop is nearest; each branch's run of points, closed by the chord between the run's
-ends (shared by neighbouring branches), is that branch's first contour, in the split plane. After the
+The join: the trunk's cap at the split level is its last single loop; the trunk is fitted first, and its
+fitted rim there is divided. Each rim point goes to the branch whose first loop is nearest; each branch's
+run of points, closed by the chord between the run's ends (two branches) or through the cap's area
+centroid (three or more: slices; neighbours share the side from their common end), is that branch's first
+contour, in the split plane: within the trunk's cap, so that the branch's cap samples land on it. After the
 branch is fitted, its samples on that cap are inverted into the trunk's cap face, moved to the trunk's
 points there exactly, and the branch is refitted: the parts then coincide at those common points (to
 rounding), and the links store the parameter pairs (format 1.1 ``links``).
@@ -23,7 +25,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._contours import FRAGMENT_SHARE, BranchedStack, ContourStack, read_mesh, slice_branches
+from ._contours import FRAGMENT_SHARE, MIN_BRANCH_LEVELS, BranchedStack, ContourStack, read_mesh, slice_branches
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._kernels import one_blas_thread
@@ -87,11 +89,17 @@ class BranchedReconstruction:
 def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, points: int = 512) -> list[FloatArray]:
     """Divide a closed loop among child loops of the next level: one closed piece per child.
 
-    Each point of the loop (resampled evenly, ``points`` of them) goes to the nearest child; each
-    child's run of points is closed by the chord between its ends, the ends being midway between the
-    neighbouring runs, so neighbouring pieces share their chord's end points.
+    Each point of the loop (resampled evenly, ``points`` of them) goes to the nearest child; the ends of a
+    child's runs are midway between it and the neighbouring runs. A child whose one run lies between two
+    runs of the same other child (a head at the end of a row, or the smaller of two) is cut off by the
+    chord between its run's ends, and the chord joins those two runs into one; that repeats while a child
+    has more than one run. Two children left: each run is closed by the chord between its ends (the pieces
+    share it). Three or more (heads around the trunk): each run is closed through the loop's area centroid
+    (the hub), so the pieces tile the loop like slices, neighbours sharing the side from their common end to
+    the hub.
 
-    Raises ``CONTOUR_BRANCHING_UNSUPPORTED`` where a child's points do not form one run.
+    Raises ``CONTOUR_BRANCHING_UNSUPPORTED`` where the runs interleave so that no chord separates them (or a
+    child is nearest to none of the loop).
     """
     p = np.asarray(loop, dtype=np.float64)
     seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
@@ -103,25 +111,63 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
     dist = np.stack([cKDTree(np.asarray(c)[:, keep]).query(dense[:, keep])[0] for c in children], -1)
     label = np.argmin(dist, axis=1)
     change = np.flatnonzero(label != np.roll(label, 1))       # index i starts a run (label[i-1] != label[i])
-    if len(change) != len(children) or len(set(label[change])) != len(children):
-        raise ReconstructionError(
-            f"the split level's contour cannot be divided among its {len(children)} branches (each branch's "
-            "nearest points do not form one run); use --multi-loop largest", code="CONTOUR_BRANCHING_UNSUPPORTED")
-    ends = {}
+
+    def unsupported(why: str):
+        return ReconstructionError(
+            f"the split level's contour cannot be divided among its {len(children)} branches ({why}); use "
+            "--multi-loop largest", code="CONTOUR_BRANCHING_UNSUPPORTED")
+
+    if len(set(label[change])) != len(children):
+        raise unsupported("a branch is nearest to none of it")
+    runs = []                    # [child, its boundary from the start end to the stop end], around the loop
     for j, i in enumerate(change):
         nxt = change[(j + 1) % len(change)]
         start = 0.5 * (dense[i - 1] + dense[i])
         stop = 0.5 * (dense[nxt - 1] + dense[nxt])
         run = dense[i:nxt] if nxt > i else np.vstack([dense[i:], dense[:nxt]])
-        ends[int(label[i])] = (start, run, stop)
+        runs.append((int(label[i]), np.vstack([start[None], run, stop[None]])))
     step = s[-1] / points
-    pieces = []
-    for c in range(len(children)):
-        start, run, stop = ends[c]
-        n = max(2, int(np.ceil(np.linalg.norm(start - stop) / step)))
-        chord = stop[None] + (start - stop)[None] * (np.arange(1, n) / n)[:, None]
-        pieces.append(np.vstack([start[None], run, stop[None], chord]))
-    return pieces
+
+    def segment(x, y):   # the points strictly between x and y, from x, evenly at about the loop's step
+        n = max(2, int(np.ceil(np.linalg.norm(y - x) / step)))
+        return x[None] + (y - x)[None] * (np.arange(1, n) / n)[:, None]
+
+    pieces: dict[int, FloatArray] = {}
+    while len(runs) > len({c for c, _ in runs}):     # a child with several runs: cut off the ears
+        labels = [c for c, _ in runs]
+        ear = next((k for k, c in enumerate(labels) if labels.count(c) == 1
+                    and labels[k - 1] == labels[(k + 1) % len(runs)] != c), None)
+        if ear is None:
+            raise unsupported("their nearest points interleave")
+        runs = runs[ear - 1:] + runs[:ear - 1] if ear else runs[-1:] + runs[:-1]   # before, ear, after, ...
+        (a, before), (c, b), (_, after) = runs[:3]
+        pieces[c] = np.vstack([b, segment(b[-1], b[0])])
+        runs = [(a, np.vstack([before, segment(b[0], b[-1]), after])), *runs[3:]]
+    if len(runs) == 1:           # the last child's runs joined around the loop: its boundary closes itself
+        pieces[runs[0][0]] = runs[0][1][:-1]
+    elif len(runs) == 2:
+        for c, b in runs:
+            pieces[c] = np.vstack([b, segment(b[-1], b[0])])
+    else:
+        hub = _area_centroid(p, axis)
+        for c, b in runs:
+            # the side from an end to the hub is sampled from the end in both pieces that share it
+            pieces[c] = np.vstack([b, segment(b[-1], hub), hub[None], segment(b[0], hub)[::-1]])
+    return [pieces[c] for c in range(len(children))]
+
+
+def _area_centroid(loop: FloatArray, axis: int) -> FloatArray:
+    """The area centroid of a closed loop in its plane (the axis coordinate: the loop's mean)."""
+    keep = [d for d in range(3) if d != axis]
+    x, y = loop[:, keep[0]], loop[:, keep[1]]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    a = cross.sum() / 2
+    out = np.empty(3)
+    out[keep[0]] = ((x + x1) * cross).sum() / (6 * a)
+    out[keep[1]] = ((y + y1) * cross).sum() / (6 * a)
+    out[axis] = loop[:, axis].mean()
+    return out
 
 
 def _cap_params(solid: BSplineSolid, points: FloatArray, cap_w: float, iters: int = 30) -> FloatArray:
@@ -266,12 +312,18 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     split_h = branched.split_height
     say(f"branches: {len(branched.branches)} past {axis} = {split_h:.1f} mm (the trunk holds the "
         f"{branched.trunk_end} end); orientation: {how_origin} (w = 0); fitted from {how_start}")
+    for e in branched.events:
+        if e.get("policy") == "branch too short" and "levels" in e:
+            say(f"branches: one seen at only {e['levels']} level(s) from {axis} = {e['height_mm']:.1f} mm is dropped "
+                f"({e['dropped_area_mm2']:.1f} mm^2 of sections left out; it needs {MIN_BRANCH_LEVELS})")
     trunk_stack = _ordered(branched.trunk.contours, branched.trunk.heights, a, branched.events, start)
     trunk_fit = fit_stack(mesh, trunk_stack, tolerance=tolerance, degree=degree, label="trunk: ",
                           say=lambda m: say(f"trunk: {m}"))
     tstack = trunk_fit.stack
     trunk_cap_w = 1.0 if tstack.heights[-1] == split_h else 0.0
-    split_loop = tstack.contours[-1] if trunk_cap_w == 1.0 else tstack.contours[0]
+    # the loop divided among the branches: the trunk's fitted rim at its cap (what the branches join), dense
+    vv = np.arange(512) / 512
+    split_loop = trunk_fit.solid.evaluate(np.stack([np.ones_like(vv), vv, np.full_like(vv, trunk_cap_w)], -1))
     pieces = split_contour(split_loop, [b.contours[0] for b in branched.branches], a)
     parts = [Part("trunk", "trunk", trunk_fit, trunk_cap_w)]
     links: list[CommonPointsLink] = []

@@ -340,23 +340,22 @@ def _tip(v, edges, face_edges, axis: int, last: tuple[float, FloatArray], beyond
 
 
 def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5) -> BranchedStack:
-    """Slice a closed mesh that may split into two branches (heads): the ``branch`` multi-loop policy.
+    """Slice a closed mesh that may split into two or more branches (heads): the ``branch`` policy.
 
     Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Loops of
     neighbouring levels that overlap (in projection along the axis) belong to one chain. The stack may
-    split once: one loop overlapping two of the next level's (going up: the trunk is below) or two
-    overlapping one (the trunk is above). Going away from the trunk, a branch may end before the mesh
-    does (a plane is added ``end_offset`` inside its tip) but nothing may split again, merge back or
-    start. A branch with fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than
+    split once: one loop overlapping two or more of the next level's (going up: the trunk is below) or
+    two or more overlapping one (the trunk is above). Going away from the trunk, a branch may end before
+    the mesh does (a plane is added ``end_offset`` inside its tip) but nothing may split again, merge back
+    or start. A branch with fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than
     two branches left the stack does not split (``branches`` is empty and ``trunk`` holds every level,
     the kept branch's loops included).
 
     Raises
     ------
     ReconstructionError
-        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split more than once, into more than two, merge
-        back, start past the split, or the trunk has fewer than 3 levels; ``CONTOUR_TOO_FEW`` as
-        :func:`slice_mesh`.
+        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split more than once, merge back, start past the
+        split, or the trunk has fewer than 3 levels; ``CONTOUR_TOO_FEW`` as :func:`slice_mesh`.
     """
     a = _AXES.get(axis, -1)
     v, edges, face_edges, heights = _levels(mesh, spacing, axis, end_offset)
@@ -377,7 +376,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         raise ReconstructionError(f"only {len(levels)} planes cut the mesh; need at least 3", code="CONTOUR_TOO_FEW")
 
     def unsupported(msg: str):
-        return ReconstructionError(f"{msg}; one trunk splitting once into two branches is supported; use "
+        return ReconstructionError(f"{msg}; one trunk splitting once into branches is supported; use "
                                    "--multi-loop largest to keep the largest loop",
                                    code="CONTOUR_BRANCHING_UNSUPPORTED")
 
@@ -423,9 +422,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         bad = next(h for h, lps in seq[:split + 1] if len(lps) != 1) if root == 0 else seq[split][0]
         raise unsupported(f"the trunk has several loops at {axis} = {bad:.1f} mm")
     children = list(np.flatnonzero(ov_of[split][root]))
-    if len(children) > 2:
-        raise unsupported(f"the trunk splits into {len(children)} branches at {axis} = {seq[split + 1][0]:.1f} mm")
-    # the crotch: the last height before the first branch level where one loop still holds both branches
+    # the crotch: the last height before the first branch level where one loop still holds every branch
     # (bisection); the trunk ends end_offset short of it, so the branches start close to where they part
     lo_h, hi_h = seq[split][0], seq[split + 1][0]
     kids = [seq[split + 1][1][c] for c in children]

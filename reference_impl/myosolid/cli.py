@@ -184,13 +184,23 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0 if all(r.valid for r in reports) else 1
 
 
+def _load_muscle(path):
+    """A muscle from a document, or from a USD stage written by myosolid (imported losslessly)."""
+    from ._outputs import SUFFIXES
+
+    if Path(path).suffix.lower() in SUFFIXES["usd"]:
+        from ._usd import import_usd
+        return import_usd(path)
+    from ._document import load
+    return load(path)
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     """Summarise a muscle document: solids, lattice shapes, volumes, bounding box, fibre groups, nesting, links."""
     import json
 
-    from ._document import load
 
-    muscle = load(args.file)
+    muscle = _load_muscle(args.file)
     solids: list[dict[str, Any]] = []
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for rec in muscle.solids.values():
@@ -388,10 +398,9 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
     """Fibre architecture of a muscle document: per solid and fibre group, volume, fibre length, pennation, PCSA."""
     import json
 
-    from ._document import load
     from ._fibres import architecture, architecture_markdown
 
-    muscle = load(args.file)
+    muscle = _load_muscle(args.file)
     arch = architecture(muscle, n_fibres=args.fibres)
     if args.json:
         print(json.dumps(arch, indent=2))
@@ -447,7 +456,6 @@ def _cmd_export(args: argparse.Namespace) -> int:
     By default the whole muscle is one body (volumetric formats: its elements carry the fibre group and
     direction of the compartment holding them); --solids exports the named solids as separate bodies.
     The output's suffix must agree with --to."""
-    from ._document import load
     from ._export import check_suffix, export
     from ._volmesh import check_volume_tolerance
 
@@ -482,7 +490,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
             print(f"myosolid: error [PARAMETER_INVALID]: --solids {args.solids!r}: need distinct solid ids, separated "
                   "by commas", file=sys.stderr)
             return 2
-    muscle = load(args.file)
+    muscle = _load_muscle(args.file)
     kw: dict = {}
     if args.to in ("vtu", "msh", "inp", "feb"):
         kw["kind"] = args.kind
@@ -541,7 +549,6 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     a time-sampled USD stage (one time sample per frame) to watch in any USD viewer. Prints progress, then per
     run the largest volume error, the drift of the held samples, the frames whose solid folds and the speed."""
     from ._animation import Animation
-    from ._document import load
     from ._usd import export_usd
 
     _existing(args.file)
@@ -563,7 +570,7 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     if Path(args.output).is_dir():
         raise _Usage("FILE_UNWRITABLE", f"-o {args.output}: is a folder; name the stage to write")
     say = _progress()
-    muscle = load(args.file)
+    muscle = _load_muscle(args.file)
     if args.solid is not None:
         nested = {link.child: link.parent for link in muscle.nesting}
         if args.solid not in muscle.solids:
@@ -646,8 +653,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
                    help="degrees (default 2 3 3)")
     p.add_argument("--multi-loop", choices=("branch", "largest", "refuse"), default="branch",
-                   help="a plane cutting several loops: branch (default) fits a trunk and one solid for each of "
-                        "two branches where the sections split once, joined at common points (a format 1.1 "
+                   help="a plane cutting several loops: branch (default) fits a trunk and one solid for each "
+                        "branch where the sections split once, joined at common points (a format 1.1 "
                         "document with links; --shape is then refused, and with --tracts/--bundles branch acts "
                         "as largest), loops under a tenth of their level's largest dropped as fragments; "
                         "largest keeps the largest loop (reported); refuse refuses")
@@ -689,14 +696,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("architecture", help="fibre lengths, pennation and PCSA of a muscle document",
                        description=_cmd_architecture.__doc__)
-    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("file", help="a *.myosolid.json document (or a .usda/.usdc/.usd stage written by myosolid)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.add_argument("--fibres", type=_positive_int, default=2000, help="fibres per solid (default 2000)")
     p.set_defaults(func=_cmd_architecture)
 
     p = sub.add_parser("export", help="export a document (meshes, FE, simulators, images, USD)",
                        description=_cmd_export.__doc__)
-    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("file", help="a *.myosolid.json document (or a .usda/.usdc/.usd stage written by myosolid)")
     from ._export import EXPORT_FORMATS
     p.add_argument("--to", choices=EXPORT_FORMATS, required=True, help="target format")
     p.add_argument("-o", "--output", required=True, help="output file (its suffix must agree with --to)")
@@ -722,7 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("animate", help="pull a muscle's insertion and write the deformation as time-sampled USD",
                        description=_cmd_animate.__doc__)
-    p.add_argument("file", help="a .myosolid.json document")
+    p.add_argument("file", help="a .myosolid.json document (or a .usda/.usdc/.usd stage written by myosolid)")
     p.add_argument("--pull-insertion", type=float, required=True, metavar="MM",
                    help="distance the insertion moves along the line of action (mm; negative shortens)")
     p.add_argument("--steps", type=int, default=100, help="frames to compute (default 100)")
@@ -759,7 +766,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=_cmd_catalogue)
 
     p = sub.add_parser("info", help="summarise a muscle document", description=_cmd_info.__doc__)
-    p.add_argument("file", help="a *.myosolid.json document")
+    p.add_argument("file", help="a *.myosolid.json document (or a .usda/.usdc/.usd stage written by myosolid)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=_cmd_info)
 
