@@ -3,9 +3,10 @@
 Reconstruction sums and solves in floating point, so another CPU or another build of the numerical
 libraries may change the last bits of the numbers it writes (and the Newton inversion of a nested solid,
 stopping at its tolerance, by up to about 1e-8 in a parameter). A rebuild is the same as the committed
-files when everything but the numbers is byte-identical and every number is within ``rel`` of it
-(two float32 steps, 2.5e-7; or ``abs_`` near zero): text files (JSON, usda, Markdown) number by number,
-glTF binary buffers accessor by accessor (integers exactly), USD crate files through their text form.
+files when everything but the numbers is byte-identical, integers included, and every other number is
+within ``rel`` of it (two float32 steps, 2.5e-7; or ``abs_`` near zero): text files (JSON, usda,
+Markdown) number by number, glTF binary buffers accessor by accessor (integers exactly), USD crate files
+through their text form. A number inside a word ("link1", "marginal_2_1", a checksum) is text.
 Identical bytes pass at once.
 """
 
@@ -18,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-_NUMBER = re.compile(rb"-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+# a number standing alone (not inside a word such as "link1", "marginal_2_1" or a hex checksum)
+_NUMBER = re.compile(rb"(?<![A-Za-z0-9_.])-?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?(?![A-Za-z0-9_])")
 REL, ABS = 2.5e-7, 1e-7   # two float32 steps (GLB buffers), or 1e-7 near zero
 
 
@@ -28,13 +30,28 @@ def numbers_differ(a: bytes, b: bytes, rel: float = REL, abs_: float = ABS) -> s
     if pa != pb:
         i = next((i for i, (x, y) in enumerate(zip(pa, pb, strict=False)) if x != y), min(len(pa), len(pb)))
         return f"text differs near {(pa[i] if i < len(pa) else b'')[:80]!r}"
-    na = np.array([float(x) for x in _NUMBER.findall(a)])
-    nb = np.array([float(x) for x in _NUMBER.findall(b)])
-    bad = np.abs(na - nb) > np.maximum(abs_, rel * np.maximum(np.abs(na), np.abs(nb)))
+    ta, tb = _NUMBER.findall(a), _NUMBER.findall(b)
+    for i, (x, y) in enumerate(zip(ta, tb, strict=True)):   # integers (counts, shapes, offsets) exactly
+        if _is_int(x) and _is_int(y) and x != y:             # (USD's text prints 1.0 as 1: mixed is a float)
+            return f"number {i}: {x!r} against {y!r}"
+    na, nb = np.array([float(x) for x in ta]), np.array([float(x) for x in tb])
+    bad = _apart(na, nb, rel, abs_)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         return f"number {i}: {na[i]!r} against {nb[i]!r}"
     return None
+
+
+def _is_int(token: bytes) -> bool:
+    return not any(c in token for c in b".eE")
+
+
+def _apart(xa: np.ndarray, xb: np.ndarray, rel: float, abs_: float) -> np.ndarray:
+    """Where two arrays differ by more than rounding (NaN never matches; equal infinities do)."""
+    with np.errstate(invalid="ignore"):
+        close = np.isfinite(xa) & np.isfinite(xb) & (
+            np.abs(xa - xb) <= np.maximum(abs_, rel * np.maximum(np.abs(xa), np.abs(xb))))
+    return ~(close | (xa == xb))
 
 
 def _glb(data: bytes):
@@ -55,7 +72,7 @@ _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "M
 def _glb_close(a: bytes, b: bytes, rel: float, abs_: float) -> str | None:
     ja, ba = _glb(a)
     jb, bb = _glb(b)
-    why = numbers_differ(ja, jb, rel, abs_)
+    why = numbers_differ(ja.rstrip(b" "), jb.rstrip(b" "), rel, abs_)   # the chunk's padding follows the digits
     if why or len(ba) != len(bb):
         return why or "binary chunks differ in length"
     gltf = json.loads(ja)
@@ -70,7 +87,7 @@ def _glb_close(a: bytes, b: bytes, rel: float, abs_: float) -> str | None:
         covered[start:start + n * dtype.itemsize] = True
         if dtype.kind != "f" and not np.array_equal(xa, xb):
             return f"accessor {acc.get('name', '')}: integers differ"
-        if dtype.kind == "f" and np.any(np.abs(xa - xb) > np.maximum(abs_, rel * np.maximum(np.abs(xa), np.abs(xb)))):
+        if dtype.kind == "f" and np.any(_apart(xa, xb, rel, abs_)):
             return f"accessor {acc.get('name', '')}: numbers differ beyond rounding"
     raw_a, raw_b = np.frombuffer(ba, np.uint8), np.frombuffer(bb, np.uint8)
     if not np.array_equal(raw_a[~covered], raw_b[~covered]):

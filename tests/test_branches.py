@@ -157,6 +157,41 @@ def test_three_pieces_tile_the_loop_around_its_centroid():
         assert len(shared) >= 4                                           # a side from an end to the hub
         inside = [MplPath(p[:, :2]).contains_point(centres[i]) for p in pieces]
         assert inside == [j == i for j in range(3)]
+    assert _covered_once(loop, pieces)
+
+
+def _covered_once(loop, pieces, share=0.999):
+    """Whether grid points inside the loop lie in exactly one piece (away from the pieces' boundaries)."""
+    from matplotlib.path import Path as MplPath
+
+    lo, hi = loop[:, :2].min(0), loop[:, :2].max(0)
+    g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 120), np.linspace(lo[1], hi[1], 120)), -1).reshape(-1, 2)
+    g = g[MplPath(loop[:, :2]).contains_points(g)]
+    count = sum(MplPath(p[:, :2]).contains_points(g).astype(int) for p in pieces)
+    return np.mean(count == 1) >= share
+
+
+def test_four_heads_with_an_ear_take_the_hub_of_what_is_left():
+    """A long rectangle divided among four heads, one of them cut off as an ear larger than half the loop:
+    the slices of the other three meet inside what is left (not at the whole loop's centroid, inside the
+    ear), so every point is in one piece and each head's centre in its own."""
+    from matplotlib.path import Path as MplPath
+
+    side = np.linspace(0, 1, 200, endpoint=False)[:, None]
+    corners = np.array([(-10, -2), (10, -2), (10, 2), (-10, 2), (-10, -2)], float)
+    loop = np.vstack([a + side * (b - a) for a, b in zip(corners[:-1], corners[1:], strict=True)])
+    loop = np.c_[loop, np.zeros(len(loop))]
+    centres = [np.array(c) for c in ((5.0, 0.0), (-2.0, 0.0), (9.0, 1.5), (9.0, -1.5))]
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    children = [np.c_[c + 0.5 * np.c_[np.cos(t), np.sin(t)], np.full(len(t), 5.0)] for c in centres]
+    try:
+        pieces = split_contour(loop, children, axis=2, points=4000)
+    except ms.ReconstructionError as err:      # refusing is allowed; a wrong tiling is not
+        assert err.code == "CONTOUR_BRANCHING_UNSUPPORTED"
+        return
+    assert _covered_once(loop, pieces)
+    for i, c in enumerate(centres):
+        assert MplPath(pieces[i][:, :2]).contains_point(c), i
 
 
 def test_heads_in_a_row_cut_the_loop_by_chords():
@@ -177,6 +212,7 @@ def test_heads_in_a_row_cut_the_loop_by_chords():
         assert [MplPath(p[:, :2]).contains_point(c) for p in pieces] == [j == i for j in range(3)]
     # the ends are cut by straight chords across the stadium: their pieces lie beyond |x| > 7.5
     assert pieces[1][:, 0].max() < -7.0 and pieces[2][:, 0].min() > 7.0
+    assert _covered_once(loop, pieces)
 
 
 def _three_heads(tmp_path_factory, angles):

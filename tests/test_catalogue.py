@@ -39,7 +39,7 @@ class TestCatalogue:
         fresh = sorted(p.relative_to(out) for p in out.glob("*-*/*") if p.is_file())
         assert committed == fresh
         for rel in committed + [Path("index.json")]:
-            why = differs(MUSCLES / rel, out / rel, ignore=(rb'"[0-9a-f]{64}"',))
+            why = differs(MUSCLES / rel, out / rel, ignore=(rb'"[0-9a-f]{64}"',) if rel.name == "index.json" else ())
             assert why is None, f"{rel} differs ({why}): run myosolid catalogue build"
         for rel in committed:
             if rel.suffix in (".md", ".png"):
@@ -64,6 +64,16 @@ class TestCatalogue:
         data[at] ^= 1                                    # one triangle index
         (tmp_path / "x.glb").write_bytes(bytes(data))
         assert differs(glb, tmp_path / "x.glb") == "accessor : integers differ"
+        data[at] ^= 1
+        normals = gltf["bufferViews"][gltf["meshes"][0]["primitives"][0]["attributes"]["NORMAL"]]
+        at = 20 + int.from_bytes(data[12:16], "little") + 8 + normals.get("byteOffset", 0)
+        data[at:at + 4] = np.float32(np.nan).tobytes()   # a normal that is not a number
+        (tmp_path / "x.glb").write_bytes(bytes(data))
+        assert differs(glb, tmp_path / "x.glb") == "accessor : numbers differ beyond rounding"
+        for x, y in (('"link1"', '"link1.0"'), ('"head-0"', '"head0"'), ("4000000", "4000001"), ("1e999", "-1e999")):
+            a.write_text(x)
+            b.write_text(y)
+            assert differs(a, b) is not None, (x, y)
 
     def test_index_validates_and_checksums_match(self):
         index = json.loads((MUSCLES / "index.json").read_text())

@@ -148,8 +148,13 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
     elif len(runs) == 2:
         for c, b in runs:
             pieces[c] = np.vstack([b, segment(b[-1], b[0])])
-    else:
-        hub = _area_centroid(p, axis)
+    else:                        # the hub: the centroid of what the ears left, which must hold it
+        rest = np.vstack([b[:-1] for _, b in runs])
+        hub = _area_centroid(rest, axis)
+        from matplotlib.path import Path as _Path
+        keep = [d for d in range(3) if d != axis]
+        if not _Path(rest[:, keep]).contains_point((float(hub[keep[0]]), float(hub[keep[1]]))):
+            raise unsupported("the heads left around the trunk do not surround the centroid of its cap")
         for c, b in runs:
             # the side from an end to the hub is sampled from the end in both pieces that share it
             pieces[c] = np.vstack([b, segment(b[-1], hub), hub[None], segment(b[0], hub)[::-1]])

@@ -561,7 +561,7 @@ def _stage_to_document(stage, time: float | None = None) -> dict:
         out["nesting"] = nesting
     bad = next((m for _, check, m in _link_problems(stage) if check == "LINK_MALFORMED"), None)
     if bad is not None:    # what a reader cannot take as links without losing one
-        raise MyosolidError(bad, code="USD_NOT_MYOSOLID")
+        raise MyosolidError(f"its links are malformed: {bad}", code="USD_NOT_MYOSOLID")
     if links:
         if "links" in doc:
             raise MyosolidError(f"{root.GetPath()}: links both in myosolid:document and as {LINK_API}",
@@ -604,15 +604,15 @@ def _link_target(prim, inst: str):
 
 
 def _link_problems(stage):
-    """Every way the stage's links go wrong, as ``(prim, check, message)``: ``LINK_MALFORMED`` (an instance not
-    named link<N>, on a prim that is not one of the muscle's solids, N used twice or not 1 ... L, link
-    properties without their applied instance, a parameter array that is not double3[], b not a relationship)
-    and ``LINK_TARGET_MISSING`` (b not one of the muscle's solids)."""
-    from pxr import Sdf
+    """Every way the muscle's links (under the default prim) go wrong, as ``(prim, check, message)``:
+    ``LINK_MALFORMED`` (an instance not named link<N>, on a prim that is not one of the muscle's solids, N
+    used twice or not 1 ... L, link properties without their applied instance, a parameter array that is
+    not double3[], b not a relationship) and ``LINK_TARGET_MISSING`` (b not one of the muscle's solids)."""
+    from pxr import Sdf, Usd
 
     root = stage.GetDefaultPrim()
     seen: dict[int, str] = {}
-    for prim in stage.Traverse():
+    for prim in Usd.PrimRange(root):    # the muscle's prims, as its solids and nesting are read
         applied = [x for x in _applied(prim) if x == LINK_API or x.startswith(LINK_API + ":")]
         props = [p for p in prim.GetPropertyNames() if p.startswith(f"{_NS}link:")]
         if not applied and not props:
