@@ -255,7 +255,8 @@ _ENTRIES = [
          "(--multi-loop largest) or reconstruct the pieces separately", "reconstruction"),
     Code("CONTOUR_BRANCHING_UNSUPPORTED", "library", "error",
          "the sections split in a way the branch policy does not model (at both ends, again inside a branch, "
-         "merging back, or a trunk under 3 levels); keep the largest loop (--multi-loop largest)", "reconstruction"),
+         "merging back, a trunk under 3 levels, or heads whose nearest parts of the trunk's cap interleave so "
+         "that no chord or slice separates them); keep the largest loop (--multi-loop largest)", "reconstruction"),
     Code("CONTOUR_DEGENERATE", "library", "error",
          "a contour encloses no area, or the first and last contours share a centroid, so they make no stack; "
          "pass closed, non-degenerate loops stacked along an axis", "reconstruction"),
