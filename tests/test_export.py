@@ -408,6 +408,25 @@ class TestBoundary:
         assert "NORMAL" in raw["meshes"][0]["primitives"][0]["attributes"]
         assert [mt["name"] for mt in raw["materials"]] == ["whole"]
 
+    def test_glb_normals_are_the_surface_normals(self, tmp_path):
+        """On a cylinder (radius 10, length 40, its axis along z) the GLB's vertex normals are the analytic
+        ones, read back in glTF's frame: radial on the lateral surface, along the axis at the caps' centres
+        (where the tessellation's triangles are slivers round one vertex)."""
+        m = ms.Muscle(solids={"c": ms.SolidRecord("c", ms.cylinder(10.0, 40.0, shape=(4, 12, 6)))})
+        p = E.export_boundary(m, tmp_path / "c.glb", resolution=(4, 64, 32)).path
+        (g,) = trimesh.load(p, force="scene", process=False).geometry.values()
+        R, _ = E.gltf_rotation(m.frame, None)
+        x = g.vertices / 1e-3 @ R                       # back in the document's frame (mm)
+        n = np.asarray(g.vertex_normals) @ R
+        r = np.hypot(x[:, 0], x[:, 1])
+        z = x[:, 2] - x[:, 2].min()
+        lateral = (np.abs(r - 10.0) < 1e-3) & (z > 2.0) & (z < 38.0)
+        radial = np.c_[x[lateral, :2] / r[lateral, None], np.zeros(lateral.sum())]
+        assert lateral.sum() > 500 and np.abs(n[lateral] - radial).max() < 0.01
+        for cap, sign in ((z < 1e-3, -1.0), (z > 40.0 - 1e-3, 1.0)):     # float32 metres: 1e-3 mm apart
+            centre = cap & (r < 1e-3)
+            assert centre.sum() == 1 and np.abs(n[centre] - [0, 0, sign]).max() < 1e-5
+
     def test_glb_one_material_per_group(self, muscles, tmp_path):
         m = muscles["vhf-right-soleus"]
         comps = [i for i in m.solids if i != "whole"]

@@ -6,10 +6,10 @@ past the last of them a branch. Each part is fitted as its own solid (the lattic
 ``_reconstruct.fit_stack``), so each has its own fibre direction (w, from origin to insertion).
 
 The join: the trunk's cap at the split level is its last single loop; the trunk is fitted first, and its
-fitted rim there is divided. Each rim point goes to the branch whose first loop is nearest; each branch's
-run of points, closed by the chord between the run's ends (two branches) or through the cap's area
-centroid (three or more: slices; neighbours share the side from their common end), is that branch's first
-contour, in the split plane: within the trunk's cap, so that the branch's cap samples land on it. After the
+fitted rim there is divided (:func:`split_contour`): each rim point goes to the branch whose first loop is
+nearest, a branch at the end of a row is cut off by a chord, and the rest share a chord (two) or get slices
+meeting at the centroid of what is left (three or more). Each piece is that branch's first contour, in the
+split plane and within the trunk's cap, so that the branch's cap samples land on it. After the
 branch is fitted, its samples on that cap are inverted into the trunk's cap face, moved to the trunk's
 points there exactly, and the branch is refitted: the parts then coincide at those common points (to
 rounding), and the links store the parameter pairs (format 1.1 ``links``).
@@ -26,6 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ._contours import FRAGMENT_SHARE, MIN_BRANCH_LEVELS, BranchedStack, ContourStack, read_mesh, slice_branches
+from ._cvsf import polygon_centroid_normal
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._kernels import one_blas_thread
@@ -94,12 +95,12 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
     runs of the same other child (a head at the end of a row, or the smaller of two) is cut off by the
     chord between its run's ends, and the chord joins those two runs into one; that repeats while a child
     has more than one run. Two children left: each run is closed by the chord between its ends (the pieces
-    share it). Three or more (heads around the trunk): each run is closed through the loop's area centroid
-    (the hub), so the pieces tile the loop like slices, neighbours sharing the side from their common end to
-    the hub.
+    share it). Three or more (heads around the trunk): each run is closed through the area centroid of what
+    the chords left (the hub), so the pieces tile the loop like slices, neighbours sharing the side from their
+    common end to the hub.
 
-    Raises ``CONTOUR_BRANCHING_UNSUPPORTED`` where the runs interleave so that no chord separates them (or a
-    child is nearest to none of the loop).
+    Raises ``CONTOUR_BRANCHING_UNSUPPORTED`` where the runs interleave so that no chord separates them, where
+    the hub lies outside what is left, or where a child is nearest to none of the loop.
     """
     p = np.asarray(loop, dtype=np.float64)
     seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
@@ -149,9 +150,10 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
         for c, b in runs:
             pieces[c] = np.vstack([b, segment(b[-1], b[0])])
     else:                        # the hub: the centroid of what the ears left, which must hold it
-        rest = np.vstack([b[:-1] for _, b in runs])
-        hub = _area_centroid(rest, axis)
         from matplotlib.path import Path as _Path
+
+        rest = np.vstack([b[:-1] for _, b in runs])
+        hub = polygon_centroid_normal(rest)[0]
         keep = [d for d in range(3) if d != axis]
         if not _Path(rest[:, keep]).contains_point((float(hub[keep[0]]), float(hub[keep[1]]))):
             raise unsupported("the heads left around the trunk do not surround the centroid of its cap")
@@ -159,20 +161,6 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
             # the side from an end to the hub is sampled from the end in both pieces that share it
             pieces[c] = np.vstack([b, segment(b[-1], hub), hub[None], segment(b[0], hub)[::-1]])
     return [pieces[c] for c in range(len(children))]
-
-
-def _area_centroid(loop: FloatArray, axis: int) -> FloatArray:
-    """The area centroid of a closed loop in its plane (the axis coordinate: the loop's mean)."""
-    keep = [d for d in range(3) if d != axis]
-    x, y = loop[:, keep[0]], loop[:, keep[1]]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    cross = x * y1 - x1 * y
-    a = cross.sum() / 2
-    out = np.empty(3)
-    out[keep[0]] = ((x + x1) * cross).sum() / (6 * a)
-    out[keep[1]] = ((y + y1) * cross).sum() / (6 * a)
-    out[axis] = loop[:, axis].mean()
-    return out
 
 
 def _cap_params(solid: BSplineSolid, points: FloatArray, cap_w: float, iters: int = 30) -> FloatArray:

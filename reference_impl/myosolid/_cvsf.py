@@ -40,7 +40,7 @@ HARMONIC_LATTICE = 24       # the harmonic map's interior lattice: perimeter / (
 __all__ = ["ContourCVSF", "BundleCVSF", "TractCVSF", "Bundle", "read_bundles", "interpolating_curve_basis"]
 
 
-def _polygon_centroid_normal(loop: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+def polygon_centroid_normal(loop: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     """Area centroid, unit normal (Newell) and area of a closed planar polygon in 3-D."""
     p, q = loop, np.roll(loop, -1, axis=0)
     n = 0.5 * np.cross(p, q).sum(axis=0)
@@ -339,7 +339,7 @@ class ContourCVSF:
             if np.allclose(c[0], c[-1]):
                 c = c[:-1]
             loops.append(c)
-        info = [_polygon_centroid_normal(c) for c in loops]
+        info = [polygon_centroid_normal(c) for c in loops]
         cents = np.array([i[0] for i in info])
         direction = cents[-1] - cents[0]
         if np.linalg.norm(direction) == 0:

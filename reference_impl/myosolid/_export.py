@@ -153,18 +153,21 @@ _GROUP_COLOURS = {"whole": (0.72, 0.25, 0.22), "posterior": (0.80, 0.30, 0.25), 
                   "marginal": (0.35, 0.70, 0.40), "aponeurosis": (0.90, 0.88, 0.80)}
 
 
-def _area_weighted_normals(vertices: np.ndarray, faces: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Unit vertex normals: the sum of the incident faces' area vectors. Well conditioned where a solid's
-    tessellation has slivers (a cap's tip, a collapsed edge), where weighting by corner angles is not;
-    ``fallback`` where the faces enclose no area at all."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
+def _area_weighted_normals(mesh) -> np.ndarray:
+    """Unit vertex normals of a trimesh: the sum of the incident faces' area vectors. Well conditioned where
+    a solid's tessellation has slivers (a cap's tip, a collapsed edge), where weighting by corner angles is
+    not; trimesh's own normal where the faces enclose no area at all."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
     area = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     n = np.zeros_like(v)
     for k in range(3):
         np.add.at(n, f[:, k], area)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.where(length > 0, length, 1.0), fallback)
+    length = np.linalg.norm(n, axis=1)
+    n[length > 0] /= length[length > 0, None]
+    if not np.all(length > 0):
+        n[length == 0] = mesh.vertex_normals[length == 0]
+    return n
 
 
 def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None) -> ExportResult:
@@ -200,8 +203,7 @@ def export_boundary(muscle: Muscle, path, *, resolution=(4, 64, 64), solids=None
             faces = m.faces[:, ::-1] if mirror else m.faces
             gm = trimesh.Trimesh(m.vertices @ R.T * 1e-3, faces, process=False)
             gm.visual = trimesh.visual.TextureVisuals(material=materials[g])
-            gm.vertex_normals = _area_weighted_normals(  # type: ignore[method-assign]  # a property with a setter
-                gm.vertices, gm.faces, gm.vertex_normals)
+            gm.vertex_normals = _area_weighted_normals(gm)  # type: ignore[method-assign]  # a property with a setter
             scene.add_geometry(gm, geom_name=sid, node_name=sid)
         scene.metadata["myosolid"] = {"units": "m (document mm x 0.001)", "up": "+Y superior",
                                       "forward": "+Z anterior", "frame": how, "generator": f"myosolid {__version__}",

@@ -611,6 +611,7 @@ def _link_problems(stage):
     from pxr import Sdf, Usd
 
     root = stage.GetDefaultPrim()
+    layer = stage.GetRootLayer()   # properties as authored (the registered schema would show its own types)
     seen: dict[int, str] = {}
     for prim in Usd.PrimRange(root):    # the muscle's prims, as its solids and nesting are read
         applied = [x for x in _applied(prim) if x == LINK_API or x.startswith(LINK_API + ":")]
@@ -623,10 +624,10 @@ def _link_problems(stage):
                                            "on a prim that is not one of the muscle's solids")
             continue
         good = _link_instances(prim)
-        for x in applied:
-            if x not in {f"{LINK_API}:{i}" for _, i in good}:
-                yield prim, "LINK_MALFORMED", f"{where}: {x}: the instance name must be link<N>, N = 1, 2, ..."
         names = {i for _, i in good}
+        for x in applied:
+            if x[len(LINK_API) + 1:] not in names:
+                yield prim, "LINK_MALFORMED", f"{where}: {x}: the instance name must be link<N>, N = 1, 2, ..."
         for p in props:
             inst, _, leaf = p[len(f"{_NS}link:"):].partition(":")
             if inst not in names or leaf not in ("b", "aParameters", "bParameters"):
@@ -635,7 +636,6 @@ def _link_problems(stage):
             if n in seen:
                 yield prim, "LINK_MALFORMED", f"{where}: {LINK_API}:{inst} is also applied to {seen[n]}"
             seen.setdefault(n, where)
-            layer = stage.GetRootLayer()   # as authored (the registered schema would show its own types)
             for side in "ab":
                 name = f"{_NS}link:{inst}:{side}Parameters"
                 spec = layer.GetPropertyAtPath(prim.GetPath().AppendProperty(name))
@@ -651,8 +651,9 @@ def _link_problems(stage):
                 yield (prim, "LINK_TARGET_MISSING", f"{where}: {_NS}link:{inst}:b targets "
                        f"{[str(t) for t in targets]}, not one of the muscle's solids")
     if seen and sorted(seen) != list(range(1, len(seen) + 1)):
-        yield (root, "LINK_MALFORMED", f"the link instances are link{', link'.join(map(str, sorted(seen)))}; need "
-               f"link1 ... link{len(seen)}, each once")
+        got = sorted(seen)
+        shown = ", ".join(f"link{n}" for n in got[:10]) + (f" and {len(got) - 10} more" if len(got) > 10 else "")
+        yield root, "LINK_MALFORMED", f"the link instances are {shown}; need link1 ... link{len(got)}, each once"
 
 
 def _links_of(prim):
@@ -753,7 +754,7 @@ def _register_validators() -> None:
         if not reg.HasValidator(name):
             reg.RegisterStageValidator(md, task)
 
-    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis, _check_links),
+    for name, check in zip(_VALIDATORS, (_check_knots, _check_lattice, _check_nesting, _check_axis, _link_problems),
                            strict=True):
         make(name, check)
 
@@ -794,12 +795,6 @@ def _check_nesting(stage):
         parent = stage.GetPrimAtPath(targets[0]) if len(targets) == 1 else None
         if not parent or parent.GetTypeName() != USD_PRIM_TYPE:
             yield prim, "NESTING_TARGET_MISSING", f"the nesting parent {list(targets)} is not a Myosolid solid"
-
-
-def _check_links(stage):
-    """Links: MyosolidLinkAPI:link1 ... linkL on the muscle's solids, each b one of its solids (see
-    _link_problems)."""
-    yield from _link_problems(stage)
 
 
 def _check_axis(stage):

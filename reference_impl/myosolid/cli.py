@@ -199,7 +199,6 @@ def _cmd_info(args: argparse.Namespace) -> int:
     """Summarise a muscle document: solids, lattice shapes, volumes, bounding box, fibre groups, nesting, links."""
     import json
 
-
     muscle = _load_muscle(args.file)
     solids: list[dict[str, Any]] = []
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
