@@ -93,19 +93,67 @@ def _trident(angles=(0.0, 2.1, 4.2)):
         for t in angles])
 
 
-@pytest.mark.parametrize("shape", ["merges back", "splits twice"])
+def _splits_twice():
+    """A trunk splitting into two heads, the one at +x splitting again into two slips."""
+    return trimesh.boolean.union([
+        _capsule((0, 0, 0), (0, 0, 75), 13.0), _capsule((-5, 0, 70), (-20, 0, 150), 7.5),
+        _capsule((5, 0, 70), (19, 0, 110), 6.5), _capsule((19, 0, 105), (12, 0, 170), 4.0),
+        _capsule((19, 0, 105), (32, 0, 170), 4.0)])
+
+
+def _split_at_both_ends():
+    """A belly with two heads below it and two slips above it (as a muscle with two origins and two
+    insertions)."""
+    return trimesh.boolean.union([
+        _capsule((0, 0, 65), (0, 0, 135), 13.0),
+        _capsule((-5, 0, 70), (-18, 0, 5), 7.0), _capsule((5, 0, 70), (18, 0, 10), 6.5),
+        _capsule((-5, 0, 130), (-16, 0, 195), 6.0), _capsule((5, 0, 130), (17, 0, 190), 5.5)])
+
+
+def _two_bellies():
+    """A belly below splitting into two heads, one of which merges above with a third head into a second
+    belly: a part (that head) joined at both its ends, to two parts."""
+    return trimesh.boolean.union([
+        _capsule((0, 0, 0), (0, 0, 60), 12.0),
+        _capsule((6, 0, 55), (16, 0, 150), 6.0), _capsule((-6, 0, 55), (-16, 0, 135), 6.5),
+        _capsule((-40, 0, 70), (-20, 0, 135), 6.0), _capsule((-18, 0, 130), (-18, 0, 210), 11.0)])
+
+
+@pytest.mark.parametrize("shape", ["merges back", "a separate piece"])
 def test_unsupported_splits_are_refused(shape):
     if shape == "merges back":     # a hole: the sections split and join again
         mesh = trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0),
                                            trimesh.creation.box((6, 60, 40)).apply_translation((0, 0, 90))])
-    else:                          # a head that splits again
-        mesh = trimesh.boolean.union([
-            _capsule((0, 0, 0), (0, 0, 75), 13.0), _capsule((-5, 0, 70), (-20, 0, 150), 7.5),
-            _capsule((5, 0, 70), (19, 0, 110), 6.5), _capsule((19, 0, 105), (12, 0, 170), 4.0),
-            _capsule((19, 0, 105), (32, 0, 170), 4.0)])
+    else:                          # a Y and, beside it, a body joined to nothing
+        mesh = trimesh.util.concatenate([_splits_twice(), _capsule((60, 0, 10), (60, 0, 60), 9.0)])
     with pytest.raises(ms.ReconstructionError) as err:
         slice_branches(mesh, 10.0)
     assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
+    assert ("merge back" if shape == "merges back" else "separate piece") in str(err.value)
+
+
+def test_a_tree_of_parts_slices_into_its_joins():
+    """A head that splits again: two joins, the second hanging from the head at +x, its slips either side of
+    x = 19 (their capsules' axes at the first plane past the join). Heads below and slips above a belly:
+    two joins, both the trunk's, one at each of its ends."""
+    b = slice_branches(_splits_twice(), 10.0)
+    assert len(b.joins) == 2 and len(b.branches) == 4
+    first, second = b.joins
+    assert first.parent == 0 and sorted(first.children) == [1, 2] and 75 < first.height < 95
+    head = b.branches[second.parent - 1]
+    assert second.parent in first.children and head.contours[0][:, 0].mean() > 5
+    assert 110 <= second.height < 140 and head.heights.max() == second.height
+    xs = sorted(float(b.branches[c - 1].contours[0][:, 0].mean()) for c in second.children)
+    assert xs[0] < 19 < xs[1]
+    for c in second.children:       # each slip starts past the join and ends 0.5 mm inside its tip
+        assert b.branches[c - 1].heights.min() > second.height
+        assert b.branches[c - 1].heights.max() == pytest.approx(170 + 4.0 * 0.97 - 0.5, abs=1.0)
+    b = slice_branches(_split_at_both_ends(), 10.0)
+    assert [j.parent for j in b.joins] == [0, 0] and len(b.branches) == 4
+    lo, hi = sorted(b.joins, key=lambda j: j.height)
+    assert lo.height == b.trunk.heights.min() and hi.height == b.trunk.heights.max()
+    assert all(b.branches[c - 1].heights.max() < lo.height for c in lo.children)
+    assert all(b.branches[c - 1].heights.min() > hi.height for c in hi.children)
 
 
 def test_crowded_levels_are_refused_before_the_overlap_tests():
@@ -215,11 +263,15 @@ def test_heads_in_a_row_cut_the_loop_by_chords():
     assert _covered_once(loop, pieces)
 
 
-def _three_heads(tmp_path_factory, angles):
-    mesh = _trident(angles)
-    path = tmp_path_factory.mktemp("trident") / "trident.stl"
+def _reconstructed(tmp_path_factory, name: str, mesh):
+    """The mesh written to an STL file and reconstructed at the default tolerance: (mesh, path, result)."""
+    path = tmp_path_factory.mktemp(name) / f"{name}.stl"
     mesh.export(path)
     return mesh, path, reconstruct_muscle(path, spacing=10.0, n_surface=4000)
+
+
+def _three_heads(tmp_path_factory, angles):
+    return _reconstructed(tmp_path_factory, "trident", _trident(angles))
 
 
 @pytest.fixture(scope="module")
@@ -252,6 +304,85 @@ def test_three_heads_are_three_linked_branches(shape, request):
     assert ms.validate_document(to_document(m)).issues == []
 
 
+@pytest.fixture(scope="module")
+def splits_twice(tmp_path_factory):
+    return _reconstructed(tmp_path_factory, "twice", _splits_twice())
+
+
+@pytest.fixture(scope="module")
+def split_at_both_ends(tmp_path_factory):
+    return _reconstructed(tmp_path_factory, "ends", _split_at_both_ends())
+
+
+@pytest.fixture(scope="module")
+def two_bellies(tmp_path_factory):
+    return _reconstructed(tmp_path_factory, "bellies", _two_bellies())
+
+
+@pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies"])
+def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
+    """A head that splits again, a belly split at both ends, and a head joined at both ends to two bellies:
+    five parts, four links, each joined at common points (coinciding to rounding, by evaluating both parts),
+    the union's volume trimesh's within 0.5 % and its distance to the mesh within the default tolerance;
+    the document and its USD stage valid and the stage importing the same links; fibres followed through
+    every join, most at least as long as the distance between the planes of the faces they start and end
+    on; and moving the parts that hang from no join carries the others, which stay joined."""
+    mesh, path, rec = request.getfixturevalue(shape)
+    assert isinstance(rec, BranchedReconstruction) and len(rec.parts) == 5 and len(rec.links) == 4
+    solids = {p.id: p.fitted.solid for p in rec.parts}
+    for k in rec.links:
+        gap = np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters), axis=1)
+        assert gap.max() < 1e-9
+        assert {float(k.a_parameters[0, 2]), float(k.b_parameters[0, 2])} == {0.0, 1.0}   # w runs on through
+    assert all(s.jacobian_certificate().status == "positive" for s in solids.values())
+    assert sum(s.volume() for s in solids.values()) == pytest.approx(mesh.volume, rel=5e-3)
+    d = rec.report["surface_distance"]["both"]
+    assert d["mean_mm"] < 0.1 and d["p95_mm"] < 0.3
+    m = branched_muscle(rec, source_path=path, name=shape)
+    assert ms.validate_document(to_document(m)).issues == []
+    usd = ms.export_usd(m, tmp_path / "tree.usda", lods={"low": (2, 12, 12)}, n_fibres=8)
+    assert ms.validate_usd(usd).issues == []
+    back = ms.import_usd(usd)
+    assert [(k.a, k.b) for k in back.links] == [(k.a, k.b) for k in m.links]
+    arch = ms.architecture(m, n_fibres=400)["groups"]["whole"]
+    # the caps agree at the common points only: a few fibres land just outside every child's cap and go on
+    # in the nearest; hardly any end at a join
+    assert arch["fibres_ending_at_the_join"] <= 0.01 * 400 and arch["fibres_moved_onto_a_joined_cap"] < 0.1 * 400
+    starts = arch["linked"]["fibres_start_in"]
+    if shape == "splits_twice":
+        assert starts == ["trunk"]      # origin at the low end: the trunk's
+    elif shape == "split_at_both_ends":
+        assert sorted(starts) == ["branch-3", "branch-4"]     # the heads below the belly
+    else:                               # the upper belly is the trunk (the larger); the lower one and the third head
+        assert sorted(starts) == ["branch-1", "branch-2"]
+        assert sorted(k.a for k in rec.links if k.b == "branch-3") == ["branch-1", "trunk"]
+    at_w1 = {k.a for k in rec.links if k.a_parameters[0, 2] == 1.0} | {
+        k.b for k in rec.links if k.b_parameters[0, 2] == 1.0}
+    ends = [i for i in solids if i not in at_w1]        # parts whose w = 1 face is free: the insertion faces
+    # the free faces are planar (contour planes): the fibres cross from the highest origin plane to the lowest
+    # insertion plane at least
+    plane = {i: float(solids[i].evaluate(np.array([[0.0, 0.0, w]]))[0, 2]) for i, w in
+             [*((i, 0.0) for i in starts), *((i, 1.0) for i in ends)]}
+    shortest = min(plane[i] for i in ends) - max(plane[i] for i in starts)
+    longest = max(plane[i] for i in ends) - min(plane[i] for i in starts)
+    assert shortest > 80
+    # no shorter than the planes' distance; on average not much longer than the longest path up (heads lean
+    # by under 20 degrees: 1 / cos 20 = 1.06)
+    assert shortest - 1.0 < arch["fibre_length_mm"]["p5"] and arch["fibre_length_mm"]["mean"] < 1.1 * longest
+    # the parts hanging from no join moved (bent sideways): the rest follow, every link closed
+    from myosolid._nesting import Nesting
+    sources = [p.id for p in rec.parts if not any(k.b == p.id for k in rec.links)]
+    moved = {}
+    for n, i in enumerate(sources):
+        cp = solids[i].control_points.copy()
+        cp[..., 1] += (2.0 + n) * (cp[..., 2] - cp[..., 2].min()) / np.ptp(cp[..., 2])
+        moved[i] = solids[i].with_control_points(cp)
+    now = {**solids, **Nesting(m).update(moved)}
+    assert set(now) == set(solids) and all(now[i] is not solids[i] for i in solids)
+    for k in rec.links:
+        assert np.abs(now[k.a].evaluate(k.a_parameters) - now[k.b].evaluate(k.b_parameters)).max() < 1e-9
+
+
 def test_parts_coincide_at_the_common_points(y_rec):
     assert [p.id for p in y_rec.parts] == ["trunk", "branch-1", "branch-2"]
     assert y_rec.report["tolerance"]["met"] in (True, False) and "parameters" in y_rec.report
@@ -281,7 +412,7 @@ def test_either_origin_gives_the_same_parts(y_mesh, y_rec):
         q = high_parts[pid]
         assert p.fitted.solid.shape == q.fitted.solid.shape
         assert np.abs(p.fitted.solid.evaluate(uvw) - q.fitted.solid.evaluate(mirror)).max() < 1e-9
-        assert p.cap_w == 1.0 - q.cap_w
+        assert p.caps == tuple(1.0 - w for w in q.caps)
     # w = 0 at the end asked for: the trunk is the low part of this Y
     z0 = {o: r.parts[0].fitted.solid.evaluate(np.array([[0.0, 0.0, 0.0]]))[0, 2] for o, r in
           (("low", y_rec), ("high", high))}
@@ -421,11 +552,12 @@ def test_the_trunk_carries_its_branches(y_mesh, y_rec):
         assert np.abs(out["branch-1"].evaluate(k.b_parameters) - trunk_now.evaluate(k.a_parameters)).max() < 1e-9
 
 
-@pytest.mark.parametrize("shape", ["y", "trident"])
+@pytest.mark.parametrize("shape", ["y", "trident", "splits_twice"])
 def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     """The Abaqus export ties each branch's cap to the trunk's (*TIE): CalculiX solves a pull on the branch
     tips with only the trunk's origin fixed (untied, the branches would be free bodies and the system
-    singular), and across each tie the displacement is continuous. Two heads and three."""
+    singular), and across each tie the displacement is continuous. Two heads, three, and a head that splits
+    again (four ties, one between two branches)."""
     import re
     import subprocess
 
@@ -438,7 +570,7 @@ def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     if shape == "y":
         rec, source = request.getfixturevalue("y_rec"), request.getfixturevalue("y_mesh")[1]
     else:
-        _, source, rec = request.getfixturevalue("trident")
+        _, source, rec = request.getfixturevalue(shape)
     m = branched_muscle(rec, source_path=source, name=shape)
     vm, _ = muscle_mesh(m)
     assert set(np.unique(np.concatenate(list(vm.cell_data["body"].values())))) == {0}    # one body
@@ -446,7 +578,7 @@ def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     assert z[vm.point_sets["origin"]].max() < 1.0 and z[vm.point_sets["insertion"]].min() > 100.0
     E.export_volume(m, tmp_path / "muscle.inp")
     text = (tmp_path / "muscle.inp").read_text()
-    assert text.count("*TIE") == len(m.links) == (2 if shape == "y" else 3)
+    assert text.count("*TIE") == len(m.links) == {"y": 2, "trident": 3, "splits_twice": 4}[shape]
     n = len(vm.point_sets["insertion"])
     deck = ["*INCLUDE, INPUT=muscle.inp", "*BOUNDARY", "ORIGIN, 1, 3, 0.", "*STEP", "*STATIC", "*CLOAD"]
     deck += [f"INSERTION, 3, {10.0 / n:.9g}", "*NODE PRINT, NSET=NALL", "U", "*END STEP", ""]

@@ -314,9 +314,9 @@ def _(tmp, mp):
 @trigger("CONTOUR_BRANCHING_UNSUPPORTED")
 def _(tmp, mp):
     from myosolid._contours import slice_branches
-    legs = [trimesh.creation.box((6, 6, 100)).apply_transform(trimesh.transformations.rotation_matrix(a, (0, 1, 0)))
-            for a in (0.3, -0.3)]                     # an X: two loops at both ends
-    slice_branches(trimesh.boolean.union(legs), 10.0)
+    hole = trimesh.creation.box((6, 40, 40)).apply_translation((0, 0, 50))    # a window through a bar: the
+    slice_branches(trimesh.boolean.difference([trimesh.creation.box((20, 20, 100)).apply_translation((0, 0, 50)),
+                                               hole]), 10.0)                    # sections split and merge back
 
 
 @trigger("CONTOUR_DEGENERATE")

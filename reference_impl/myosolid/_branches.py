@@ -1,18 +1,19 @@
-"""Branched muscles: a trunk solid and one solid per branch (head), joined at common points.
+"""Branched muscles: one solid per part of a splitting contour stack, joined at common points.
 
-A muscle whose sections split (two or more heads merging into one belly) is sliced by the ``branch`` policy
-(:func:`~myosolid._contours.slice_branches`): the single-loop levels make the trunk, each chain of loops
-past the last of them a branch. Each part is fitted as its own solid (the lattice chosen by tolerance,
-``_reconstruct.fit_stack``), so each has its own fibre direction (w, from origin to insertion).
+A muscle whose sections split (heads merging into one belly, a head splitting again, slips at the
+insertion) is sliced by the ``branch`` policy (:func:`~myosolid._contours.slice_branches`) into parts
+(runs of one loop a level) and joins (a part's end loop parting into several), a tree. Each part is fitted
+as its own solid (the lattice chosen by tolerance, ``_reconstruct.fit_stack``), so each has its own fibre
+direction (w, from origin to insertion): the trunk first, then each part once the parts it hangs from are.
 
-The join: the trunk's cap at the split level is its last single loop; the trunk is fitted first, and its
-fitted rim there is divided (:func:`split_contour`): each rim point goes to the branch whose first loop is
-nearest, a branch at the end of a row is cut off by a chord, and the rest share a chord (two) or get slices
-meeting at the centroid of what is left (three or more). Each piece is that branch's first contour, in the
-split plane and within the trunk's cap, so that the branch's cap samples land on it. After the
-branch is fitted, its samples on that cap are inverted into the trunk's cap face, moved to the trunk's
-points there exactly, and the branch is refitted: the parts then coincide at those common points (to
-rounding), and the links store the parameter pairs (format 1.1 ``links``).
+A join: the parent's cap there is its level nearest the children; its fitted rim there is divided
+(:func:`split_contour`): each rim point goes to the child whose first loop is nearest, a child at the end
+of a row is cut off by a chord, and the rest share a chord (two) or get slices meeting at the centroid of
+what is left (three or more). Each piece is that child's contour at the join, in the join's plane and
+within the parent's cap, so that the child's cap samples land on it. After the child is fitted, its
+samples on each joined cap are inverted into its parent's cap face, moved to the parent's points there
+exactly, and the child is refitted once: the parts then coincide at those common points (to rounding),
+and the links store the parameter pairs (format 1.1 ``links``, one per parent and child).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._contours import FRAGMENT_SHARE, MIN_BRANCH_LEVELS, BranchedStack, ContourStack, read_mesh, slice_branches
+from ._contours import FRAGMENT_SHARE, MIN_BRANCH_LEVELS, BranchedStack, ContourStack, Join, read_mesh, slice_branches
 from ._cvsf import polygon_centroid_normal
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
@@ -52,7 +53,7 @@ from ._typing import FloatArray
 from ._version import __version__
 
 __all__ = ["BranchedReconstruction", "reconstruct_branched", "reconstruct_muscle", "split_contour",
-           "join_at_cap", "branched_muscle", "LINK_GAP_MM"]
+           "join_at_cap", "join_at_caps", "branched_muscle", "LINK_GAP_MM"]
 
 LINK_GAP_MM = 1e-9          # what the writer guarantees at the common points (the validator allows 1e-6)
 
@@ -62,7 +63,7 @@ class Part:
     id: str
     name: str
     fitted: StackFit
-    cap_w: float            # the w of its face at the split plane
+    caps: tuple[float, ...]     # the w of its faces at joins (as child or parent): none of them is outer surface
 
 
 @dataclass
@@ -181,27 +182,39 @@ def _cap_params(solid: BSplineSolid, points: FloatArray, cap_w: float, iters: in
     return params
 
 
+def join_at_caps(branch: StackFit, joins) -> tuple:
+    """Move a part's samples on its joined caps to its parents' cap faces and refit once.
+
+    ``joins`` holds ``(parent solid, parent cap w, this part's cap w)``, one per parent. Returns ``(solid,
+    samples, [(parent parameters, own parameters) per join])``.
+    """
+    par = branch.fit.sample_parameters
+    samples = branch.samples.copy()
+    pairs = []
+    for parent, parent_w, own_w in joins:
+        rows = np.flatnonzero(par[:, 2] == own_w)
+        tp = _cap_params(parent, branch.samples[rows], parent_w)
+        samples[rows] = parent.evaluate(tp)
+        pairs.append((tp, par[rows].copy()))
+    solid = branch.fit.solid(samples, method="partitioned")
+    return solid, samples, pairs
+
+
 def join_at_cap(trunk: BSplineSolid, trunk_cap_w: float, branch: StackFit, branch_cap_w: float):
     """Move a branch's samples on its cap to the trunk's cap face and refit: the common points and the solid.
 
     Returns ``(branch solid, samples, trunk parameters, branch parameters)``.
     """
-    par = branch.fit.sample_parameters
-    rows = np.flatnonzero(par[:, 2] == branch_cap_w)
-    pts = branch.samples[rows]
-    tp = _cap_params(trunk, pts, trunk_cap_w)
-    samples = branch.samples.copy()
-    samples[rows] = trunk.evaluate(tp)
-    solid = branch.fit.solid(samples, method="partitioned")
-    return solid, samples, tp, par[rows].copy()
+    solid, samples, [(tp, bp)] = join_at_caps(branch, [(trunk, trunk_cap_w, branch_cap_w)])
+    return solid, samples, tp, bp
 
 
-def _free_faces(solid: BSplineSolid, cap_w: float, res):
-    """The solid's boundary tessellation without its joined cap face (triangles, for distances)."""
+def _free_faces(solid: BSplineSolid, caps: tuple[float, ...], res):
+    """The solid's boundary tessellation without its joined cap faces (triangles, for distances)."""
     tess = BoundaryTessellation(solid, res)
     w = tess.params[tess.faces][:, :, 2]
     u = tess.params[tess.faces][:, :, 0]
-    on_cap = np.all(w == cap_w, axis=1) & ~np.all(u == 1.0, axis=1)
+    on_cap = np.isin(w, caps).all(axis=1) & (w == w[:, :1]).all(axis=1) & ~np.all(u == 1.0, axis=1)
     return SimpleNamespace(positions=tess.positions, faces=tess.faces[~on_cap], params=tess.params)
 
 
@@ -210,7 +223,7 @@ def _union_report(parts: list[Part], mesh, axis: int, n_surface: int, seed: int)
     free = []
     for p in parts:
         s = p.fitted.solid
-        free.append((s, _free_faces(s, p.cap_w, (4, 8 * s.shape[1], 8 * (s.shape[2] - s.degree[2])))))
+        free.append((s, _free_faces(s, p.caps, (4, 8 * s.shape[1], 8 * (s.shape[2] - s.degree[2])))))
     areas = []
     for _, f in free:
         tri = f.positions[f.faces]
@@ -239,16 +252,16 @@ def _union_report(parts: list[Part], mesh, axis: int, n_surface: int, seed: int)
                        "relative_error": vol / abs(float(mesh.volume)) - 1}}
 
 
-def _picker(chain: ContourStack, split_h: float, axis: int):
-    """The loop of a branch at an inserted plane: none between the split and its first loop, else the
-    loop nearest the branch's centroid line (fragments never)."""
+def _picker(chain: ContourStack, join_heights: list[float], axis: int):
+    """The loop of a part at an inserted plane: none between a join it hangs from and its loop nearest that
+    join, else the loop nearest the part's centroid line (fragments never)."""
     hs = np.asarray(chain.heights, dtype=np.float64)
     cen = np.array([np.delete(np.asarray(c).mean(axis=0), axis) for c in chain.contours])
     order = np.argsort(hs)
-    first = hs[0]
+    gaps = [(jh, hs.min() if jh < hs.min() else hs.max()) for jh in join_heights]
 
     def pick(h, loops, areas):
-        if (h - split_h) * (h - first) < 0 or h == split_h:
+        if any((h - jh) * (h - near) < 0 or h == jh for jh, near in gaps):
             return None
         want = np.array([np.interp(h, hs[order], cen[order, d]) for d in range(2)])
         ok = [i for i, a in enumerate(areas) if a >= FRAGMENT_SHARE * max(areas)]
@@ -271,7 +284,7 @@ def _mirrored_parts(parts: list[Part], links: list[CommonPointsLink]):
     and the links follow; a link's ``b_parameters`` are rows of the mirrored branch's sample parameters."""
     from scipy.spatial import cKDTree
 
-    out = [Part(p.id, p.name, mirrored(p.fitted), 1.0 - p.cap_w) for p in parts]
+    out = [Part(p.id, p.name, mirrored(p.fitted), tuple(1.0 - w for w in p.caps)) for p in parts]
     fits = {p.id: p.fitted for p in out}
     moved = []
     for k in links:
@@ -303,56 +316,95 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     end, how_origin, anatomical = origin_end(origin, frame, axis)
     start, how_start = fit_start(frame, axis)       # one fit whichever end is the origin; mirrored after
     split_h = branched.split_height
-    say(f"branches: {len(branched.branches)} past {axis} = {split_h:.1f} mm (the trunk holds the "
-        f"{branched.trunk_end} end); orientation: {how_origin} (w = 0); fitted from {how_start}")
+    stacks = [branched.trunk, *branched.branches]
+    joins = branched.joins or [Join(0, list(range(1, len(stacks))), split_h)]   # a stack made without its joins
+    ids = ["trunk", *(f"branch-{i}" for i in range(1, len(stacks)))]
+    if len(joins) == 1:
+        say(f"branches: {len(branched.branches)} past {axis} = {split_h:.1f} mm (the trunk holds the "
+            f"{branched.trunk_end} end); orientation: {how_origin} (w = 0); fitted from {how_start}")
+    else:
+        say(f"branches: a trunk and {len(branched.branches)} branches joined at {len(joins)} splits ("
+            + ", ".join(f"{ids[j.parent]} at {axis} = {j.height:.1f} mm into {len(j.children)}" for j in joins)
+            + f"); orientation: {how_origin} (w = 0); fitted from {how_start}")
     for e in branched.events:
         if e.get("policy") == "branch too short" and "levels" in e:
             say(f"branches: one seen at only {e['levels']} level(s) from {axis} = {e['height_mm']:.1f} mm is dropped "
                 f"({e['dropped_area_mm2']:.1f} mm^2 of sections left out; it needs {MIN_BRANCH_LEVELS})")
-    trunk_stack = _ordered(branched.trunk.contours, branched.trunk.heights, a, branched.events, start)
-    trunk_fit = fit_stack(mesh, trunk_stack, tolerance=tolerance, degree=degree, label="trunk: ",
-                          say=lambda m: say(f"trunk: {m}"))
-    tstack = trunk_fit.stack
-    trunk_cap_w = 1.0 if tstack.heights[-1] == split_h else 0.0
-    # the loop divided among the branches: the trunk's fitted rim at its cap (what the branches join), dense
-    vv = np.arange(512) / 512
-    split_loop = trunk_fit.solid.evaluate(np.stack([np.ones_like(vv), vv, np.full_like(vv, trunk_cap_w)], -1))
-    pieces = split_contour(split_loop, [b.contours[0] for b in branched.branches], a)
-    parts = [Part("trunk", "trunk", trunk_fit, trunk_cap_w)]
+
+    def named(k: int) -> str:
+        return "the trunk" if k == 0 else ids[k]
+
+    def cap_of(stack: ContourStack, h: float, who: str) -> float:
+        """The w of a fitted part's face in the plane at height ``h`` (its first or last level)."""
+        if stack.heights[0] == h:
+            return 0.0
+        if stack.heights[-1] == h:
+            return 1.0
+        raise RuntimeError(f"{who}: no cap at {axis} = {h:g} mm")
+
+    fitted: list[StackFit] = []
+    pieces: dict[tuple[int, int], FloatArray] = {}     # (join, child) -> the child's piece of the parent's rim
+    parts: list[Part] = []
     links: list[CommonPointsLink] = []
-    gaps = {}
-    for i, (chain, piece) in enumerate(zip(branched.branches, pieces, strict=True), start=1):
-        bid = f"branch-{i}"
-        st = _ordered([piece, *chain.contours], [split_h, *chain.heights], a, branched.events, start)
-        bf = fit_stack(mesh, st, tolerance=tolerance, degree=degree, pick=_picker(chain, split_h, a),
-                       label=f"{bid}: ", say=lambda m, bid=bid: say(f"{bid}: {m}"))
-        cap_w = 0.0 if bf.stack.heights[0] == split_h else 1.0
-        solid, smp, tp, bp = join_at_cap(trunk_fit.solid, trunk_cap_w, bf, cap_w)
-        cert = solid.jacobian_certificate()
-        if cert.status == "folded":
-            raise ReconstructionError(f"{bid}: joined to the trunk, the solid folds (det J <= 0) near (u, v, w) = "
-                                      f"{np.round(cert.where, 3).tolist()}; try --multi-loop largest",
-                                      code="RECONSTRUCT_FOLDED")
-        bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
-        gap = float(np.linalg.norm(trunk_fit.solid.evaluate(tp) - solid.evaluate(bp), axis=1).max())
-        gaps[bid] = gap
-        say(f"{bid}: joined to the trunk at {len(tp)} common points, largest gap {gap:.1e} mm")
-        if gap > LINK_GAP_MM:
-            raise ReconstructionError(f"{bid}: the join left a gap of {gap:.2g} mm at the common points (over "
-                                      f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
-                                      code="RECONSTRUCT_FOLDED")
-        parts.append(Part(bid, f"branch {i}", bf, cap_w))
-        links.append(CommonPointsLink("trunk", bid, tp, bp))
+    gaps: dict[str, float] = {}
+    for idx, chain in enumerate(stacks):
+        pid = ids[idx]
+        mine = [(q, j) for q, j in enumerate(joins) if idx in j.children]   # the joins it hangs from
+        st = _ordered([*(pieces[(q, idx)] for q, _ in mine), *chain.contours],
+                      [*(j.height for _, j in mine), *chain.heights], a, branched.events, start)
+        others = [h for k, o in enumerate(stacks) if k != idx for h in o.heights]
+        alone = not mine and not any(min(chain.heights) < h < max(chain.heights) for h in others)
+        bf = fit_stack(mesh, st, tolerance=tolerance, degree=degree,
+                       pick=None if alone else _picker(chain, [j.height for _, j in mine], a),
+                       label=f"{pid}: ", say=lambda m, pid=pid: say(f"{pid}: {m}"))
+        caps = []
+        if mine:
+            own = [cap_of(bf.stack, j.height, pid) for _, j in mine]
+            solid, smp, pairs = join_at_caps(bf, [(fitted[j.parent].solid, cap_of(fitted[j.parent].stack, j.height,
+                                                   ids[j.parent]), w) for (_, j), w in zip(mine, own, strict=True)])
+            cert = solid.jacobian_certificate()
+            if cert.status == "folded":
+                raise ReconstructionError(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, the "
+                                          f"solid folds (det J <= 0) near (u, v, w) = "
+                                          f"{np.round(cert.where, 3).tolist()}; try --multi-loop largest",
+                                          code="RECONSTRUCT_FOLDED")
+            bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
+            for (_, j), (tp, bp), w in zip(mine, pairs, own, strict=True):
+                parent = fitted[j.parent].solid
+                gap = float(np.linalg.norm(parent.evaluate(tp) - solid.evaluate(bp), axis=1).max())
+                gaps[pid] = max(gap, gaps.get(pid, 0.0))
+                say(f"{pid}: joined to {named(j.parent)} at {len(tp)} common "
+                    f"points, largest gap {gap:.1e} mm")
+                if gap > LINK_GAP_MM:
+                    raise ReconstructionError(f"{pid}: the join left a gap of {gap:.2g} mm at the common points (over "
+                                              f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
+                                              code="RECONSTRUCT_FOLDED")
+                links.append(CommonPointsLink(ids[j.parent], pid, tp, bp))
+                caps.append(w)
+        fitted.append(bf)
+        for q, j in enumerate(joins):       # the joins it parts at: its fitted rim there divided among the children
+            if j.parent != idx:
+                continue
+            w = cap_of(bf.stack, j.height, pid)
+            caps.append(w)
+            vv = np.arange(512) / 512
+            rim = bf.solid.evaluate(np.stack([np.ones_like(vv), vv, np.full_like(vv, w)], -1))
+            near = [stacks[c].contours[int(np.argmin(np.abs(np.asarray(stacks[c].heights) - j.height)))]
+                    for c in j.children]
+            for c, piece in zip(j.children, split_contour(rim, near, a), strict=True):
+                pieces[(q, c)] = piece
+        parts.append(Part(pid, "trunk" if idx == 0 else f"branch {idx}", bf, tuple(sorted(set(caps)))))
     if start != end:   # the origin at the other end: the same solids, w and v reversed
         parts, links = _mirrored_parts(parts, links)
         say(f"orientation: the parts mirrored (w and v reversed) so that w = 0 is at the {end} end")
-        trunk = parts[0].fitted.solid
+        solids = {p.id: p.fitted.solid for p in parts}
+        gaps.clear()
         for k in links:
-            b = next(p.fitted.solid for p in parts if p.id == k.b)
-            gaps[k.b] = float(np.linalg.norm(trunk.evaluate(k.a_parameters) - b.evaluate(k.b_parameters),
-                                             axis=1).max())
-            if gaps[k.b] > LINK_GAP_MM:
-                raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {gaps[k.b]:.2g} mm at the "
+            g = float(np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters),
+                                     axis=1).max())
+            gaps[k.b] = max(g, gaps.get(k.b, 0.0))
+            if g > LINK_GAP_MM:
+                raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {g:.2g} mm at the "
                                           f"common points (over {LINK_GAP_MM:g} mm)", code="RECONSTRUCT_FOLDED")
     samples = {p.id: p.fitted.samples for p in parts}
     union: dict = {}
@@ -392,6 +444,8 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                           "tolerance_mm": tol, "origin_end": end, "origin_decided": how_origin,
                           "fit_start": start, "mirrored": start != end},
            "branches": len(parts) - 1, "split_height_mm": split_h,
+           "joins": [{"parent": ids[j.parent], "children": [ids[c] for c in j.children], "height_mm": j.height}
+                     for j in joins],
            "trunk_end": branched.trunk_end, "multi_loop_events": branched.events,
            "link_gaps_mm": gaps, "parts": per, **union,
            "size": {"control_points": int(sum(p.fitted.solid.n_control_points for p in parts)),

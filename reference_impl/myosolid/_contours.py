@@ -21,7 +21,7 @@ from ._errors import ParameterError, ReconstructionError
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "SectionAreas", "MULTI_LOOP_POLICIES",
-           "BranchedStack", "slice_branches", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
+           "BranchedStack", "Join", "slice_branches", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
 FRAGMENT_SHARE = 0.1      # branch policy: a loop under this share of its level's largest is a fragment
@@ -287,21 +287,37 @@ def slice_mesh(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5
 
 
 @dataclass
+class Join:
+    """Where one part's end loop parts into several parts' loops (going away from it).
+
+    ``parent`` and ``children`` index the parts of a :class:`BranchedStack`: 0 is the trunk, ``i`` is
+    ``branches[i - 1]``. ``height`` is the parent's level there (mm), the plane its cap lies in.
+    """
+
+    parent: int
+    children: list[int]
+    height: float
+
+
+@dataclass
 class BranchedStack:
-    """A stack that splits: one loop a level on the trunk's side, one chain of loops per branch past it.
+    """A stack that splits: parts of one loop a level, joined where one part's end loop parts into several.
 
     Attributes
     ----------
     trunk : ContourStack
-        The single-loop levels, in increasing height; its level nearest the branches is the split level.
+        The root part's levels, in increasing height.
     branches : list of ContourStack
-        Each branch's loops from the first level past the split on, in increasing distance from it.
+        The other parts, each in increasing distance from the join it hangs from; a part comes after
+        the parts it is joined to at its ends (its parents).
     split_height : float
-        The trunk's level nearest the branches (mm).
+        The trunk's level at its first join (mm).
     trunk_end : {"low", "high"}
-        The end of the axis the trunk holds.
+        The end of the axis the trunk holds, against the parts of its first join.
     events : list of dict
         Fragments dropped and branches too short to keep, level by level.
+    joins : list of Join
+        Every join: the trunk's first, then in the order of the parts.
     """
 
     trunk: ContourStack
@@ -309,6 +325,7 @@ class BranchedStack:
     split_height: float
     trunk_end: str
     events: list[dict] = field(default_factory=list)
+    joins: list[Join] = field(default_factory=list)
 
 
 def _centroid(loop: FloatArray, axis: int) -> FloatArray:
@@ -340,22 +357,28 @@ def _tip(v, edges, face_edges, axis: int, last: tuple[float, FloatArray], beyond
 
 
 def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float = 0.5) -> BranchedStack:
-    """Slice a closed mesh that may split into two or more branches (heads): the ``branch`` policy.
+    """Slice a closed mesh that may split into branches (heads): the ``branch`` policy.
 
     Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Loops of
-    neighbouring levels that overlap (in projection along the axis) belong to one chain. The stack may
-    split once: one loop overlapping two or more of the next level's (going up: the trunk is below) or
-    two or more overlapping one (the trunk is above). Going away from the trunk, a branch may end before
-    the mesh does (a plane is added ``end_offset`` inside its tip) but nothing may split again, merge back
-    or start. A branch with fewer than ``MIN_BRANCH_LEVELS`` levels is dropped (reported); with fewer than
-    two branches left the stack does not split (``branches`` is empty and ``trunk`` holds every level,
-    the kept branch's loops included).
+    neighbouring levels that overlap (in projection along the axis) belong together. A run of levels
+    where one loop follows one loop is a part; a join is where one part's end loop overlaps two or more
+    loops of the next level (a split, going away from it), the parts starting there its children. The
+    parts and joins must form a tree: a trunk may split into branches, a branch split again, and a
+    part split at both its ends (heads at the origin, slips at the insertion); sections that split and
+    merge back (a hole), that split and merge at once, or a loop joined to nothing are refused. At each
+    join a plane is added ``end_offset`` short of the crotch (the last height where one loop holds all
+    the children), so that the children start close to where they part; a part that ends before the
+    mesh does gets a plane ``end_offset`` inside its tip. A branch ending free with fewer than
+    ``MIN_BRANCH_LEVELS`` levels is dropped (reported), and a join left with one child is no join (the
+    two parts are one). The trunk is the part of largest section area among those that hang from no
+    join. Without a join, ``branches`` is empty and ``trunk`` holds the largest loop of every level.
 
     Raises
     ------
     ReconstructionError
-        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the loops split more than once, merge back, start past the
-        split, or the trunk has fewer than 3 levels; ``CONTOUR_TOO_FEW`` as :func:`slice_mesh`.
+        ``CONTOUR_BRANCHING_UNSUPPORTED`` where the sections merge back, split and merge at once, hold a
+        loop joined to no part, or a part that splits has fewer than 3 levels; ``CONTOUR_TOO_FEW`` as
+        :func:`slice_mesh`.
     """
     a = _AXES.get(axis, -1)
     v, edges, face_edges, heights = _levels(mesh, spacing, axis, end_offset)
@@ -376,30 +399,25 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         raise ReconstructionError(f"only {len(levels)} planes cut the mesh; need at least 3", code="CONTOUR_TOO_FEW")
 
     def unsupported(msg: str):
-        return ReconstructionError(f"{msg}; one trunk splitting once into branches is supported; use "
-                                   "--multi-loop largest to keep the largest loop",
+        return ReconstructionError(f"{msg}; a tree of parts (a trunk splitting into branches, which may split "
+                                   "again) is supported; use --multi-loop largest to keep the largest loop",
                                    code="CONTOUR_BRANCHING_UNSUPPORTED")
 
     crowded = next(((h, len(lps)) for h, lps in levels if len(lps) > MAX_BRANCH_LOOPS), None)
     if crowded is not None:     # a limit before the pairwise overlap tests
         raise unsupported(f"{axis} = {crowded[0]:.1f} mm cuts {crowded[1]} loops of comparable size (more than "
                           f"{MAX_BRANCH_LOOPS})")
-    # the overlap graph between neighbouring levels, going up; the one split (or merge) event
-    links = []
-    event = None
-    for i in range(len(levels) - 1):
-        lo, hi = levels[i][1], levels[i + 1][1]
-        ov = np.array([[_overlap(x, y, a) for y in hi] for x in lo], dtype=bool)
-        links.append(ov)
-        splits = [r for r in range(len(lo)) if ov[r].sum() > 1]
-        merges = [c for c in range(len(hi)) if ov[:, c].sum() > 1]
-        for kind, rows in (("split", splits), ("merge", merges)):
-            for r in rows:
-                if event is not None:
-                    raise unsupported(f"the sections split or merge again at {axis} = {levels[i][0]:.1f}-"
-                                      f"{levels[i + 1][0]:.1f} mm")
-                event = (kind, i, r)
-    if event is None:
+    n = len(levels)
+    ov = [np.array([[_overlap(x, y, a) for y in levels[i + 1][1]] for x in levels[i][1]], dtype=bool)
+          for i in range(n - 1)]
+
+    def ups(i: int, j: int) -> list[int]:
+        return [int(k) for k in np.flatnonzero(ov[i][j])] if i < n - 1 else []
+
+    def downs(i: int, j: int) -> list[int]:
+        return [int(k) for k in np.flatnonzero(ov[i - 1][:, j])] if i > 0 else []
+
+    if not any(m.sum(axis=1).max(initial=0) > 1 or m.sum(axis=0).max(initial=0) > 1 for m in ov):
         # no split: a level with several loops keeps its largest (the others are pieces seen at few levels)
         largest = [(h, lps[:1]) for h, lps in levels]
         for h, lps in levels:
@@ -407,86 +425,161 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                 events.append({"height_mm": h, "loops": len(lps), "policy": "branch too short",
                                "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for lp in lps[1:]))})
         return BranchedStack(_single(largest, a, events), [], float("nan"), "low", events)
-    kind, i, r = event
-    if kind == "split":      # trunk below: walk up from level i
-        trunk_end, seq, ov_of = "low", levels, links
-        split, root = i, r
-    else:                    # trunk above: walk down from level i + 1
-        trunk_end, seq = "high", levels[::-1]
-        ov_of = [m.T for m in links[::-1]]
-        split, root = len(levels) - 1 - (i + 1), int(event[2])
-    if split < 2:
-        raise unsupported(f"the trunk has {split + 1} level(s) before the split at {axis} = {seq[split][0]:.1f} mm "
-                          "(need 3)")
-    if any(len(lps) != 1 for _, lps in seq[:split + 1]) or root != 0:
-        bad = next(h for h, lps in seq[:split + 1] if len(lps) != 1) if root == 0 else seq[split][0]
-        raise unsupported(f"the trunk has several loops at {axis} = {bad:.1f} mm")
-    children = list(np.flatnonzero(ov_of[split][root]))
-    # the crotch: the last height before the first branch level where one loop still holds every branch
-    # (bisection); the trunk ends end_offset short of it, so the branches start close to where they part
-    lo_h, hi_h = seq[split][0], seq[split + 1][0]
-    kids = [seq[split + 1][1][c] for c in children]
-    for _ in range(10):
-        mid = 0.5 * (lo_h + hi_h)
-        one = [lp for lp in loops_at(v, edges, face_edges, a, float(mid)) if all(_overlap(lp, k, a) for k in kids)]
-        if one:
-            lo_h = mid
-        else:
-            hi_h = mid
-    crotch = lo_h - end_offset if trunk_end == "low" else lo_h + end_offset
-    if abs(crotch - seq[split][0]) > 0.25 * spacing:
-        got = [lp for lp in loops_at(v, edges, face_edges, a, float(crotch))
-               if all(_overlap(lp, k, a) for k in kids)]
-        if got:
-            seq = [*seq[:split + 1], (float(crotch), [max(got, key=lambda lp: abs(loop_area(lp, a)))]),
-                   *seq[split + 1:]]
-            ov_of = [*ov_of[:split + 1], np.array([[_overlap(seq[split + 1][1][0], y, a) for y in seq[split + 2][1]]]),
-                     *ov_of[split + 1:]]
-            split += 1
-    trunk_levels = [(h, [lps[0]]) for h, lps in seq[:split + 1]]
-    chains: list[list[Any]] = [[(seq[split + 1][0], seq[split + 1][1][c])] for c in children]
-    alive: list[Any] = [int(c) for c in children]
-    for j in range(split + 1, len(seq) - 1):
-        ov = ov_of[j]
-        nxt: list[Any] = []
-        for n, c in enumerate(alive):
-            if c is None:
-                nxt.append(None)
+    for i, m in enumerate(ov):
+        for j, k in zip(*np.nonzero(m), strict=True):
+            if m[j].sum() > 1 and m[:, k].sum() > 1:
+                raise unsupported(f"the sections split and merge at once between {axis} = {levels[i][0]:.1f} and "
+                                  f"{levels[i + 1][0]:.1f} mm")
+    # parts: runs where one loop follows one loop (found bottom up); joins where a part's end loop parts
+    seg_of: dict[tuple[int, int], int] = {}
+    nodes: list[list[tuple[int, int]]] = []
+    for i in range(n):
+        for j in range(len(levels[i][1])):
+            if (i, j) in seg_of:
                 continue
-            tgt = list(np.flatnonzero(ov[c]))
-            if not tgt:
-                nxt.append(None)
-                chains[n].append((_tip(v, edges, face_edges, a, chains[n][-1], seq[j + 1][0]), None))
+            run, x = [(i, j)], (i, j)
+            seg_of[x] = len(nodes)
+            while len(ups(*x)) == 1 and len(downs(x[0] + 1, ups(*x)[0])) == 1:
+                x = (x[0] + 1, ups(*x)[0])
+                run.append(x)
+                seg_of[x] = len(nodes)
+            nodes.append(run)
+    joins: list[dict] = []      # {"parent", "children", "side"}: side "high" where the children lie above
+    for s, run in enumerate(nodes):
+        for side, (i, j), nb, step in (("high", run[-1], ups, 1), ("low", run[0], downs, -1)):
+            kids = nb(i, j)
+            if len(kids) > 1:
+                joins.append({"parent": s, "children": [seg_of[(i + step, k)] for k in kids], "side": side})
+    first_end = "low" if joins[0]["side"] == "high" else "high"    # the first split's parent's end
+    # a tree: connected, and one fewer edges (part to join) than parts and joins together
+    adj: dict[Any, set] = {("s", s): set() for s in range(len(nodes))}
+    for q, jn in enumerate(joins):
+        adj[("j", q)] = {("s", c) for c in [jn["parent"], *jn["children"]]}
+        for c in [jn["parent"], *jn["children"]]:
+            adj[("s", c)].add(("j", q))
+    seen, todo = {("s", 0)}, [("s", 0)]
+    while todo:
+        for y in adj[todo.pop()] - seen:
+            seen.add(y)
+            todo.append(y)
+    if len(seen) < len(adj):
+        lone = next(nodes[s][0] for s in range(len(nodes)) if ("s", s) not in seen)
+        raise unsupported(f"a loop at {axis} = {levels[lone[0]][0]:.1f} mm belongs to no part joined to the others "
+                          "(a separate piece)")
+    if sum(1 + len(jn["children"]) for jn in joins) != len(adj) - 1:
+        hs = sorted(levels[nodes[jn["parent"]][-1 if jn["side"] == "high" else 0][0]][0] for jn in joins)
+        raise unsupported(f"the sections split and merge back between {axis} = {hs[0]:.1f} and {hs[-1]:.1f} mm "
+                          "(a hole through the muscle)")
+    segs: list[list[tuple[float, Any]]] = [[(levels[i][0], levels[i][1][j]) for i, j in run] for run in nodes]
+    for jn in joins:
+        p = jn["parent"]
+        if len(segs[p]) < 3:
+            h = segs[p][-1 if jn["side"] == "high" else 0][0]
+            raise unsupported(f"the part before the split at {axis} = {h:.1f} mm has {len(segs[p])} level(s) "
+                              "(need 3)")
+    # the crotch: the last height before the children's first level where one loop still holds them all
+    # (bisection); the parent ends end_offset short of it, so the children start close to where they part
+    for jn in joins:
+        p, high = jn["parent"], jn["side"] == "high"
+        end_h = segs[p][-1 if high else 0][0]
+        lo_h, hi_h = end_h, segs[jn["children"][0]][0 if high else -1][0]
+        firsts = [segs[c][0 if high else -1][1] for c in jn["children"]]
+        for _ in range(10):
+            mid = 0.5 * (lo_h + hi_h)
+            one = [lp for lp in loops_at(v, edges, face_edges, a, float(mid))
+                   if all(_overlap(lp, f, a) for f in firsts)]
+            if one:
+                lo_h = mid
+            else:
+                hi_h = mid
+        crotch = lo_h - end_offset if high else lo_h + end_offset
+        if abs(crotch - end_h) > 0.25 * spacing:
+            got = [lp for lp in loops_at(v, edges, face_edges, a, float(crotch))
+                   if all(_overlap(lp, f, a) for f in firsts)]
+            if got:
+                lvl = (float(crotch), max(got, key=lambda lp: abs(loop_area(lp, a))))
+                segs[p] = [*segs[p], lvl] if high else [lvl, *segs[p]]
+    # a part that ends before the mesh does: a plane end_offset inside its tip, the loop there overlapping its last
+    joined_ends = {(jn["parent"], jn["side"]) for jn in joins} | {
+        (c, "low" if jn["side"] == "high" else "high") for jn in joins for c in jn["children"]}
+    for s, run in enumerate(nodes):
+        for side, beyond in (("high", run[-1][0] + 1), ("low", run[0][0] - 1)):
+            if (s, side) in joined_ends or not 0 <= beyond < n:
                 continue
-            nxt.append(int(tgt[0]))
-            chains[n].append((seq[j + 1][0], seq[j + 1][1][int(tgt[0])]))
-        extra = set(range(len(seq[j + 1][1]))) - {c for c in nxt if c is not None}
-        if extra:
-            raise unsupported(f"a loop at {axis} = {seq[j + 1][0]:.1f} mm belongs to no branch (a branch that "
-                              "starts past the split, or merges back)")
-        alive = nxt
-    # a branch that ends early: a plane end_offset inside its tip, the loop there that overlaps its last one
-    for ch in chains:
-        if ch[-1][1] is None:
-            tip_h = ch.pop()[0]
-            h = tip_h - end_offset if trunk_end == "low" else tip_h + end_offset
-            last_h, last = ch[-1]
+            last_h, last = segs[s][-1] if side == "high" else segs[s][0]
+            tip_h = _tip(v, edges, face_edges, a, (last_h, last), levels[beyond][0])
+            h = tip_h - end_offset if side == "high" else tip_h + end_offset
             if abs(h - last_h) > 0.25 * spacing:
                 got = [lp for lp in loops_at(v, edges, face_edges, a, float(h)) if _overlap(lp, last, a)]
                 if got:
-                    ch.append((float(h), max(got, key=lambda lp: abs(loop_area(lp, a)))))
-    kept = [ch for ch in chains if len(ch) >= MIN_BRANCH_LEVELS]
-    for ch in chains:
-        if len(ch) < MIN_BRANCH_LEVELS:
-            events.append({"height_mm": ch[0][0], "levels": len(ch), "policy": "branch too short",
-                           "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for _, lp in ch))})
-    trunk: list[Any] = trunk_levels
-    if len(kept) < 2:
-        rest = [(h, [lp]) for h, lp in (kept[0] if kept else [])]
-        return BranchedStack(_single(trunk + rest, a, events), [], float("nan"), trunk_end, events)
-    kept.sort(key=lambda ch: -abs(loop_area(ch[0][1], a)))
-    branches = [ContourStack([lp for _, lp in ch], np.array([h for h, _ in ch]), a, events) for ch in kept]
-    return BranchedStack(_single(trunk, a, events), branches, float(seq[split][0]), trunk_end, events)
+                    lvl = (float(h), max(got, key=lambda lp: abs(loop_area(lp, a))))
+                    segs[s] = [*segs[s], lvl] if side == "high" else [lvl, *segs[s]]
+    # branches ending free with too few levels are dropped; a join left with one child joins two parts into one
+    alive = set(range(len(segs)))
+    changed = True
+    while changed:
+        changed = False
+        for jn in joins:
+            for c in list(jn["children"]):
+                leaf = sum(c == o["parent"] or c in o["children"] for o in joins) == 1
+                if leaf and len(segs[c]) < MIN_BRANCH_LEVELS:
+                    near = segs[c][0] if jn["side"] == "high" else segs[c][-1]
+                    events.append({"height_mm": near[0], "levels": len(segs[c]), "policy": "branch too short",
+                                   "dropped_area_mm2": float(sum(abs(loop_area(lp, a)) for _, lp in segs[c]))})
+                    jn["children"].remove(c)
+                    alive.discard(c)
+                    changed = True
+        for jn in list(joins):
+            if len(jn["children"]) > 1:
+                continue
+            joins.remove(jn)
+            changed = True
+            p = jn["parent"]
+            if jn["children"]:     # the parent and its one child are one part (the child's joins become its)
+                c = jn["children"][0]
+                segs[p] = [*segs[p], *segs[c]] if jn["side"] == "high" else [*segs[c], *segs[p]]
+                alive.discard(c)
+                for o in joins:
+                    o["parent"] = p if o["parent"] == c else o["parent"]
+                    o["children"] = [p if x == c else x for x in o["children"]]
+    if not joins:
+        rest = next(iter(alive))
+        return BranchedStack(_single([(h, [lp]) for h, lp in segs[rest]], a, events), [], float("nan"), first_end,
+                             events)
+    # the trunk: the largest of the parts hanging from no join; then each part once all its parents are placed
+    def size(s: int) -> float:
+        return float(sum(abs(loop_area(lp, a)) for _, lp in segs[s]))
+
+    def by_area(jn: dict) -> list[int]:     # the children of a join by their loop there, largest first
+        near = [(segs[c][0] if jn["side"] == "high" else segs[c][-1])[1] for c in jn["children"]]
+        areas = [-abs(loop_area(lp, a)) for lp in near]
+        return [jn["children"][i] for i in np.argsort(areas, kind="stable")]
+
+    parents = {s: [jn for jn in joins if s in jn["children"]] for s in alive}
+    sources = sorted((s for s in alive if not parents[s]), key=lambda s: -size(s))
+    placed: list[int] = []
+    queue = list(sources)
+    while queue:
+        s = queue.pop(0)
+        placed.append(s)
+        for jn in joins:
+            if jn["parent"] == s:
+                for c in by_area(jn):
+                    if c not in placed and c not in queue and all(o["parent"] in placed for o in parents[c]):
+                        queue.append(c)
+    pos = {s: k for k, s in enumerate(placed)}
+    root = placed[0]
+
+    def stack(s: int) -> ContourStack:
+        up = not parents[s] or parents[s][0]["side"] == "high"     # away from its (first) parent's join
+        lv = segs[s] if up else segs[s][::-1]
+        return ContourStack([lp for _, lp in lv], np.array([h for h, _ in lv]), a, events)
+
+    out_joins = [Join(pos[s], [pos[c] for c in by_area(jn)], segs[s][-1 if jn["side"] == "high" else 0][0])
+                 for s in placed for jn in joins if jn["parent"] == s]
+    first = next(jn for jn in joins if jn["parent"] == root)
+    return BranchedStack(_single([(h, [lp]) for h, lp in segs[root]], a, events), [stack(s) for s in placed[1:]],
+                         out_joins[0].height, "low" if first["side"] == "high" else "high", events, out_joins)
 
 
 def _single(levels, axis: int, events) -> ContourStack:

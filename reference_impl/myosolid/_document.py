@@ -91,8 +91,8 @@ class NestingLink:
 class CommonPointsLink:
     """Two solids that share points (format 1.1 ``links``): ``a(a_parameters[i]) == b(b_parameters[i])``.
 
-    A branched muscle's trunk and each branch share the points of the branch's cap at the split; when
-    one part deforms, the other's shared samples follow (``_nesting.CommonPoints``).
+    In a branched muscle, the part that splits and each part starting there share the points of the
+    latter's cap at the split; when one deforms, the other's shared samples follow (``_nesting.Nesting``).
     """
 
     a: str

@@ -32,6 +32,8 @@ __all__ = ["seed_fibres", "fibre_polylines", "fibre_direction", "architecture", 
            "architecture_markdown", "face_centroid_area", "root_of", "fibre_field", "FibreField",
            "fibre_solid_order", "distribution"]
 
+JOIN_SNAP = 0.02    # a fibre this close to a joined cap (times the sqrt of the cap's area it leaves) goes on in it
+
 SOLEUS_REFERENCES = {
     "Bolsterlee2018": "Bolsterlee B, Finni T, D'Souza A, Eguchi J, Clarke EC, Herbert RD. Three-dimensional "
                       "architecture of the whole human soleus muscle in vivo. PeerJ 6:e4610 (2018).",
@@ -458,25 +460,37 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
     return out
 
 
-def _linked_chains(muscle) -> list[tuple[list[str], list[str], str]]:
-    """Linked parts joined cap to cap (a branched muscle): ``(all ids, first parts, second part)``, where the
-    fibres start in a first part (joined at its w = 1) and go on in the second (joined at its w = 0)."""
-    out = []
-    by_a: dict[str, list] = {}
+def _linked_chains(muscle) -> list[tuple[list[str], list[str], dict[str, list[str]]]]:
+    """Linked parts joined cap to cap (a branched muscle), one entry per connected set: ``(all ids, first
+    parts, next parts)``. The fibres start in a first part (its w = 0 face free) and go on through each
+    part's w = 1 cap into the parts joined there at their w = 0 (``next parts``, empty where w = 1 is free)."""
+    pairs = []
     for k in getattr(muscle, "links", []):
         wa, wb = np.asarray(k.a_parameters)[:, 2], np.asarray(k.b_parameters)[:, 2]
         if not (np.all(wa == wa[0]) and np.all(wb == wb[0]) and {wa[0], wb[0]} == {0.0, 1.0}):
             continue
-        by_a.setdefault(k.a, []).append((k.b, float(wa[0])))
-    for a, kids in by_a.items():
-        caps = {w for _, w in kids}
-        if len(caps) != 1:
-            continue
-        ids = [a] + [b for b, _ in kids]
-        if caps == {1.0}:       # the trunk at the origin side: fibres start in it and go on in a branch
-            out.append((ids, [a], "branches"))
-        else:                   # the branches at the origin side: fibres start in each and go on in the trunk
-            out.append((ids, [b for b, _ in kids], a))
+        pairs.append((k.a, k.b) if wa[0] == 1.0 else (k.b, k.a))    # (joined at its w = 1, joined at its w = 0)
+    order: list[str] = []
+    owner: dict[str, str] = {}
+
+    def root(x: str) -> str:
+        while owner[x] != x:
+            x = owner[x]
+        return x
+
+    for k in getattr(muscle, "links", []):
+        for x in (k.a, k.b):
+            if any(x in p for p in pairs) and x not in owner:
+                owner[x] = x
+                order.append(x)
+    for x, y in pairs:
+        owner[root(y)] = root(x)
+    out = []
+    for r in dict.fromkeys(root(x) for x in order):
+        ids = [x for x in order if root(x) == r]
+        nexts = {x: [y for y in ids if (x, y) in pairs] for x in ids}
+        starts = [x for x in ids if not any(y == x for _, y in pairs)]
+        out.append((ids, starts, nexts))
     return out
 
 
@@ -485,47 +499,79 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
 
     Fibres are seeded by area on the free origin faces (w = 0 of the parts the fibres start in), followed
     along w to the joined cap, continued from the point reached along w of the part that holds it
-    (found by inversion), to its insertion face. A fibre that reaches the joined cap where no part goes
-    on (between the branches' caps) ends there; ``fibres_ending_at_the_join`` counts them.
+    (found by inversion), and so on through every join to a free insertion face. Linked caps agree at their
+    common points and may part by a fraction of a millimetre between them: a fibre reaching a cap just
+    outside every part joined there goes on in the nearest, when within ``JOIN_SNAP`` times the square root
+    of the cap's area (``fibres_moved_onto_a_joined_cap`` counts them); one farther from all of them ends
+    there (``fibres_ending_at_the_join``).
     """
-    ids, starts, second = chain
+    ids, starts, nexts = chain
     solids = {i: muscle.solids[i].solid for i in ids}
     firsts = [solids[i] for i in starts]
     areas = [face_centroid_area(s, 0.0)[1] for s in firsts]
     counts = [max(1, int(round(n_fibres * a / sum(areas)))) for a in areas]
-    nexts = [i for i in ids if i not in starts] if second == "branches" else [second]
     lengths, chords, ao, ai = [], [], [], []
-    stopped = 0
+    stopped = snapped = 0
     for n, (s, k) in enumerate(zip(firsts, counts, strict=True)):
         uv = seed_fibres(s, k, seed=seed + n)
         m1 = _fibre_measures(s, uv)
         start = s.evaluate(np.column_stack([uv, np.zeros(len(uv))]))
+
+        def walk(pid: str, mid, rows, acc, start=start, m1=m1) -> int:
+            """Fibres ``rows`` (of this start's seeds) at ``mid`` on ``pid``'s joined w = 1 cap, ``acc`` long so
+            far: on through the parts joined there; returns how many end at the join."""
+            nonlocal snapped
+
+            def go(nid: str, sel, uv2) -> int:
+                t = solids[nid]
+                m2 = _fibre_measures(t, uv2)
+                end = t.evaluate(np.column_stack([uv2, np.ones(len(uv2))]))
+                if nexts[nid]:
+                    return walk(nid, end, rows[sel], acc[sel] + m2["length"])
+                lengths.append(acc[sel] + m2["length"])
+                chords.append(end - start[rows[sel]])
+                ao.append(m1["attach_origin"][rows[sel]])
+                ai.append(m2["attach_insertion"])
+                return 0
+
+            done = np.zeros(len(rows), dtype=bool)
+            ended = 0
+            for nid in nexts[pid]:
+                todo = np.flatnonzero(~done)
+                if not todo.size:
+                    break
+                par, ok = invert(solids[nid], mid[todo])
+                ok &= np.abs(par[:, 2]) < 1e-6
+                hit = todo[ok]
+                if hit.size:
+                    ended += go(nid, hit, par[ok, :2])
+                    done[hit] = True
+            left = np.flatnonzero(~done)
+            if left.size:   # just outside every joined cap (between the common points): the nearest, if close
+                bound = JOIN_SNAP * np.sqrt(face_centroid_area(solids[pid], 1.0)[1])
+                near = np.full(len(left), np.inf)
+                into = np.full(len(left), -1)
+                uvs = np.zeros((len(left), 2))
+                for n_id, nid in enumerate(nexts[pid]):
+                    par, _ = invert(solids[nid], mid[left])
+                    d = np.linalg.norm(solids[nid].evaluate(par) - mid[left], axis=1)
+                    better = (np.abs(par[:, 2]) < 1e-6) & (d < near)
+                    near[better], into[better], uvs[better] = d[better], n_id, par[better, :2]
+                for n_id, nid in enumerate(nexts[pid]):
+                    sel = (into == n_id) & (near <= bound)
+                    if sel.any():
+                        ended += go(nid, left[sel], uvs[sel])
+                        done[left[sel]] = True
+                        snapped += int(sel.sum())
+            return ended + int((~done).sum())
+
         mid = s.evaluate(np.column_stack([uv, np.ones(len(uv))]))
-        done = np.zeros(len(uv), dtype=bool)
-        for nid in nexts:
-            t = solids[nid]
-            todo = np.flatnonzero(~done)
-            if not todo.size:
-                break
-            par, ok = invert(t, mid[todo])
-            ok &= np.abs(par[:, 2]) < 1e-6
-            hit = todo[ok]
-            if not hit.size:
-                continue
-            uv2 = par[ok, :2]
-            m2 = _fibre_measures(t, uv2)
-            end = t.evaluate(np.column_stack([uv2, np.ones(len(uv2))]))
-            lengths.append(m1["length"][hit] + m2["length"])
-            chords.append(end - start[hit])
-            ao.append(m1["attach_origin"][hit])
-            ai.append(m2["attach_insertion"])
-            done[hit] = True
-        stopped += int((~done).sum())
+        stopped += walk(starts[n], mid, np.arange(len(uv)), m1["length"])
     length = np.concatenate(lengths)
     chord = np.concatenate(chords)
     chord /= np.linalg.norm(chord, axis=1, keepdims=True)
     o_faces = [face_centroid_area(f, 0.0) for f in firsts]
-    lasts = [solids[i] for i in nexts]
+    lasts = [solids[i] for i in ids if not nexts[i]]
     i_faces = [face_centroid_area(f, 1.0) for f in lasts]
     o = sum(c * a for c, a in o_faces) / sum(a for _, a in o_faces)
     i = sum(c * a for c, a in i_faces) / sum(a for _, a in i_faces)
@@ -533,6 +579,7 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
     pen = np.degrees(np.arccos(np.clip(np.abs(chord @ line), 0.0, 1.0)))
     out = _measures(list(solids.values()), length, pen, ao, ai, line, float(sum(areas)), n_fibres, seed)
     out["fibres_ending_at_the_join"] = stopped
+    out["fibres_moved_onto_a_joined_cap"] = snapped
     out["linked"] = {"parts": list(ids), "fibres_start_in": list(starts),
                      "method": "fibres along w of the part they start in, continued through the join along w of "
                                "the part holding the point reached (inversion)"}

@@ -268,12 +268,14 @@ class Nesting:
     ``update({id: solid})`` returns the new solid of every solid that changed, each solid updated once,
     parents before children; without links it equals :func:`update_nested` (a test checks it to 1e-9 mm).
     A linked ``b`` given in ``update`` keeps its given shape except at the common points, which go to
-    ``a``'s, so linked parts never come apart.
+    ``a``'s, so linked parts never come apart. A ``b`` of several links (a branch joined at both its ends)
+    is refitted once, with every moving ``a``'s common points, after all of them.
     """
 
     def __init__(self, muscle: Muscle, common=()) -> None:
         self.solids = {k: v.solid for k, v in muscle.solids.items()}
         self._next: dict[str, list] = {}
+        self._joined_parents: dict[str, list[str]] = {}
         groups: dict[tuple, list] = {}
         for link in muscle.nesting:
             parent, child = self.solids[link.parent], self.solids[link.child]
@@ -320,6 +322,7 @@ class Nesting:
             tables = (PointTable(self.solids[joined.a], np.asarray(joined.a_parameters)),
                       PointTable(self.solids[joined.b], fb.sample_parameters))
             self._next.setdefault(joined.a, []).append(("joined", joined.b, np.array(found, dtype=np.int64), tables))
+            self._joined_parents.setdefault(joined.b, []).append(joined.a)
         for a, b, points in common:
             for name in (a, b):
                 if name not in self.solids:
@@ -332,27 +335,40 @@ class Nesting:
     @property
     def carried(self) -> list[str]:
         """The solids an update can move besides the ones given (children along links, common-point partners)."""
-        names: set[str] = set()
-        for items in self._next.values():
-            for kind, *rest in items:
-                if kind in ("link", "cylinder"):
-                    names.add(rest[0].child)
-                elif kind == "layers":
-                    names.update(link.child for link, _ in rest[0])
-                else:
-                    names.add(rest[0])
+        names = {c for pid in self._next for c in self._children(pid)}
         return sorted(names)
+
+    def _children(self, pid: str) -> list[str]:
+        names: list[str] = []
+        for kind, *rest in self._next.get(pid, []):
+            if kind in ("link", "cylinder"):
+                names.append(rest[0].child)
+            elif kind == "layers":
+                names.extend(link.child for link, _ in rest[0])
+            else:
+                names.append(rest[0])
+        return names
 
     def update(self, deformed: dict[str, BSplineSolid]) -> dict[str, BSplineSolid]:
         out = dict(deformed)
         queue = list(deformed)
+        changing = set(deformed)       # what the update moves: the given solids and all they carry
+        frontier = list(deformed)
+        while frontier:
+            for c in self._children(frontier.pop()):
+                if c not in changing:
+                    changing.add(c)
+                    frontier.append(c)
+        # a part joined to several that move (a branch between two joins) is refitted once, after all of them
+        waiting = {b: {a for a in parents if a in changing} for b, parents in self._joined_parents.items()}
+        pending: dict[str, FloatArray] = {}
         for a, items in self._next.items():     # a linked b moved alone: its common points stay a's
-            if a in deformed:
+            if a in changing:
                 continue
             for kind, *rest in items:
                 if kind == "joined" and rest[0] in deformed:
                     b, rows, (ta, tb) = rest
-                    samples_b = tb.evaluate(deformed[b].control_points)
+                    samples_b = tb.evaluate(out[b].control_points)
                     samples_b[rows] = ta.evaluate(self.solids[a].control_points)
                     out[b] = kept_fit(self.solids[b]).solid(samples_b)
         while queue:
@@ -389,13 +405,16 @@ class Nesting:
                     queue.append(link.child)
                 elif kind == "joined":
                     b, rows, (ta, tb) = rest
-                    if b in out and b not in deformed:
+                    if b in out and b not in deformed and b not in pending:
                         continue
-                    # a branch given too keeps its own shape except at the common points, which are the trunk's
-                    base = deformed[b] if b in deformed else self.solids[b]
-                    samples_b = tb.evaluate(base.control_points)
-                    samples_b[rows] = ta.evaluate(out[pid].control_points)
-                    out[b] = kept_fit(self.solids[b]).solid(samples_b)
+                    # a branch given too keeps its own shape except at the common points, which are its parents'
+                    if b not in pending:
+                        pending[b] = tb.evaluate(out.get(b, self.solids[b]).control_points)
+                    pending[b][rows] = ta.evaluate(out[pid].control_points)
+                    waiting[b].discard(pid)
+                    if waiting[b]:
+                        continue
+                    out[b] = kept_fit(self.solids[b]).solid(pending.pop(b))
                     queue.append(b)
                 else:
                     b, points, (ta, tb) = rest
