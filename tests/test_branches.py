@@ -25,10 +25,12 @@ from myosolid._versions import migrate
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _capsule(a, b, r):
+def _capsule(a, b, r, turn=0.0):
+    """A capsule from a to b of radius r; ``turn`` turns its tessellation about its axis (radians)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     d = b - a
     cap = trimesh.creation.capsule(height=float(np.linalg.norm(d)), radius=r, count=[48, 48])
+    cap.apply_transform(trimesh.transformations.rotation_matrix(turn, [0, 0, 1]))
     cap.apply_transform(trimesh.geometry.align_vectors([0, 0, 1], d / np.linalg.norm(d)))
     cap.apply_translation(0.5 * (a + b))
     return cap
@@ -119,6 +121,17 @@ def _two_bellies():
         _capsule((-40, 0, 70), (-20, 0, 135), 6.0), _capsule((-18, 0, 130), (-18, 0, 210), 11.0)])
 
 
+def _deep_tree_trunk_on_top():
+    """A trunk splitting into two heads, one splitting into two slips, one of those splitting again; the
+    trunk at the top. Written to STL (float32), one of its slips folded at its join before its corners were
+    cut."""
+    spec = [((0, 0, 0), (0, 0, 60), 14.0), ((-6, 0, 55), (-22, 0, 190), 6.5), ((6, 0, 55), (18, 0, 105), 8.0),
+            ((18, 0, 100), (10, 0, 200), 4.5), ((18, 0, 100), (30, 0, 140), 5.0), ((30, 0, 135), (24, 0, 205), 3.0),
+            ((30, 0, 135), (40, 0, 205), 3.0)]
+    tree = trimesh.boolean.union([_capsule(a, b, r, 0.37 * k) for k, (a, b, r) in enumerate(spec, start=32)])
+    return _flipped(tree)
+
+
 @pytest.mark.parametrize("shape", ["merges back", "a separate piece"])
 def test_unsupported_splits_are_refused(shape):
     if shape == "merges back":     # a hole: the sections split and join again
@@ -130,6 +143,48 @@ def test_unsupported_splits_are_refused(shape):
         slice_branches(mesh, 10.0)
     assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
     assert ("merge back" if shape == "merges back" else "separate piece") in str(err.value)
+    if shape == "merges back":      # the levels either side of the window (z = 70 to 110 mm), not the whole stack
+        assert "between z = 60.0 and 110.0 mm" in str(err.value)
+
+
+def test_a_thin_head_beside_a_split_is_dropped():
+    """A thin head leaving the trunk just below where it splits (seen at two levels): dropped and reported,
+    and the trunk and its run to the split are one part again (three levels or more before the split)."""
+    mesh = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 80), 14.0), _capsule((-5, 0, 75), (-20, 0, 160), 7.0),
+                                  _capsule((5, 0, 75), (20, 0, 160), 7.0), _capsule((0, 9, 72), (0, 20, 92), 3.5)])
+    b = slice_branches(mesh, 10.0)
+    assert len(b.branches) == 2 and len(b.joins) == 1 and len(b.trunk.heights) >= 9
+    assert [(e["policy"], e["levels"]) for e in b.events if "levels" in e] == [("branch too short", 2)]
+
+
+def test_an_open_mesh_object_is_refused_before_slicing():
+    """A mesh handed over as an object (not read from a file, where read_mesh checks it) that is not closed."""
+    open_mesh = _capsule((0, 0, 0), (0, 0, 80), 10.0)
+    open_mesh.update_faces(np.arange(len(open_mesh.faces)) > 3)
+    for slicer in (slice_branches, ms.slice_mesh):
+        with pytest.raises(ms.ReconstructionError, match="not closed") as err:
+            slicer(open_mesh, 10.0)
+        assert err.value.code == "MESH_NOT_CLOSED"
+
+
+def test_corners_are_cut_inside_the_loop():
+    """A square's four corners cut 3 % of its side along each edge: four right triangles of legs 0.3 mm off
+    its 100 mm^2, every point still inside the square; a circle (no corner) is left as it is."""
+    from myosolid._branches import _cut_corners
+    t = np.linspace(0.0, 4.0, 400, endpoint=False)
+    side = np.floor(t).astype(int)
+    f = t - side
+    xy = np.select([(side == k)[:, None] for k in range(4)],
+                   [np.c_[-5 + 10 * f, -5 + 0 * f], np.c_[5 + 0 * f, -5 + 10 * f], np.c_[5 - 10 * f, 5 + 0 * f],
+                    np.c_[-5 + 0 * f, 5 - 10 * f]])
+    square = np.c_[xy, np.full(len(xy), 7.0)]
+    cut = _cut_corners(square, 2, frac=0.03)
+    assert abs(loop_area(cut, 2)) == pytest.approx(100.0 - 4 * 0.3 ** 2 / 2, rel=1e-9)
+    assert np.all(np.abs(cut[:, :2]) <= 5.0 + 1e-12) and np.all(cut[:, 2] == 7.0)
+    assert np.linalg.norm(np.diff(cut, axis=0, append=cut[:1]), axis=1).min() > 1e-6     # no point twice
+    circle = np.c_[10 * np.cos(np.linspace(0, 2 * np.pi, 300, endpoint=False)),
+                   10 * np.sin(np.linspace(0, 2 * np.pi, 300, endpoint=False)), np.zeros(300)]
+    assert np.array_equal(_cut_corners(circle, 2), circle)
 
 
 def test_a_tree_of_parts_slices_into_its_joins():
@@ -317,6 +372,22 @@ def split_at_both_ends(tmp_path_factory):
 @pytest.fixture(scope="module")
 def two_bellies(tmp_path_factory):
     return _reconstructed(tmp_path_factory, "bellies", _two_bellies())
+
+
+def test_a_deep_tree_with_its_trunk_on_top(tmp_path_factory):
+    """Three splits one after another, the trunk at the top (fitted from there): seven parts, six links, every
+    part positive (a slip whose spline overshot a sharp corner of its cap's piece is fitted again with the
+    corners cut), each link closed, the union's volume trimesh's within 0.5 % and its distance within the
+    default tolerance."""
+    mesh, _, rec = _reconstructed(tmp_path_factory, "deep", _deep_tree_trunk_on_top())
+    assert len(rec.parts) == 7 and len(rec.links) == 6 and rec.report["parameters"]["fit_start"] == "high"
+    solids = {p.id: p.fitted.solid for p in rec.parts}
+    assert all(s.jacobian_certificate().status == "positive" for s in solids.values())
+    for k in rec.links:
+        assert np.abs(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters)).max() < 1e-9
+    assert sum(s.volume() for s in solids.values()) == pytest.approx(mesh.volume, rel=5e-3)
+    d = rec.report["surface_distance"]["both"]
+    assert d["mean_mm"] < 0.1 and d["p95_mm"] < 0.3
 
 
 @pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies"])

@@ -31,7 +31,7 @@ from ._cvsf import polygon_centroid_normal
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
 from ._kernels import one_blas_thread
-from ._nesting import invert
+from ._nesting import invert_on_face
 from ._reconstruct import (
     DEFAULT_DEGREE,
     StackFit,
@@ -56,6 +56,8 @@ __all__ = ["BranchedReconstruction", "reconstruct_branched", "reconstruct_muscle
            "join_at_cap", "join_at_caps", "branched_muscle", "LINK_GAP_MM"]
 
 LINK_GAP_MM = 1e-9          # what the writer guarantees at the common points (the validator allows 1e-6)
+CORNER_CUT = 0.03           # a child that folds at its join is fitted again with its piece's convex corners cut
+#                             this far (times the square root of the piece's area) along each side
 
 
 @dataclass
@@ -164,22 +166,41 @@ def split_contour(loop: FloatArray, children: list[FloatArray], axis: int, *, po
     return [pieces[c] for c in range(len(children))]
 
 
-def _cap_params(solid: BSplineSolid, points: FloatArray, cap_w: float, iters: int = 30) -> FloatArray:
-    """(u, v, cap_w) of points on a solid's cap face: inversion, then Gauss-Newton within the face."""
-    params, _ = invert(solid, points)
-    params[:, 2] = cap_w
-    for _ in range(iters):
-        x, jac = solid.position_and_jacobian(params)
-        r = x - points
-        j2 = jac[:, :, :2]
-        jtj = np.einsum("nki,nkj->nij", j2, j2) + 1e-12 * np.eye(2)
-        jtr = np.einsum("nki,nk->ni", j2, r)
-        delta = np.linalg.solve(jtj, jtr[..., None])[..., 0]
-        params[:, 0] = np.clip(params[:, 0] - delta[:, 0], 0.0, 1.0)
-        params[:, 1] = (params[:, 1] - delta[:, 1]) % 1.0
-        if np.abs(delta).max() < 1e-14:
-            break
-    return params
+def _cut_corners(piece: FloatArray, axis: int, frac: float = CORNER_CUT,
+                 min_turn: float = float(np.radians(35.0))) -> FloatArray:
+    """A closed loop with each convex corner (turning by more than ``min_turn``) cut by a chord between the
+    points ``frac`` times the square root of its area before and after it along the loop: inside the loop,
+    so that the spline through it does not overshoot the corner (out of the parent's cap)."""
+    p = np.asarray(piece, dtype=np.float64)
+    q = np.delete(p, axis, axis=1)
+    n = len(q)
+    area2 = float(np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]))
+    before, after = q - np.roll(q, 1, axis=0), np.roll(q, -1, axis=0) - q
+    cross = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    turn = np.arctan2(np.abs(cross), np.einsum("ij,ij->i", before, after))
+    corners = np.flatnonzero((turn > min_turn) & (np.sign(cross) == np.sign(area2)))
+    if not corners.size:
+        return p
+    seg = np.linalg.norm(after, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    length = cum[-1]
+    r = frac * np.sqrt(abs(area2) / 2)
+
+    def at(s: float) -> FloatArray:
+        s %= length
+        k = min(int(np.searchsorted(cum, s, side="right")) - 1, n - 1)
+        t = (s - cum[k]) / max(seg[k], 1e-300)
+        return p[k] + t * (p[(k + 1) % n] - p[k])
+
+    off = np.abs(cum[:n, None] - cum[corners][None, :])
+    near = np.minimum(off, length - off) <= r * (1 + 1e-9)    # vertices within r of a corner: dropped
+    out = []
+    for i in range(n):
+        if i in set(corners.tolist()):
+            out += [at(cum[i] - r), at(cum[i] + r)]
+        elif not near[i].any():
+            out.append(p[i])
+    return np.array(out)
 
 
 def join_at_caps(branch: StackFit, joins) -> tuple:
@@ -193,7 +214,7 @@ def join_at_caps(branch: StackFit, joins) -> tuple:
     pairs = []
     for parent, parent_w, own_w in joins:
         rows = np.flatnonzero(par[:, 2] == own_w)
-        tp = _cap_params(parent, branch.samples[rows], parent_w)
+        tp = invert_on_face(parent, branch.samples[rows], parent_w)
         samples[rows] = parent.evaluate(tp)
         pairs.append((tp, par[rows].copy()))
     solid = branch.fit.solid(samples, method="partitioned")
@@ -324,7 +345,8 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
             f"{branched.trunk_end} end); orientation: {how_origin} (w = 0); fitted from {how_start}")
     else:
         say(f"branches: a trunk and {len(branched.branches)} branches joined at {len(joins)} splits ("
-            + ", ".join(f"{ids[j.parent]} at {axis} = {j.height:.1f} mm into {len(j.children)}" for j in joins)
+            + ", ".join(f"{ids[j.parent]} at {axis} = {j.height:.1f} mm into {len(j.children)} "
+                        f"{'above' if min(stacks[j.children[0]].heights) > j.height else 'below'}" for j in joins)
             + f"); orientation: {how_origin} (w = 0); fitted from {how_start}")
     for e in branched.events:
         if e.get("policy") == "branch too short" and "levels" in e:
@@ -350,24 +372,37 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
     for idx, chain in enumerate(stacks):
         pid = ids[idx]
         mine = [(q, j) for q, j in enumerate(joins) if idx in j.children]   # the joins it hangs from
-        st = _ordered([*(pieces[(q, idx)] for q, _ in mine), *chain.contours],
-                      [*(j.height for _, j in mine), *chain.heights], a, branched.events, start)
         others = [h for k, o in enumerate(stacks) if k != idx for h in o.heights]
         alone = not mine and not any(min(chain.heights) < h < max(chain.heights) for h in others)
-        bf = fit_stack(mesh, st, tolerance=tolerance, degree=degree,
-                       pick=None if alone else _picker(chain, [j.height for _, j in mine], a),
-                       label=f"{pid}: ", say=lambda m, pid=pid: say(f"{pid}: {m}"))
+
+        def fit(cut: bool, idx=idx, chain=chain, mine=mine, alone=alone, pid=pid) -> StackFit:
+            first = [_cut_corners(pieces[(q, idx)], a) if cut else pieces[(q, idx)] for q, _ in mine]
+            st = _ordered([*first, *chain.contours], [*(j.height for _, j in mine), *chain.heights], a,
+                          branched.events, start)
+            return fit_stack(mesh, st, tolerance=tolerance, degree=degree,
+                             pick=None if alone else _picker(chain, [j.height for _, j in mine], a),
+                             label=f"{pid}: ", say=lambda m, pid=pid: say(f"{pid}: {m}"))
+
+        bf = fit(False)
         caps = []
         if mine:
-            own = [cap_of(bf.stack, j.height, pid) for _, j in mine]
-            solid, smp, pairs = join_at_caps(bf, [(fitted[j.parent].solid, cap_of(fitted[j.parent].stack, j.height,
-                                                   ids[j.parent]), w) for (_, j), w in zip(mine, own, strict=True)])
-            cert = solid.jacobian_certificate()
-            if cert.status == "folded":
+            for cut in (False, True):
+                own = [cap_of(bf.stack, j.height, pid) for _, j in mine]
+                solid, smp, pairs = join_at_caps(bf, [(fitted[j.parent].solid, cap_of(
+                    fitted[j.parent].stack, j.height, ids[j.parent]), w) for (_, j), w in zip(mine, own, strict=True)])
+                cert = solid.jacobian_certificate()
+                if cert.status != "folded":
+                    break
+                if not cut:     # its spline overshot a sharp corner of its piece: cut the corners and fit again
+                    say(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, it folds near (u, v, w) "
+                        f"= {np.round(cert.where, 3).tolist()}; fitted again with the corners of its cap cut "
+                        f"({100 * CORNER_CUT:g} % of the cap's size)")
+                    bf = fit(True)
+            else:
                 raise ReconstructionError(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, the "
                                           f"solid folds (det J <= 0) near (u, v, w) = "
-                                          f"{np.round(cert.where, 3).tolist()}; try --multi-loop largest",
-                                          code="RECONSTRUCT_FOLDED")
+                                          f"{np.round(cert.where, 3).tolist()}, even with the corners of its cap "
+                                          "cut; try --multi-loop largest", code="RECONSTRUCT_FOLDED")
             bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
             for (_, j), (tp, bp), w in zip(mine, pairs, own, strict=True):
                 parent = fitted[j.parent].solid

@@ -226,6 +226,9 @@ def _levels(mesh, spacing: float, axis: str, end_offset: float):
     if not np.isfinite(spacing) or spacing <= 0:
         raise ParameterError(f"spacing: got {spacing}; need a positive number of mm")
     a = _AXES[axis]
+    if not getattr(mesh, "is_watertight", False):    # a mesh given as an object, not read by read_mesh
+        raise ReconstructionError("the mesh is not closed (watertight: every edge shared by exactly two "
+                                  "triangles); contours need a closed surface", code="MESH_NOT_CLOSED")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     lo, hi = float(v[:, a].min()), float(v[:, a].max())
     if hi - lo < 3 * spacing:
@@ -360,18 +363,18 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
     """Slice a closed mesh that may split into branches (heads): the ``branch`` policy.
 
     Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Loops of
-    neighbouring levels that overlap (in projection along the axis) belong together. A run of levels
-    where one loop follows one loop is a part; a join is where one part's end loop overlaps two or more
-    loops of the next level (a split, going away from it), the parts starting there its children. The
-    parts and joins must form a tree: a trunk may split into branches, a branch split again, and a
-    part split at both its ends (heads at the origin, slips at the insertion); sections that split and
-    merge back (a hole), that split and merge at once, or a loop joined to nothing are refused. At each
-    join a plane is added ``end_offset`` short of the crotch (the last height where one loop holds all
-    the children), so that the children start close to where they part; a part that ends before the
-    mesh does gets a plane ``end_offset`` inside its tip. A branch ending free with fewer than
-    ``MIN_BRANCH_LEVELS`` levels is dropped (reported), and a join left with one child is no join (the
-    two parts are one). The trunk is the part of largest section area among those that hang from no
-    join. Without a join, ``branches`` is empty and ``trunk`` holds the largest loop of every level.
+    neighbouring levels that overlap (in projection along the axis) belong together. A run of levels where one
+    loop follows one loop is a part; a join is where one part's end loop overlaps two or more loops of the next
+    level (a split, going away from it), the parts starting there its children. The parts and joins must form a
+    tree: a trunk may split into branches, a branch split again, and a part split at both its ends (heads at the
+    origin, slips at the insertion); sections that split and merge back (a hole), that split and merge at once,
+    or a loop joined to nothing are refused. At each join a plane is added ``end_offset`` short of the crotch
+    (the last height where one loop holds all the children), unless within a quarter of ``spacing`` of the
+    parent's last level, so that the children start close to where they part; a part that ends before the mesh
+    does gets a plane ``end_offset`` inside its tip. A branch ending free with fewer than ``MIN_BRANCH_LEVELS``
+    levels is dropped (reported), and a join left with one child is no join (the two parts are one). The trunk
+    is, of the parts that hang from no join, the one whose sections' areas add up to the most (the largest by
+    volume). Without a join, ``branches`` is empty and ``trunk`` holds the largest loop of every level.
 
     Raises
     ------
@@ -467,16 +470,17 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         raise unsupported(f"a loop at {axis} = {levels[lone[0]][0]:.1f} mm belongs to no part joined to the others "
                           "(a separate piece)")
     if sum(1 + len(jn["children"]) for jn in joins) != len(adj) - 1:
-        hs = sorted(levels[nodes[jn["parent"]][-1 if jn["side"] == "high" else 0][0]][0] for jn in joins)
+        ring = {x: set(y) for x, y in adj.items()}     # leaves pruned away, what is left is the loop(s)
+        while any(len(y) < 2 for y in ring.values()):
+            for x in [x for x, y in ring.items() if len(y) < 2]:
+                for y in ring.pop(x):
+                    ring[y].discard(x)
+        hs = sorted(levels[nodes[joins[q]["parent"]][-1 if joins[q]["side"] == "high" else 0][0]][0]
+                    for kind, q in ring if kind == "j")
         raise unsupported(f"the sections split and merge back between {axis} = {hs[0]:.1f} and {hs[-1]:.1f} mm "
                           "(a hole through the muscle)")
     segs: list[list[tuple[float, Any]]] = [[(levels[i][0], levels[i][1][j]) for i, j in run] for run in nodes]
-    for jn in joins:
-        p = jn["parent"]
-        if len(segs[p]) < 3:
-            h = segs[p][-1 if jn["side"] == "high" else 0][0]
-            raise unsupported(f"the part before the split at {axis} = {h:.1f} mm has {len(segs[p])} level(s) "
-                              "(need 3)")
+    added: set[float] = set()       # the planes added at crotches and tips (not the mesh's levels)
     # the crotch: the last height before the children's first level where one loop still holds them all
     # (bisection); the parent ends end_offset short of it, so the children start close to where they part
     for jn in joins:
@@ -499,6 +503,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
             if got:
                 lvl = (float(crotch), max(got, key=lambda lp: abs(loop_area(lp, a))))
                 segs[p] = [*segs[p], lvl] if high else [lvl, *segs[p]]
+                added.add(lvl[0])
     # a part that ends before the mesh does: a plane end_offset inside its tip, the loop there overlapping its last
     joined_ends = {(jn["parent"], jn["side"]) for jn in joins} | {
         (c, "low" if jn["side"] == "high" else "high") for jn in joins for c in jn["children"]}
@@ -514,6 +519,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                 if got:
                     lvl = (float(h), max(got, key=lambda lp: abs(loop_area(lp, a))))
                     segs[s] = [*segs[s], lvl] if side == "high" else [lvl, *segs[s]]
+                    added.add(lvl[0])
     # branches ending free with too few levels are dropped; a join left with one child joins two parts into one
     alive = set(range(len(segs)))
     changed = True
@@ -542,6 +548,12 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                 for o in joins:
                     o["parent"] = p if o["parent"] == c else o["parent"]
                     o["children"] = [p if x == c else x for x in o["children"]]
+    for jn in joins:    # after the drops: a short run between two splits may have become part of a longer one
+        p = jn["parent"]
+        own = sum(h not in added for h, _ in segs[p])
+        if own < 3:
+            h = segs[p][-1 if jn["side"] == "high" else 0][0]
+            raise unsupported(f"the part before the split at {axis} = {h:.1f} mm has {own} level(s) (need 3)")
     if not joins:
         rest = next(iter(alive))
         return BranchedStack(_single([(h, [lp]) for h, lp in segs[rest]], a, events), [], float("nan"), first_end,

@@ -406,8 +406,10 @@ def _abaqus_ties(vm: VolumeMesh, cells: dict) -> list[str]:
         # the slave nodes lie in the master's plane; in it, within a fraction of the master's cell size
         pts = vm.points[vm.point_sets[f"link{n}_a"]]
         reach = float(np.ptp(pts, axis=0).max()) * 0.05
-        out += [f"** link {n}: the parts are one body, tied at the joined caps", f"*NSET, NSET=LINK{n}_B"]
-        out += [", ".join(str(int(i) + 1) for i in slave[j:j + 16]) for j in range(0, len(slave), 16)]
+        out += [f"** link {n}: the parts are one body, tied at the joined caps"]
+        for side, nodes in (("A", np.sort(vm.point_sets[f"link{n}_a"])), ("B", slave)):
+            out += [f"*NSET, NSET=LINK{n}_{side}"]
+            out += [", ".join(str(int(i) + 1) for i in nodes[j:j + 16]) for j in range(0, len(nodes), 16)]
         out += [f"*SURFACE, NAME=LINK{n}_B_NODES, TYPE=NODE", f"LINK{n}_B",
                 f"*SURFACE, NAME=LINK{n}_A_FACES, TYPE=ELEMENT", *faces,
                 f"*TIE, NAME=LINK{n}, POSITION TOLERANCE={_inp_number(reach)}", f"LINK{n}_B_NODES, LINK{n}_A_FACES"]

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._errors import ParameterError, ShapeError
-from ._nesting import invert, may_contain
+from ._nesting import invert, invert_on_face, may_contain
 from ._solid import BSplineSolid
 from ._typing import ArrayLike, FloatArray
 
@@ -32,7 +32,7 @@ __all__ = ["seed_fibres", "fibre_polylines", "fibre_direction", "architecture", 
            "architecture_markdown", "face_centroid_area", "root_of", "fibre_field", "FibreField",
            "fibre_solid_order", "distribution"]
 
-JOIN_SNAP = 0.02    # a fibre this close to a joined cap (times the sqrt of the cap's area it leaves) goes on in it
+JOIN_SNAP = 0.05    # a fibre this close to a joined cap (times the sqrt of the cap's area it leaves) goes on in it
 
 SOLEUS_REFERENCES = {
     "Bolsterlee2018": "Bolsterlee B, Finni T, D'Souza A, Eguchi J, Clarke EC, Herbert RD. Three-dimensional "
@@ -534,35 +534,25 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
                 ai.append(m2["attach_insertion"])
                 return 0
 
-            done = np.zeros(len(rows), dtype=bool)
+            # each point on the joined cap into the face of each part joined there: the one holding it (at
+            # rounding distance), else the nearest within JOIN_SNAP of the cap's size (the caps agree at the
+            # common points and may part by a fraction of a millimetre between them)
+            near = np.full(len(rows), np.inf)
+            into = np.full(len(rows), -1)
+            uvs = np.zeros((len(rows), 2))
+            for n_id, nid in enumerate(nexts[pid]):
+                par = invert_on_face(solids[nid], mid, 0.0)
+                d = np.linalg.norm(solids[nid].evaluate(par) - mid, axis=1)
+                better = d < near
+                near[better], into[better], uvs[better] = d[better], n_id, par[better, :2]
+            bound = JOIN_SNAP * np.sqrt(face_centroid_area(solids[pid], 1.0)[1])
+            done = near <= bound
+            snapped += int(np.sum(done & (near > solids[pid].tolerances.inversion)))
             ended = 0
-            for nid in nexts[pid]:
-                todo = np.flatnonzero(~done)
-                if not todo.size:
-                    break
-                par, ok = invert(solids[nid], mid[todo])
-                ok &= np.abs(par[:, 2]) < 1e-6
-                hit = todo[ok]
-                if hit.size:
-                    ended += go(nid, hit, par[ok, :2])
-                    done[hit] = True
-            left = np.flatnonzero(~done)
-            if left.size:   # just outside every joined cap (between the common points): the nearest, if close
-                bound = JOIN_SNAP * np.sqrt(face_centroid_area(solids[pid], 1.0)[1])
-                near = np.full(len(left), np.inf)
-                into = np.full(len(left), -1)
-                uvs = np.zeros((len(left), 2))
-                for n_id, nid in enumerate(nexts[pid]):
-                    par, _ = invert(solids[nid], mid[left])
-                    d = np.linalg.norm(solids[nid].evaluate(par) - mid[left], axis=1)
-                    better = (np.abs(par[:, 2]) < 1e-6) & (d < near)
-                    near[better], into[better], uvs[better] = d[better], n_id, par[better, :2]
-                for n_id, nid in enumerate(nexts[pid]):
-                    sel = (into == n_id) & (near <= bound)
-                    if sel.any():
-                        ended += go(nid, left[sel], uvs[sel])
-                        done[left[sel]] = True
-                        snapped += int(sel.sum())
+            for n_id, nid in enumerate(nexts[pid]):
+                sel = np.flatnonzero(done & (into == n_id))
+                if sel.size:
+                    ended += go(nid, sel, uvs[sel])
             return ended + int((~done).sum())
 
         mid = s.evaluate(np.column_stack([uv, np.ones(len(uv))]))

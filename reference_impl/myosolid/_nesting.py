@@ -24,7 +24,7 @@ from ._solid import BSplineSolid, grid_contract
 from ._tessellate import LayeredTables, PointTable
 from ._typing import ArrayLike, FloatArray
 
-__all__ = ["invert", "embed", "nested_solid", "update_nested", "Nesting", "kept_fit", "CommonPoints",
+__all__ = ["invert", "invert_on_face", "embed", "nested_solid", "update_nested", "Nesting", "kept_fit", "CommonPoints",
            "link_common_points"]
 
 def _start_tree(solid: BSplineSolid, per_span: int = 3):
@@ -164,6 +164,30 @@ def _levenberg_marquardt(solid, q, p, tol, max_iter, per):
         active[acc[err[acc] <= tol]] = False
         active[stalled] = False
     return p, err
+
+
+def invert_on_face(solid: BSplineSolid, points: ArrayLike, w: float, iters: int = 30) -> FloatArray:
+    """Parameters ``(u, v, w)`` of points on (or next to) one of a solid's end caps, ``w`` fixed.
+
+    :func:`invert` gives the start; Gauss-Newton then moves ``(u, v)`` within the face, ``u`` kept in
+    [0, 1] and ``v`` taken periodic, so a point just outside the face gets the nearest point of its rim.
+    Returns ``params``, shape (N, 3); ``|V(params) - point|`` says how far each point is from the face.
+    """
+    q = np.asarray(points, dtype=np.float64)
+    params, _ = invert(solid, q)
+    params[:, 2] = w
+    for _ in range(iters):
+        x, jac = solid.position_and_jacobian(params)
+        r = x - q
+        j2 = jac[:, :, :2]
+        jtj = np.einsum("nki,nkj->nij", j2, j2) + 1e-12 * np.eye(2)
+        jtr = np.einsum("nki,nk->ni", j2, r)
+        delta = np.linalg.solve(jtj, jtr[..., None])[..., 0]
+        params[:, 0] = np.clip(params[:, 0] - delta[:, 0], 0.0, 1.0)
+        params[:, 1] = (params[:, 1] - delta[:, 1]) % 1.0
+        if np.abs(delta).max(initial=0.0) < 1e-14:
+            break
+    return params
 
 
 def embed(child: BSplineSolid, parent: BSplineSolid, *, stores: str = "control_points", child_id: str = "child",

@@ -407,6 +407,12 @@ def _cmd_architecture(args: argparse.Namespace) -> int:
     print(f"{args.file}: {len(muscle.solids)} solids, {args.fibres} fibres each, seeded by area on w = 0")
     print("\nfibre groups\n")
     print(architecture_markdown(arch, kind="groups"))
+    for g, a in arch["groups"].items():     # linked parts: fibres followed through the joins
+        if "linked" in a:
+            print(f"\n{g}: fibres start in {', '.join(a['linked']['fibres_start_in'])} and run on through the joins "
+                  f"of {len(a['linked']['parts'])} linked parts; {a['fibres_ending_at_the_join']} end at a join "
+                  f"(outside every part there), {a['fibres_moved_onto_a_joined_cap']} went on from just outside "
+                  "a joined cap")
     print("\nsolids\n")
     print(architecture_markdown(arch, kind="solids"))
     for sid, rec in muscle.solids.items():   # fibre-aligned solids: the same measures taken on their tracts
@@ -652,8 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--degree", type=int, nargs=3, metavar=("DU", "DV", "DW"), default=[2, 3, 3],
                    help="degrees (default 2 3 3)")
     p.add_argument("--multi-loop", choices=("branch", "largest", "refuse"), default="branch",
-                   help="a plane cutting several loops: branch (default) fits a trunk and one solid for each "
-                        "branch where the sections split once, joined at common points (a format 1.1 "
+                   help="a plane cutting several loops: branch (default) fits one solid for each part where "
+                        "the sections split (a trunk and its branches, which may split again: any tree of "
+                        "parts), joined at common points (a format 1.1 "
                         "document with links; --shape is then refused, and with --tracts/--bundles branch acts "
                         "as largest), loops under a tenth of their level's largest dropped as fragments; "
                         "largest keeps the largest loop (reported); refuse refuses")
