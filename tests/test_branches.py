@@ -132,19 +132,26 @@ def _deep_tree_trunk_on_top():
     return _flipped(tree)
 
 
-@pytest.mark.parametrize("shape", ["merges back", "a separate piece"])
+def _slit():
+    """A belly with a slit through it (a flattened capsule along y): its sections split into two halves and
+    merge back, a ring of four parts around a hole."""
+    slit = _capsule((0, 0, 70), (0, 0, 110), 4.0)
+    slit.apply_transform(np.diag([1.0, 12.0, 1.0, 1.0]))
+    return trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0), slit])
+
+
+@pytest.mark.parametrize("shape", ["a separate piece", "a short part before a split"])
 def test_unsupported_splits_are_refused(shape):
-    if shape == "merges back":     # a hole: the sections split and join again
-        mesh = trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0),
-                                           trimesh.creation.box((6, 60, 40)).apply_translation((0, 0, 90))])
-    else:                          # a Y and, beside it, a body joined to nothing
+    if shape == "a separate piece":     # a Y and, beside it, a body joined to nothing
         mesh = trimesh.util.concatenate([_splits_twice(), _capsule((60, 0, 10), (60, 0, 60), 9.0)])
+        want = "separate piece"
+    else:                               # a stub of a trunk, cut by two planes 20 mm apart, then two heads
+        mesh = trimesh.boolean.union([_capsule((0, 0, 0), (0, 0, 8), 12.0), _capsule((-5, 0, 5), (-40, 0, 100), 6.0),
+                                      _capsule((5, 0, 5), (40, 0, 100), 6.0)])
+        want = "has 2 level(s) (need 3)"
     with pytest.raises(ms.ReconstructionError) as err:
-        slice_branches(mesh, 10.0)
-    assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED"
-    assert ("merge back" if shape == "merges back" else "separate piece") in str(err.value)
-    if shape == "merges back":      # the levels either side of the window (z = 70 to 110 mm), not the whole stack
-        assert "between z = 60.0 and 110.0 mm" in str(err.value)
+        slice_branches(mesh, 10.0 if shape == "a separate piece" else 20.0)
+    assert err.value.code == "CONTOUR_BRANCHING_UNSUPPORTED" and want in str(err.value)
 
 
 def test_a_thin_head_beside_a_split_is_dropped():
@@ -374,6 +381,11 @@ def two_bellies(tmp_path_factory):
     return _reconstructed(tmp_path_factory, "bellies", _two_bellies())
 
 
+@pytest.fixture(scope="module")
+def slit(tmp_path_factory):
+    return _reconstructed(tmp_path_factory, "slit", _slit())
+
+
 def test_a_deep_tree_with_its_trunk_on_top(tmp_path_factory):
     """Three splits one after another, the trunk at the top (fitted from there): seven parts, six links, every
     part positive (a slip whose spline overshot a sharp corner of its cap's piece is fitted again with the
@@ -390,21 +402,26 @@ def test_a_deep_tree_with_its_trunk_on_top(tmp_path_factory):
     assert d["mean_mm"] < 0.1 and d["p95_mm"] < 0.3
 
 
-@pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies"])
+@pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies", "slit"])
 def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
-    """A head that splits again, a belly split at both ends, and a head joined at both ends to two bellies:
-    five parts, four links, each joined at common points (coinciding to rounding, by evaluating both parts),
+    """A head that splits again, a belly split at both ends, a head joined at both ends to two bellies, and a
+    belly split around a slit (two halves, each joined at both ends): five parts and four links (four and
+    four around the slit), each joined at common points (coinciding to rounding, by evaluating both parts),
     the union's volume trimesh's within 0.5 % and its distance to the mesh within the default tolerance;
     the document and its USD stage valid and the stage importing the same links; fibres followed through
     every join, most at least as long as the distance between the planes of the faces they start and end
     on; and moving the parts that hang from no join carries the others, which stay joined."""
     mesh, path, rec = request.getfixturevalue(shape)
-    assert isinstance(rec, BranchedReconstruction) and len(rec.parts) == 5 and len(rec.links) == 4
+    assert isinstance(rec, BranchedReconstruction) and len(rec.links) == 4
+    assert len(rec.parts) == (4 if shape == "slit" else 5)
     solids = {p.id: p.fitted.solid for p in rec.parts}
     for k in rec.links:
         gap = np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters), axis=1)
         assert gap.max() < 1e-9
         assert {float(k.a_parameters[0, 2]), float(k.b_parameters[0, 2])} == {0.0, 1.0}   # w runs on through
+    if shape == "slit":             # each half hangs from the part below and the part above
+        halves = [p.id for p in rec.parts if sum(k.b == p.id for k in rec.links) == 2]
+        assert len(halves) == 2 and all({k.a for k in rec.links if k.b == h} == {"trunk", "branch-1"} for h in halves)
     assert all(s.jacobian_certificate().status == "positive" for s in solids.values())
     assert sum(s.volume() for s in solids.values()) == pytest.approx(mesh.volume, rel=5e-3)
     d = rec.report["surface_distance"]["both"]
@@ -420,10 +437,16 @@ def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
     # in the nearest; hardly any end at a join
     assert arch["fibres_ending_at_the_join"] <= 0.01 * 400 and arch["fibres_moved_onto_a_joined_cap"] < 0.1 * 400
     starts = arch["linked"]["fibres_start_in"]
+
+    def plane_z(solid, w):     # the height of an end face (planar: a contour plane), at its axis
+        return float(solid.evaluate(np.array([[0.0, 0.0, w]]))[0, 2])
+
     if shape == "splits_twice":
         assert starts == ["trunk"]      # origin at the low end: the trunk's
     elif shape == "split_at_both_ends":
         assert sorted(starts) == ["branch-3", "branch-4"]     # the heads below the belly
+    elif shape == "slit":
+        assert len(starts) == 1 and plane_z(solids[starts[0]], 0.0) < 0     # the part below the slit
     else:                               # the upper belly is the trunk (the larger); the lower one and the third head
         assert sorted(starts) == ["branch-1", "branch-2"]
         assert sorted(k.a for k in rec.links if k.b == "branch-3") == ["branch-1", "trunk"]
@@ -432,8 +455,7 @@ def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
     ends = [i for i in solids if i not in at_w1]        # parts whose w = 1 face is free: the insertion faces
     # the free faces are planar (contour planes): the fibres cross from the highest origin plane to the lowest
     # insertion plane at least
-    plane = {i: float(solids[i].evaluate(np.array([[0.0, 0.0, w]]))[0, 2]) for i, w in
-             [*((i, 0.0) for i in starts), *((i, 1.0) for i in ends)]}
+    plane = {i: plane_z(solids[i], w) for i, w in [*((i, 0.0) for i in starts), *((i, 1.0) for i in ends)]}
     shortest = min(plane[i] for i in ends) - max(plane[i] for i in starts)
     longest = max(plane[i] for i in ends) - min(plane[i] for i in starts)
     assert shortest > 80
@@ -623,12 +645,13 @@ def test_the_trunk_carries_its_branches(y_mesh, y_rec):
         assert np.abs(out["branch-1"].evaluate(k.b_parameters) - trunk_now.evaluate(k.a_parameters)).max() < 1e-9
 
 
-@pytest.mark.parametrize("shape", ["y", "trident", "splits_twice"])
+@pytest.mark.parametrize("shape", ["y", "trident", "splits_twice", "slit"])
 def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     """The Abaqus export ties each branch's cap to the trunk's (*TIE): CalculiX solves a pull on the branch
     tips with only the trunk's origin fixed (untied, the branches would be free bodies and the system
-    singular), and across each tie the displacement is continuous. Two heads, three, and a head that splits
-    again (four ties, one between two branches)."""
+    singular), and across each tie the displacement is continuous. Two heads, three, a head that splits
+    again (four ties, one between two branches), and a belly split around a slit (each half tied at both
+    ends)."""
     import re
     import subprocess
 
@@ -649,7 +672,7 @@ def test_calculix_solves_the_linked_parts_as_one_body(shape, request, tmp_path):
     assert z[vm.point_sets["origin"]].max() < 1.0 and z[vm.point_sets["insertion"]].min() > 100.0
     E.export_volume(m, tmp_path / "muscle.inp")
     text = (tmp_path / "muscle.inp").read_text()
-    assert text.count("*TIE") == len(m.links) == {"y": 2, "trident": 3, "splits_twice": 4}[shape]
+    assert text.count("*TIE") == len(m.links) == {"y": 2, "trident": 3, "splits_twice": 4, "slit": 4}[shape]
     n = len(vm.point_sets["insertion"])
     deck = ["*INCLUDE, INPUT=muscle.inp", "*BOUNDARY", "ORIGIN, 1, 3, 0.", "*STEP", "*STATIC", "*CLOAD"]
     deck += [f"INSERTION, 3, {10.0 / n:.9g}", "*NODE PRINT, NSET=NALL", "U", "*END STEP", ""]

@@ -314,9 +314,10 @@ def _(tmp, mp):
 @trigger("CONTOUR_BRANCHING_UNSUPPORTED")
 def _(tmp, mp):
     from myosolid._contours import slice_branches
-    hole = trimesh.creation.box((6, 40, 40)).apply_translation((0, 0, 50))    # a window through a bar: the
-    slice_branches(trimesh.boolean.difference([trimesh.creation.box((20, 20, 100)).apply_translation((0, 0, 50)),
-                                               hole]), 10.0)                    # sections split and merge back
+    bar = trimesh.creation.box((20, 20, 100)).apply_translation((0, 0, 50))
+    fork = trimesh.boolean.difference([bar, trimesh.creation.box((6, 40, 60)).apply_translation((0, 0, 100))])
+    side = trimesh.creation.box((8, 8, 60)).apply_translation((40, 0, 40))     # a piece joined to nothing
+    slice_branches(trimesh.util.concatenate([fork, side]), 10.0)
 
 
 @trigger("CONTOUR_DEGENERATE")

@@ -1,10 +1,11 @@
 """Branched muscles: one solid per part of a splitting contour stack, joined at common points.
 
-A muscle whose sections split (heads merging into one belly, a head splitting again, slips at the
-insertion) is sliced by the ``branch`` policy (:func:`~myosolid._contours.slice_branches`) into parts
-(runs of one loop a level) and joins (a part's end loop parting into several), a tree. Each part is fitted
-as its own solid (the lattice chosen by tolerance, ``_reconstruct.fit_stack``), so each has its own fibre
-direction (w, from origin to insertion): the trunk first, then each part once the parts it hangs from are.
+A muscle whose sections split (heads merging into one belly, a head splitting again, slips at the insertion,
+two halves around a hole) is sliced by the ``branch`` policy (:func:`~myosolid._contours.slice_branches`)
+into parts (runs of one loop a level) and joins (a part's end loop parting into several). Each part is
+fitted as its own solid (the lattice chosen by tolerance, ``_reconstruct.fit_stack``), so each has its own
+fibre direction (w, from origin to insertion): the trunk first, then each part once the parts it hangs from
+are.
 
 A join: the parent's cap there is its level nearest the children; its fitted rim there is divided
 (:func:`split_contour`): each rim point goes to the child whose first loop is nearest, a child at the end

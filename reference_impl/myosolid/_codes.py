@@ -254,10 +254,10 @@ _ENTRIES = [
          "a slicing plane cuts the mesh in several loops and the policy is to refuse; keep the largest loop "
          "(--multi-loop largest) or reconstruct the pieces separately", "reconstruction"),
     Code("CONTOUR_BRANCHING_UNSUPPORTED", "library", "error",
-         "the sections split in a way the branch policy does not model (merging back around a hole, splitting "
-         "and merging between the same two levels, a loop joined to no part, a part under 3 levels before a "
-         "split, or children whose nearest parts of the parent's cap interleave so that no chord or slice "
-         "separates them); keep the largest loop (--multi-loop largest)", "reconstruction"),
+         "the sections split in a way the branch policy does not model (splitting and merging between the "
+         "same two levels, a loop joined to no part, parts each hanging from another's split in a ring, a part "
+         "under 3 levels before a split, or children whose nearest parts of the parent's cap interleave so that "
+         "no chord or slice separates them); keep the largest loop (--multi-loop largest)", "reconstruction"),
     Code("CONTOUR_DEGENERATE", "library", "error",
          "a contour encloses no area, or the first and last contours share a centroid, so they make no stack; "
          "pass closed, non-degenerate loops stacked along an axis", "reconstruction"),

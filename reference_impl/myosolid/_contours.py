@@ -365,10 +365,11 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
     Loops under ``FRAGMENT_SHARE`` of their level's largest are fragments (dropped, reported). Loops of
     neighbouring levels that overlap (in projection along the axis) belong together. A run of levels where one
     loop follows one loop is a part; a join is where one part's end loop overlaps two or more loops of the next
-    level (a split, going away from it), the parts starting there its children. The parts and joins must form a
-    tree: a trunk may split into branches, a branch split again, and a part split at both its ends (heads at the
-    origin, slips at the insertion); sections that split and merge back (a hole), that split and merge at once,
-    or a loop joined to nothing are refused. At each join a plane is added ``end_offset`` short of the crotch
+    level (a split, going away from it), the parts starting there its children. A trunk may split into
+    branches, a branch split again, a part split at both its ends (heads at the origin, slips at the insertion)
+    and parts split and merge back around a hole (a part then hangs from two joins); sections that split and
+    merge between the same two levels, a loop joined to nothing, or parts that each hang from another's join
+    in a ring are refused. At each join a plane is added ``end_offset`` short of the crotch
     (the last height where one loop holds all the children), unless within a quarter of ``spacing`` of the
     parent's last level, so that the children start close to where they part; a part that ends before the mesh
     does gets a plane ``end_offset`` inside its tip. A branch ending free with fewer than ``MIN_BRANCH_LEVELS``
@@ -402,8 +403,9 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         raise ReconstructionError(f"only {len(levels)} planes cut the mesh; need at least 3", code="CONTOUR_TOO_FEW")
 
     def unsupported(msg: str):
-        return ReconstructionError(f"{msg}; a tree of parts (a trunk splitting into branches, which may split "
-                                   "again) is supported; use --multi-loop largest to keep the largest loop",
+        return ReconstructionError(f"{msg}; parts joined where the sections split (a trunk into branches, which "
+                                   "may split again or merge back) are supported; use --multi-loop largest to keep "
+                                   "the largest loop",
                                    code="CONTOUR_BRANCHING_UNSUPPORTED")
 
     crowded = next(((h, len(lps)) for h, lps in levels if len(lps) > MAX_BRANCH_LOOPS), None)
@@ -454,7 +456,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
             if len(kids) > 1:
                 joins.append({"parent": s, "children": [seg_of[(i + step, k)] for k in kids], "side": side})
     first_end = "low" if joins[0]["side"] == "high" else "high"    # the first split's parent's end
-    # a tree: connected, and one fewer edges (part to join) than parts and joins together
+    # connected: every part joined to the others (a loop of parts, around a hole, is allowed)
     adj: dict[Any, set] = {("s", s): set() for s in range(len(nodes))}
     for q, jn in enumerate(joins):
         adj[("j", q)] = {("s", c) for c in [jn["parent"], *jn["children"]]}
@@ -469,16 +471,6 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         lone = next(nodes[s][0] for s in range(len(nodes)) if ("s", s) not in seen)
         raise unsupported(f"a loop at {axis} = {levels[lone[0]][0]:.1f} mm belongs to no part joined to the others "
                           "(a separate piece)")
-    if sum(1 + len(jn["children"]) for jn in joins) != len(adj) - 1:
-        ring = {x: set(y) for x, y in adj.items()}     # leaves pruned away, what is left is the loop(s)
-        while any(len(y) < 2 for y in ring.values()):
-            for x in [x for x, y in ring.items() if len(y) < 2]:
-                for y in ring.pop(x):
-                    ring[y].discard(x)
-        hs = sorted(levels[nodes[joins[q]["parent"]][-1 if joins[q]["side"] == "high" else 0][0]][0]
-                    for kind, q in ring if kind == "j")
-        raise unsupported(f"the sections split and merge back between {axis} = {hs[0]:.1f} and {hs[-1]:.1f} mm "
-                          "(a hole through the muscle)")
     segs: list[list[tuple[float, Any]]] = [[(levels[i][0], levels[i][1][j]) for i, j in run] for run in nodes]
     added: set[float] = set()       # the planes added at crotches and tips (not the mesh's levels)
     # the crotch: the last height before the children's first level where one loop still holds them all
@@ -579,6 +571,10 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
                 for c in by_area(jn):
                     if c not in placed and c not in queue and all(o["parent"] in placed for o in parents[c]):
                         queue.append(c)
+    if len(placed) < len(alive):     # parts that each hang from another's split, in a ring: no order to fit them
+        hs = sorted(segs[s][0][0] for s in alive if s not in placed)
+        raise unsupported(f"the parts between {axis} = {hs[0]:.1f} and {hs[-1]:.1f} mm each hang from another's split "
+                          "in a ring, so none can be fitted first")
     pos = {s: k for k, s in enumerate(placed)}
     root = placed[0]
 

@@ -504,7 +504,8 @@ def muscle_mesh(muscle, resolution=DEFAULT_RESOLUTION, *, kind: str = "hex", sol
     for k in links:
         joined.setdefault(k.a, []).append(float(k.a_parameters[0, 2]))
         joined.setdefault(k.b, []).append(float(k.b_parameters[0, 2]))
-        owner[root(k.b)] = root(k.a)
+        ra, rb = sorted((root(k.a), root(k.b)), key=ids.index)   # a body is named by its first solid
+        owner[rb] = ra
     body_of = {sid: ids.index(root(sid)) for sid in ids}
     for b, sid in enumerate(ids):
         rec = muscle.solids[sid]

@@ -659,8 +659,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="degrees (default 2 3 3)")
     p.add_argument("--multi-loop", choices=("branch", "largest", "refuse"), default="branch",
                    help="a plane cutting several loops: branch (default) fits one solid for each part where "
-                        "the sections split (a trunk and its branches, which may split again: any tree of "
-                        "parts), joined at common points (a format 1.1 "
+                        "the sections split (a trunk and its branches, which may split again or merge back "
+                        "around a hole), joined at common points (a format 1.1 "
                         "document with links; --shape is then refused, and with --tracts/--bundles branch acts "
                         "as largest), loops under a tenth of their level's largest dropped as fragments; "
                         "largest keeps the largest loop (reported); refuse refuses")
