@@ -132,10 +132,10 @@ def _deep_tree_trunk_on_top():
     return _flipped(tree)
 
 
-def _slit():
-    """A belly with a slit through it (a flattened capsule along y): its sections split into two halves and
-    merge back, a ring of four parts around a hole."""
-    slit = _capsule((0, 0, 70), (0, 0, 110), 4.0)
+def _slit(lo=70.0, hi=110.0):
+    """A belly with a slit through it (a flattened capsule along y, from z = lo to hi): its sections split into
+    two halves and merge back, a ring of four parts around a hole."""
+    slit = _capsule((0, 0, lo + 4.0), (0, 0, hi - 4.0), 4.0)
     slit.apply_transform(np.diag([1.0, 12.0, 1.0, 1.0]))
     return trimesh.boolean.difference([_capsule((0, 0, 0), (0, 0, 180), 14.0), slit])
 
@@ -386,6 +386,13 @@ def slit(tmp_path_factory):
     return _reconstructed(tmp_path_factory, "slit", _slit())
 
 
+@pytest.fixture(scope="module")
+def short_slit(tmp_path_factory):
+    """A slit only one level (z = 90 mm) cuts: each half has one level of its own between its two joins, and
+    the plane the lattice adds between them takes its loop there (the halves have parted)."""
+    return _reconstructed(tmp_path_factory, "short", _slit(83.0, 97.0))
+
+
 def test_a_deep_tree_with_its_trunk_on_top(tmp_path_factory):
     """Three splits one after another, the trunk at the top (fitted from there): seven parts, six links, every
     part positive (a slip whose spline overshot a sharp corner of its cap's piece is fitted again with the
@@ -402,7 +409,7 @@ def test_a_deep_tree_with_its_trunk_on_top(tmp_path_factory):
     assert d["mean_mm"] < 0.1 and d["p95_mm"] < 0.3
 
 
-@pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies", "slit"])
+@pytest.mark.parametrize("shape", ["splits_twice", "split_at_both_ends", "two_bellies", "slit", "short_slit"])
 def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
     """A head that splits again, a belly split at both ends, a head joined at both ends to two bellies, and a
     belly split around a slit (two halves, each joined at both ends): five parts and four links (four and
@@ -413,13 +420,13 @@ def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
     on; and moving the parts that hang from no join carries the others, which stay joined."""
     mesh, path, rec = request.getfixturevalue(shape)
     assert isinstance(rec, BranchedReconstruction) and len(rec.links) == 4
-    assert len(rec.parts) == (4 if shape == "slit" else 5)
+    assert len(rec.parts) == (4 if "slit" in shape else 5)
     solids = {p.id: p.fitted.solid for p in rec.parts}
     for k in rec.links:
         gap = np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters), axis=1)
         assert gap.max() < 1e-9
         assert {float(k.a_parameters[0, 2]), float(k.b_parameters[0, 2])} == {0.0, 1.0}   # w runs on through
-    if shape == "slit":             # each half hangs from the part below and the part above
+    if "slit" in shape:             # each half hangs from the part below and the part above
         halves = [p.id for p in rec.parts if sum(k.b == p.id for k in rec.links) == 2]
         assert len(halves) == 2 and all({k.a for k in rec.links if k.b == h} == {"trunk", "branch-1"} for h in halves)
     assert all(s.jacobian_certificate().status == "positive" for s in solids.values())
@@ -445,7 +452,7 @@ def test_a_tree_of_parts_is_linked_solids(shape, request, tmp_path):
         assert starts == ["trunk"]      # origin at the low end: the trunk's
     elif shape == "split_at_both_ends":
         assert sorted(starts) == ["branch-3", "branch-4"]     # the heads below the belly
-    elif shape == "slit":
+    elif "slit" in shape:
         assert len(starts) == 1 and plane_z(solids[starts[0]], 0.0) < 0     # the part below the slit
     else:                               # the upper belly is the trunk (the larger); the lower one and the third head
         assert sorted(starts) == ["branch-1", "branch-2"]

@@ -27,7 +27,17 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._contours import FRAGMENT_SHARE, MIN_BRANCH_LEVELS, BranchedStack, ContourStack, Join, read_mesh, slice_branches
+from ._contours import (
+    FRAGMENT_SHARE,
+    MIN_BRANCH_LEVELS,
+    BranchedStack,
+    ContourStack,
+    Join,
+    loop_area,
+    loops_overlap,
+    read_mesh,
+    slice_branches,
+)
 from ._cvsf import polygon_centroid_normal
 from ._document import CommonPointsLink, Muscle, SolidRecord
 from ._errors import ParameterError, ReconstructionError
@@ -57,6 +67,8 @@ __all__ = ["BranchedReconstruction", "reconstruct_branched", "reconstruct_muscle
            "join_at_cap", "join_at_caps", "branched_muscle", "LINK_GAP_MM"]
 
 LINK_GAP_MM = 1e-9          # what the writer guarantees at the common points (the validator allows 1e-6)
+GAP_LOOP_SHARE = 0.5       # between a join and a part's first level, a loop of at least this share of that level's
+#                             area (the sections well parted there, not a sliver just parting) is the part's
 CORNER_CUT = 0.03           # a child that folds at its join is fitted again with its piece's convex corners cut
 #                             this far (times the square root of the piece's area) along each side
 
@@ -274,21 +286,32 @@ def _union_report(parts: list[Part], mesh, axis: int, n_surface: int, seed: int)
                        "relative_error": vol / abs(float(mesh.volume)) - 1}}
 
 
-def _picker(chain: ContourStack, join_heights: list[float], axis: int):
-    """The loop of a part at an inserted plane: none between a join it hangs from and its loop nearest that
-    join, else the loop nearest the part's centroid line (fragments never)."""
+def _picker(chain: ContourStack, joins: list[tuple[float, list[FloatArray]]], axis: int, *, gap_loops: bool = True):
+    """The loop of a part at an inserted or measured plane: the loop nearest the part's centroid line
+    (fragments never). Between a join it hangs from (height, its siblings' loops nearest it) and its own
+    nearest level, only a loop that overlaps that level's and no sibling's (the sections have parted
+    there); none at the join's plane itself (the part's cap there is its piece of the parent's)."""
     hs = np.asarray(chain.heights, dtype=np.float64)
     cen = np.array([np.delete(np.asarray(c).mean(axis=0), axis) for c in chain.contours])
     order = np.argsort(hs)
-    gaps = [(jh, hs.min() if jh < hs.min() else hs.max()) for jh in join_heights]
+    gaps = []
+    for jh, sibs in joins:
+        k = int(np.argmin(hs)) if jh < hs.min() else int(np.argmax(hs))
+        gaps.append((jh, float(hs[k]), chain.contours[k], sibs))
 
     def pick(h, loops, areas):
-        if any((h - jh) * (h - near) < 0 or h == jh for jh, near in gaps):
-            return None
-        want = np.array([np.interp(h, hs[order], cen[order, d]) for d in range(2)])
         ok = [i for i, a in enumerate(areas) if a >= FRAGMENT_SHARE * max(areas)]
+        want = np.array([np.interp(h, hs[order], cen[order, d]) for d in range(2)])
         d = [np.linalg.norm(np.delete(np.asarray(loops[i]).mean(axis=0), axis) - want) for i in ok]
-        return ok[int(np.argmin(d))]
+        best = ok[int(np.argmin(d))]
+        for jh, near_h, near, sibs in gaps:
+            if h == jh:
+                return None
+            if (h - jh) * (h - near_h) < 0 and (not gap_loops or not loops_overlap(loops[best], near, axis)
+                                                or any(loops_overlap(loops[best], sb, axis) for sb in sibs)
+                                                or areas[best] < GAP_LOOP_SHARE * abs(loop_area(near, axis))):
+                return None
+        return best
 
     return pick
 
@@ -365,71 +388,91 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
             return 1.0
         raise RuntimeError(f"{who}: no cap at {axis} = {h:g} mm")
 
-    fitted: list[StackFit] = []
-    pieces: dict[tuple[int, int], FloatArray] = {}     # (join, child) -> the child's piece of the parent's rim
-    parts: list[Part] = []
-    links: list[CommonPointsLink] = []
-    gaps: dict[str, float] = {}
-    for idx, chain in enumerate(stacks):
-        pid = ids[idx]
-        mine = [(q, j) for q, j in enumerate(joins) if idx in j.children]   # the joins it hangs from
-        others = [h for k, o in enumerate(stacks) if k != idx for h in o.heights]
-        alone = not mine and not any(min(chain.heights) < h < max(chain.heights) for h in others)
+    def near_loop(k: int, h: float) -> FloatArray:
+        """Part k's loop nearest the plane at height h (its first or last)."""
+        return stacks[k].contours[int(np.argmin(np.abs(np.asarray(stacks[k].heights) - h)))]
 
-        def fit(cut: bool, idx=idx, chain=chain, mine=mine, alone=alone, pid=pid) -> StackFit:
-            first = [_cut_corners(pieces[(q, idx)], a) if cut else pieces[(q, idx)] for q, _ in mine]
-            st = _ordered([*first, *chain.contours], [*(j.height for _, j in mine), *chain.heights], a,
-                          branched.events, start)
-            return fit_stack(mesh, st, tolerance=tolerance, degree=degree,
-                             pick=None if alone else _picker(chain, [j.height for _, j in mine], a),
-                             label=f"{pid}: ", say=lambda m, pid=pid: say(f"{pid}: {m}"))
+    def fit_parts(gap_loops: bool):
+        """Every part fitted and joined; ``gap_loops``: planes between a join and a part's first level may
+        take the part's own loop there (else none)."""
+        fitted: list[StackFit] = []
+        pieces: dict[tuple[int, int], FloatArray] = {}     # (join, child) -> the child's piece of the parent's rim
+        parts: list[Part] = []
+        links: list[CommonPointsLink] = []
+        gaps: dict[str, float] = {}
+        for idx, chain in enumerate(stacks):
+            pid = ids[idx]
+            mine = [(q, j) for q, j in enumerate(joins) if idx in j.children]   # the joins it hangs from
+            others = [h for k, o in enumerate(stacks) if k != idx for h in o.heights]
+            alone = not mine and not any(min(chain.heights) < h < max(chain.heights) for h in others)
 
-        bf = fit(False)
-        caps = []
-        if mine:
-            for cut in (False, True):
-                own = [cap_of(bf.stack, j.height, pid) for _, j in mine]
-                solid, smp, pairs = join_at_caps(bf, [(fitted[j.parent].solid, cap_of(
-                    fitted[j.parent].stack, j.height, ids[j.parent]), w) for (_, j), w in zip(mine, own, strict=True)])
-                cert = solid.jacobian_certificate()
-                if cert.status != "folded":
-                    break
-                if not cut:     # its spline overshot a sharp corner of its piece: cut the corners and fit again
-                    say(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, it folds near (u, v, w) "
-                        f"= {np.round(cert.where, 3).tolist()}; fitted again with the corners of its cap cut "
-                        f"({100 * CORNER_CUT:g} % of the cap's size)")
-                    bf = fit(True)
-            else:
-                raise ReconstructionError(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, the "
-                                          f"solid folds (det J <= 0) near (u, v, w) = "
-                                          f"{np.round(cert.where, 3).tolist()}, even with the corners of its cap "
-                                          "cut; try --multi-loop largest", code="RECONSTRUCT_FOLDED")
-            bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
-            for (_, j), (tp, bp), w in zip(mine, pairs, own, strict=True):
-                parent = fitted[j.parent].solid
-                gap = float(np.linalg.norm(parent.evaluate(tp) - solid.evaluate(bp), axis=1).max())
-                gaps[pid] = max(gap, gaps.get(pid, 0.0))
-                say(f"{pid}: joined to {named(j.parent)} at {len(tp)} common "
-                    f"points, largest gap {gap:.1e} mm")
-                if gap > LINK_GAP_MM:
-                    raise ReconstructionError(f"{pid}: the join left a gap of {gap:.2g} mm at the common points (over "
-                                              f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
-                                              code="RECONSTRUCT_FOLDED")
-                links.append(CommonPointsLink(ids[j.parent], pid, tp, bp))
+            def fit(cut: bool, idx=idx, chain=chain, mine=mine, alone=alone, pid=pid) -> StackFit:
+                first = [_cut_corners(pieces[(q, idx)], a) if cut else pieces[(q, idx)] for q, _ in mine]
+                hangs = [(j.height, [near_loop(c, j.height) for c in j.children if c != idx]) for _, j in mine]
+                st = _ordered([*first, *chain.contours], [*(j.height for _, j in mine), *chain.heights], a,
+                              branched.events, start)
+                return fit_stack(mesh, st, tolerance=tolerance, degree=degree,
+                                 pick=None if alone else _picker(chain, hangs, a, gap_loops=gap_loops),
+                                 label=f"{pid}: ", say=lambda m, pid=pid: say(f"{pid}: {m}"))
+
+            bf = fit(False)
+            caps = []
+            if mine:
+                for cut in (False, True):
+                    own = [cap_of(bf.stack, j.height, pid) for _, j in mine]
+                    at = [(fitted[j.parent].solid, cap_of(fitted[j.parent].stack, j.height, ids[j.parent]), w)
+                          for (_, j), w in zip(mine, own, strict=True)]
+                    solid, smp, pairs = join_at_caps(bf, at)
+                    cert = solid.jacobian_certificate()
+                    if cert.status == "positive" or (cut and cert.status != "folded"):
+                        break
+                    if not cut:     # its spline overshot a sharp corner of its piece: cut the corners and fit again
+                        how = "folds" if cert.status == "folded" else "is not proven fold-free"
+                        say(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, it {how} near "
+                            f"(u, v, w) = {np.round(cert.where, 3).tolist()}; fitted again with the corners of its "
+                            f"cap cut ({100 * CORNER_CUT:g} % of the cap's size)")
+                        bf = fit(True)
+                else:
+                    raise ReconstructionError(f"{pid}: joined to {' and '.join(named(j.parent) for _, j in mine)}, the "
+                                              f"solid folds (det J <= 0) near (u, v, w) = "
+                                              f"{np.round(cert.where, 3).tolist()}, even with the corners of its cap "
+                                              "cut; try --multi-loop largest", code="RECONSTRUCT_FOLDED")
+                bf = StackFit(solid, bf.fit, smp, bf.cvsf, bf.stack, cert, bf.choice, bf.tries)
+                for (_, j), (tp, bp), w in zip(mine, pairs, own, strict=True):
+                    parent = fitted[j.parent].solid
+                    gap = float(np.linalg.norm(parent.evaluate(tp) - solid.evaluate(bp), axis=1).max())
+                    gaps[f"{ids[j.parent]} -> {pid}"] = gap
+                    say(f"{pid}: joined to {named(j.parent)} at {len(tp)} common "
+                        f"points, largest gap {gap:.1e} mm")
+                    if gap > LINK_GAP_MM:
+                        raise ReconstructionError(f"{pid}: the join left a gap of {gap:.2g} mm at the common points ("
+                                                  f"over "
+                                                  f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
+                                                  code="RECONSTRUCT_FOLDED")
+                    links.append(CommonPointsLink(ids[j.parent], pid, tp, bp))
+                    caps.append(w)
+            fitted.append(bf)
+            for q, j in enumerate(joins):       # the joins it parts at: its fitted rim there divided among the children
+                if j.parent != idx:
+                    continue
+                w = cap_of(bf.stack, j.height, pid)
                 caps.append(w)
-        fitted.append(bf)
-        for q, j in enumerate(joins):       # the joins it parts at: its fitted rim there divided among the children
-            if j.parent != idx:
-                continue
-            w = cap_of(bf.stack, j.height, pid)
-            caps.append(w)
-            vv = np.arange(512) / 512
-            rim = bf.solid.evaluate(np.stack([np.ones_like(vv), vv, np.full_like(vv, w)], -1))
-            near = [stacks[c].contours[int(np.argmin(np.abs(np.asarray(stacks[c].heights) - j.height)))]
-                    for c in j.children]
-            for c, piece in zip(j.children, split_contour(rim, near, a), strict=True):
-                pieces[(q, c)] = piece
-        parts.append(Part(pid, "trunk" if idx == 0 else f"branch {idx}", bf, tuple(sorted(set(caps)))))
+                vv = np.arange(512) / 512
+                rim = bf.solid.evaluate(np.stack([np.ones_like(vv), vv, np.full_like(vv, w)], -1))
+                for c, piece in zip(j.children, split_contour(rim, [near_loop(c, j.height) for c in j.children], a),
+                                    strict=True):
+                    pieces[(q, c)] = piece
+            parts.append(Part(pid, "trunk" if idx == 0 else f"branch {idx}", bf, tuple(sorted(set(caps)))))
+        return parts, links, gaps
+
+    try:
+        parts, links, gaps = fit_parts(True)
+    except ReconstructionError as exc:   # a part folds at its join: fitted as before, no plane in the gaps
+        if exc.code != "RECONSTRUCT_FOLDED":
+            raise
+        why = str(exc).split("; try")[0]
+        say(f"every part fitted again with no plane between a join and a part's first level ({why})")
+        parts, links, gaps = fit_parts(False)
     if start != end:   # the origin at the other end: the same solids, w and v reversed
         parts, links = _mirrored_parts(parts, links)
         say(f"orientation: the parts mirrored (w and v reversed) so that w = 0 is at the {end} end")
@@ -438,7 +481,7 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
         for k in links:
             g = float(np.linalg.norm(solids[k.a].evaluate(k.a_parameters) - solids[k.b].evaluate(k.b_parameters),
                                      axis=1).max())
-            gaps[k.b] = max(g, gaps.get(k.b, 0.0))
+            gaps[f"{k.a} -> {k.b}"] = g
             if g > LINK_GAP_MM:
                 raise ReconstructionError(f"{k.b}: mirrored, the join has a gap of {g:.2g} mm at the "
                                           f"common points (over {LINK_GAP_MM:g} mm)", code="RECONSTRUCT_FOLDED")

@@ -21,7 +21,7 @@ from ._errors import ParameterError, ReconstructionError
 from ._typing import ArrayLike, FloatArray
 
 __all__ = ["ContourStack", "slice_mesh", "read_mesh", "loop_area", "loops_at", "SectionAreas", "MULTI_LOOP_POLICIES",
-           "BranchedStack", "Join", "slice_branches", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
+           "BranchedStack", "Join", "slice_branches", "loops_overlap", "FRAGMENT_SHARE", "MIN_BRANCH_LEVELS"]
 
 MULTI_LOOP_POLICIES = ("largest", "refuse")
 FRAGMENT_SHARE = 0.1      # branch policy: a loop under this share of its level's largest is a fragment
@@ -335,7 +335,7 @@ def _centroid(loop: FloatArray, axis: int) -> FloatArray:
     return np.delete(np.asarray(loop).mean(axis=0), axis)
 
 
-def _overlap(a: FloatArray, b: FloatArray, axis: int) -> bool:
+def loops_overlap(a: FloatArray, b: FloatArray, axis: int) -> bool:
     """Whether two loops of neighbouring levels overlap in projection along the axis (a vertex of either
     inside the other)."""
     from matplotlib.path import Path as _Path
@@ -352,7 +352,7 @@ def _tip(v, edges, face_edges, axis: int, last: tuple[float, FloatArray], beyond
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
         loops = loops_at(v, edges, face_edges, axis, float(mid))
-        if any(_overlap(lp, ref, axis) for lp in loops):
+        if any(loops_overlap(lp, ref, axis) for lp in loops):
             lo = mid
         else:
             hi = mid
@@ -374,8 +374,8 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
     parent's last level, so that the children start close to where they part; a part that ends before the mesh
     does gets a plane ``end_offset`` inside its tip. A branch ending free with fewer than ``MIN_BRANCH_LEVELS``
     levels is dropped (reported), and a join left with one child is no join (the two parts are one). The trunk
-    is, of the parts that hang from no join, the one whose sections' areas add up to the most (the largest by
-    volume). Without a join, ``branches`` is empty and ``trunk`` holds the largest loop of every level.
+    is, of the parts that hang from no join, the largest by volume (its sections' areas integrated along the
+    axis). Without a join, ``branches`` is empty and ``trunk`` holds the largest loop of every level.
 
     Raises
     ------
@@ -413,7 +413,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         raise unsupported(f"{axis} = {crowded[0]:.1f} mm cuts {crowded[1]} loops of comparable size (more than "
                           f"{MAX_BRANCH_LOOPS})")
     n = len(levels)
-    ov = [np.array([[_overlap(x, y, a) for y in levels[i + 1][1]] for x in levels[i][1]], dtype=bool)
+    ov = [np.array([[loops_overlap(x, y, a) for y in levels[i + 1][1]] for x in levels[i][1]], dtype=bool)
           for i in range(n - 1)]
 
     def ups(i: int, j: int) -> list[int]:
@@ -483,7 +483,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         for _ in range(10):
             mid = 0.5 * (lo_h + hi_h)
             one = [lp for lp in loops_at(v, edges, face_edges, a, float(mid))
-                   if all(_overlap(lp, f, a) for f in firsts)]
+                   if all(loops_overlap(lp, f, a) for f in firsts)]
             if one:
                 lo_h = mid
             else:
@@ -491,7 +491,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         crotch = lo_h - end_offset if high else lo_h + end_offset
         if abs(crotch - end_h) > 0.25 * spacing:
             got = [lp for lp in loops_at(v, edges, face_edges, a, float(crotch))
-                   if all(_overlap(lp, f, a) for f in firsts)]
+                   if all(loops_overlap(lp, f, a) for f in firsts)]
             if got:
                 lvl = (float(crotch), max(got, key=lambda lp: abs(loop_area(lp, a))))
                 segs[p] = [*segs[p], lvl] if high else [lvl, *segs[p]]
@@ -507,7 +507,7 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
             tip_h = _tip(v, edges, face_edges, a, (last_h, last), levels[beyond][0])
             h = tip_h - end_offset if side == "high" else tip_h + end_offset
             if abs(h - last_h) > 0.25 * spacing:
-                got = [lp for lp in loops_at(v, edges, face_edges, a, float(h)) if _overlap(lp, last, a)]
+                got = [lp for lp in loops_at(v, edges, face_edges, a, float(h)) if loops_overlap(lp, last, a)]
                 if got:
                     lvl = (float(h), max(got, key=lambda lp: abs(loop_area(lp, a))))
                     segs[s] = [*segs[s], lvl] if side == "high" else [lvl, *segs[s]]
@@ -551,8 +551,9 @@ def slice_branches(mesh, spacing: float, *, axis: str = "z", end_offset: float =
         return BranchedStack(_single([(h, [lp]) for h, lp in segs[rest]], a, events), [], float("nan"), first_end,
                              events)
     # the trunk: the largest of the parts hanging from no join; then each part once all its parents are placed
-    def size(s: int) -> float:
-        return float(sum(abs(loop_area(lp, a)) for _, lp in segs[s]))
+    def size(s: int) -> float:     # volume: the sections' areas integrated along the axis (trapezoids)
+        hs, ar = np.array([h for h, _ in segs[s]]), np.array([abs(loop_area(lp, a)) for _, lp in segs[s]])
+        return float(np.sum(0.5 * (ar[1:] + ar[:-1]) * np.abs(np.diff(hs))))
 
     def by_area(jn: dict) -> list[int]:     # the children of a join by their loop there, largest first
         near = [(segs[c][0] if jn["side"] == "high" else segs[c][-1])[1] for c in jn["children"]]
