@@ -897,3 +897,20 @@ def test_an_inside_out_mesh_reports_its_enclosed_volume():
     assert rec.report["volume"]["mesh_mm3"] == pytest.approx(body.volume)
     assert rec.report["volume"]["relative_error"] == pytest.approx(right.report["volume"]["relative_error"], abs=1e-9)
     assert abs(rec.report["volume"]["relative_error"]) < 0.02
+
+
+def test_a_ring_of_links_has_no_linked_architecture():
+    """Three cylinders linked w = 1 to w = 0 in a ring (a hostile document: no part's origin face is free):
+    the architecture measures the group part by part, as for solids not linked, and does not fail."""
+    from myosolid._document import CommonPointsLink, Muscle, SolidRecord
+    solids = {}
+    for i in range(3):
+        c = ms.cylinder(10.0, 30.0, shape=(4, 8, 4), degree=2)
+        solids[f"c{i}"] = SolidRecord(f"c{i}", c.with_control_points(c.control_points + [0, 0, 30.0 * i]),
+                                      fibre_group="whole")
+    uv = np.array([[0.5, 0.25], [1.0, 0.5], [0.2, 0.9]])
+    ring = [CommonPointsLink(f"c{i}", f"c{(i + 1) % 3}", np.c_[uv, np.ones(3)], np.c_[uv, np.zeros(3)])
+            for i in range(3)]
+    g = ms.architecture(Muscle(solids=solids, links=ring), n_fibres=50)["groups"]["whole"]
+    assert "linked" not in g
+    assert g["volume_mm3"] == pytest.approx(3 * np.pi * 10.0 ** 2 * 30.0, rel=2e-2)   # three cylinders

@@ -208,8 +208,9 @@ def _cut_corners(piece: FloatArray, axis: int, frac: float = CORNER_CUT,
     off = np.abs(cum[:n, None] - cum[corners][None, :])
     near = np.minimum(off, length - off) <= r * (1 + 1e-9)    # vertices within r of a corner: dropped
     out = []
+    at_corner = set(corners.tolist())
     for i in range(n):
-        if i in set(corners.tolist()):
+        if i in at_corner:
             out += [at(cum[i] - r), at(cum[i] + r)]
         elif not near[i].any():
             out.append(p[i])
@@ -445,10 +446,9 @@ def reconstruct_branched(mesh, branched: BranchedStack, *, spacing: float, axis:
                     say(f"{pid}: joined to {named(j.parent)} at {len(tp)} common "
                         f"points, largest gap {gap:.1e} mm")
                     if gap > LINK_GAP_MM:
-                        raise ReconstructionError(f"{pid}: the join left a gap of {gap:.2g} mm at the common points ("
-                                                  f"over "
-                                                  f"{LINK_GAP_MM:g} mm): the refit did not reproduce its samples",
-                                                  code="RECONSTRUCT_FOLDED")
+                        raise ReconstructionError(
+                            f"{pid}: the join left a gap of {gap:.2g} mm at the common points (over {LINK_GAP_MM:g} "
+                            "mm): the refit did not reproduce its samples", code="RECONSTRUCT_FOLDED")
                     links.append(CommonPointsLink(ids[j.parent], pid, tp, bp))
                     caps.append(w)
             fitted.append(bf)

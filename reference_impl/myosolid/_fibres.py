@@ -445,7 +445,8 @@ def architecture(solid_or_muscle, *, n_fibres: int = 2000, seed: int = 0) -> dic
             out["solids"][sid] = {**per_solid[sid], "fibre_group": rec.fibre_group}
     chains = _linked_chains(muscle)
     for group, ids in muscle.fibre_groups().items():
-        chain = next((c for c in chains if set(c[0]) == set(ids)), None)
+        # (a ring of links with no free origin face has nowhere to start: each part is measured alone)
+        chain = next((c for c in chains if set(c[0]) == set(ids) and c[1]), None)
         if chain is not None:   # linked parts (a branched muscle): fibres run through the joins
             out["groups"][group] = linked_architecture(muscle, chain, n_fibres, seed)
             continue
@@ -517,9 +518,10 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
         m1 = _fibre_measures(s, uv)
         start = s.evaluate(np.column_stack([uv, np.zeros(len(uv))]))
 
-        def walk(pid: str, mid, rows, acc, start=start, m1=m1) -> int:
+        def walk(pid: str, mid, rows, acc, start=start, m1=m1, path: tuple = ()) -> int:
             """Fibres ``rows`` (of this start's seeds) at ``mid`` on ``pid``'s joined w = 1 cap, ``acc`` long so
-            far: on through the parts joined there; returns how many end at the join."""
+            far: on through the parts joined there (never back into one on ``path``, as a ring of links would
+            lead); returns how many end at the join."""
             nonlocal snapped
 
             def go(nid: str, sel, uv2) -> int:
@@ -527,7 +529,7 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
                 m2 = _fibre_measures(t, uv2)
                 end = t.evaluate(np.column_stack([uv2, np.ones(len(uv2))]))
                 if nexts[nid]:
-                    return walk(nid, end, rows[sel], acc[sel] + m2["length"])
+                    return walk(nid, end, rows[sel], acc[sel] + m2["length"], path=(*path, pid))
                 lengths.append(acc[sel] + m2["length"])
                 chords.append(end - start[rows[sel]])
                 ao.append(m1["attach_origin"][rows[sel]])
@@ -541,6 +543,8 @@ def linked_architecture(muscle, chain, n_fibres: int, seed: int) -> dict:
             into = np.full(len(rows), -1)
             uvs = np.zeros((len(rows), 2))
             for n_id, nid in enumerate(nexts[pid]):
+                if nid in path or nid == pid:
+                    continue
                 par = invert_on_face(solids[nid], mid, 0.0)
                 d = np.linalg.norm(solids[nid].evaluate(par) - mid, axis=1)
                 better = d < near
